@@ -1,0 +1,1 @@
+"""workbench: the command line and the viser browser app; drives shapes and dem, holds no physics."""

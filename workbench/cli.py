@@ -1,0 +1,53 @@
+"""The ``arrester`` console command: one subcommand per job.
+
+Bad input raises an ``InputError`` (from shapes or dem); main() prints it as ``error: ...`` and exits 2.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from shapes.errors import InputError as ShapeInputError
+
+
+def _input_errors():
+    errs = [ShapeInputError]
+    try:
+        from dem.errors import InputError as DemInputError
+        errs.append(DemInputError)
+    except ImportError:
+        pass
+    return tuple(errs)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="arrester", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    from . import shape_commands
+    shape_commands.register(sub)
+    try:
+        from . import dem_commands
+        dem_commands.register(sub)
+    except ImportError:
+        pass
+    return parser
+
+
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        rc = args.handler(args)
+    except _input_errors() as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted; finished outputs are kept", file=sys.stderr)
+        return 130
+    return int(rc or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
