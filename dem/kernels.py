@@ -1,0 +1,413 @@
+"""Numba kernels of the DEM step. Pure, allocation-free, ``nogil``; each writes only its own rows.
+
+Conventions: clump arrays are indexed by clump c, sphere arrays by sphere i; sphere-sphere candidate
+pairs form a CSR list by the lower sphere index (``pp_start``, ``pp_j``) with a reverse CSR
+(``rv_start``, ``rv_pair``) for the higher index; sphere-wall candidates form a CSR list by sphere
+(``pw_start``, ``pw_w``). Forces stored per pair act on the lower sphere (on the sphere for walls).
+Quaternions are (w, x, y, z), body to world.
+"""
+import numba as nb
+import numpy as np
+from numba import prange
+
+JIT = dict(nogil=True, cache=True, fastmath=False)
+
+
+@nb.njit(inline="always", **JIT)
+def quat_rotate(q0, q1, q2, q3, vx, vy, vz):
+    """Rotate (vx, vy, vz) by unit quaternion q (body to world)."""
+    tx = 2.0 * (q2 * vz - q3 * vy)
+    ty = 2.0 * (q3 * vx - q1 * vz)
+    tz = 2.0 * (q1 * vy - q2 * vx)
+    return (vx + q0 * tx + q2 * tz - q3 * ty,
+            vy + q0 * ty + q3 * tx - q1 * tz,
+            vz + q0 * tz + q1 * ty - q2 * tx)
+
+
+@nb.njit(inline="always", **JIT)
+def quat_rotate_inv(q0, q1, q2, q3, vx, vy, vz):
+    """Rotate (vx, vy, vz) by the conjugate of q (world to body)."""
+    return quat_rotate(q0, -q1, -q2, -q3, vx, vy, vz)
+
+
+@nb.njit(inline="always", **JIT)
+def quat_derivative(q0, q1, q2, q3, wx, wy, wz):
+    """dq/dt = q (x) (0, w_body) / 2."""
+    return (0.5 * (-q1 * wx - q2 * wy - q3 * wz),
+            0.5 * (q0 * wx + q2 * wz - q3 * wy),
+            0.5 * (q0 * wy + q3 * wx - q1 * wz),
+            0.5 * (q0 * wz + q1 * wy - q2 * wx))
+
+
+@nb.njit(inline="always", **JIT)
+def _contact_law(nx, ny, nz, overlap, vrx, vry, vrz, s, shear, out, kn, ks, mu, dt):
+    """Linear spring + incremental shear spring with Coulomb cap, for one contact.
+
+    n: unit normal from the sphere to the other element; overlap > 0 [m]; vr: velocity of the other
+    element relative to the sphere at the contact point [m/s]; shear[s]: shear force on the sphere,
+    updated in place [N]; out[s]: total force on the sphere [N].
+    """
+    # rotate the old shear force into the current tangent plane, keeping its magnitude
+    fx, fy, fz = shear[s, 0], shear[s, 1], shear[s, 2]
+    old2 = fx * fx + fy * fy + fz * fz
+    fn_dot = fx * nx + fy * ny + fz * nz
+    fx -= fn_dot * nx
+    fy -= fn_dot * ny
+    fz -= fn_dot * nz
+    new2 = fx * fx + fy * fy + fz * fz
+    if new2 > 0.0:
+        scale = np.sqrt(old2 / new2)
+        fx *= scale
+        fy *= scale
+        fz *= scale
+    vn = vrx * nx + vry * ny + vrz * nz
+    fx += ks * (vrx - vn * nx) * dt
+    fy += ks * (vry - vn * ny) * dt
+    fz += ks * (vrz - vn * nz) * dt
+    fn = kn * overlap
+    cap = mu * fn
+    mag2 = fx * fx + fy * fy + fz * fz
+    if mag2 > cap * cap:
+        scale = cap / np.sqrt(mag2)
+        fx *= scale
+        fy *= scale
+        fz *= scale
+    shear[s, 0] = fx
+    shear[s, 1] = fy
+    shear[s, 2] = fz
+    out[s, 0] = fx - fn * nx
+    out[s, 1] = fy - fn * ny
+    out[s, 2] = fz - fn * nz
+
+
+@nb.njit(inline="always", **JIT)
+def wall_gap(px, py, pz, w, w_center, w_normal, w_u, w_v, w_half):
+    """Nearest point of rectangular wall w to point p, one-sided.
+
+    Returns (dist, nx, ny, nz, valid): dist from p to the wall [m] (signed on the face, may be < 0 when
+    the centre is behind the face), n the unit normal from p towards the wall; valid is False when p is
+    behind the wall outside its face, where the wall has no side to push from.
+    """
+    rx = px - w_center[w, 0]
+    ry = py - w_center[w, 1]
+    rz = pz - w_center[w, 2]
+    a = rx * w_normal[w, 0] + ry * w_normal[w, 1] + rz * w_normal[w, 2]
+    su = rx * w_u[w, 0] + ry * w_u[w, 1] + rz * w_u[w, 2]
+    sv = rx * w_v[w, 0] + ry * w_v[w, 1] + rz * w_v[w, 2]
+    cu = min(max(su, -w_half[w, 0]), w_half[w, 0])
+    cv = min(max(sv, -w_half[w, 1]), w_half[w, 1])
+    if cu == su and cv == sv:
+        return a, -w_normal[w, 0], -w_normal[w, 1], -w_normal[w, 2], True
+    if a <= 0.0:
+        return 0.0, 0.0, 0.0, 0.0, False
+    dx = rx - cu * w_u[w, 0] - cv * w_v[w, 0]
+    dy = ry - cu * w_u[w, 1] - cv * w_v[w, 1]
+    dz = rz - cu * w_u[w, 2] - cv * w_v[w, 2]
+    d = np.sqrt(dx * dx + dy * dy + dz * dz)
+    return d, -dx / d, -dy / d, -dz / d, True
+
+
+@nb.njit(parallel=True, **JIT)
+def contact_forces(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
+                   pp_start, pp_j, pp_shear, pp_force, pp_point,
+                   pw_start, pw_w, pw_shear, pw_force, pw_point,
+                   w_center, w_normal, w_u, w_v, w_half, w_vel, w_mat,
+                   kn_tab, ks_tab, mu_tab, dt):
+    """Forces of every candidate contact (sphere-sphere and sphere-wall). Returns the active count."""
+    n_active = 0
+    for i in prange(s_pos.shape[0]):
+        xi, yi, zi, ri = s_pos[i, 0], s_pos[i, 1], s_pos[i, 2], s_rad[i]
+        ci = s_owner[i]
+        mi = s_mat[i]
+        for k in range(pp_start[i], pp_start[i + 1]):
+            j = pp_j[k]
+            dx = s_pos[j, 0] - xi
+            dy = s_pos[j, 1] - yi
+            dz = s_pos[j, 2] - zi
+            d = np.sqrt(dx * dx + dy * dy + dz * dz)
+            overlap = ri + s_rad[j] - d
+            if overlap <= 0.0 or d == 0.0:
+                for a in range(3):
+                    pp_shear[k, a] = 0.0
+                    pp_force[k, a] = 0.0
+                continue
+            n_active += 1
+            nx, ny, nz = dx / d, dy / d, dz / d
+            arm = ri - 0.5 * overlap
+            px, py, pz = xi + arm * nx, yi + arm * ny, zi + arm * nz
+            pp_point[k, 0] = px
+            pp_point[k, 1] = py
+            pp_point[k, 2] = pz
+            cj = s_owner[j]
+            # contact-point velocities of both clumps: v + w x (p - X)
+            ax, ay, az = px - c_pos[ci, 0], py - c_pos[ci, 1], pz - c_pos[ci, 2]
+            bx, by, bz = px - c_pos[cj, 0], py - c_pos[cj, 1], pz - c_pos[cj, 2]
+            wi0, wi1, wi2 = c_angvel[ci, 0], c_angvel[ci, 1], c_angvel[ci, 2]
+            wj0, wj1, wj2 = c_angvel[cj, 0], c_angvel[cj, 1], c_angvel[cj, 2]
+            vrx = (c_vel[cj, 0] + wj1 * bz - wj2 * by) - (c_vel[ci, 0] + wi1 * az - wi2 * ay)
+            vry = (c_vel[cj, 1] + wj2 * bx - wj0 * bz) - (c_vel[ci, 1] + wi2 * ax - wi0 * az)
+            vrz = (c_vel[cj, 2] + wj0 * by - wj1 * bx) - (c_vel[ci, 2] + wi0 * ay - wi1 * ax)
+            mj = s_mat[j]
+            _contact_law(nx, ny, nz, overlap, vrx, vry, vrz, k, pp_shear, pp_force,
+                         kn_tab[mi, mj], ks_tab[mi, mj], mu_tab[mi, mj], dt)
+        for k in range(pw_start[i], pw_start[i + 1]):
+            w = pw_w[k]
+            d, nx, ny, nz, valid = wall_gap(xi, yi, zi, w, w_center, w_normal, w_u, w_v, w_half)
+            overlap = ri - d
+            if not valid or overlap <= 0.0 or d <= -ri:
+                for a in range(3):
+                    pw_shear[k, a] = 0.0
+                    pw_force[k, a] = 0.0
+                continue
+            n_active += 1
+            arm = ri - 0.5 * overlap
+            px, py, pz = xi + arm * nx, yi + arm * ny, zi + arm * nz
+            pw_point[k, 0] = px
+            pw_point[k, 1] = py
+            pw_point[k, 2] = pz
+            ax, ay, az = px - c_pos[ci, 0], py - c_pos[ci, 1], pz - c_pos[ci, 2]
+            wi0, wi1, wi2 = c_angvel[ci, 0], c_angvel[ci, 1], c_angvel[ci, 2]
+            vrx = w_vel[w, 0] - (c_vel[ci, 0] + wi1 * az - wi2 * ay)
+            vry = w_vel[w, 1] - (c_vel[ci, 1] + wi2 * ax - wi0 * az)
+            vrz = w_vel[w, 2] - (c_vel[ci, 2] + wi0 * ay - wi1 * ax)
+            mw = w_mat[w]
+            _contact_law(nx, ny, nz, overlap, vrx, vry, vrz, k, pw_shear, pw_force,
+                         kn_tab[mi, mw], ks_tab[mi, mw], mu_tab[mi, mw], dt)
+    return n_active
+
+
+@nb.njit(parallel=True, **JIT)
+def gather_clump_loads(c_sph_start, c_pos, pp_start, pp_force, pp_point, rv_start, rv_pair,
+                       pw_start, pw_force, pw_point, c_force, c_torque):
+    """Sum contact forces and torques (about the centre of mass) per clump, in a fixed order."""
+    for c in prange(c_pos.shape[0]):
+        fx = fy = fz = 0.0
+        tx = ty = tz = 0.0
+        X0, X1, X2 = c_pos[c, 0], c_pos[c, 1], c_pos[c, 2]
+        for i in range(c_sph_start[c], c_sph_start[c + 1]):
+            for k in range(pp_start[i], pp_start[i + 1]):
+                f0, f1, f2 = pp_force[k, 0], pp_force[k, 1], pp_force[k, 2]
+                if f0 == 0.0 and f1 == 0.0 and f2 == 0.0:
+                    continue
+                a0, a1, a2 = pp_point[k, 0] - X0, pp_point[k, 1] - X1, pp_point[k, 2] - X2
+                fx += f0
+                fy += f1
+                fz += f2
+                tx += a1 * f2 - a2 * f1
+                ty += a2 * f0 - a0 * f2
+                tz += a0 * f1 - a1 * f0
+            for m in range(rv_start[i], rv_start[i + 1]):
+                k = rv_pair[m]
+                f0, f1, f2 = -pp_force[k, 0], -pp_force[k, 1], -pp_force[k, 2]
+                if f0 == 0.0 and f1 == 0.0 and f2 == 0.0:
+                    continue
+                a0, a1, a2 = pp_point[k, 0] - X0, pp_point[k, 1] - X1, pp_point[k, 2] - X2
+                fx += f0
+                fy += f1
+                fz += f2
+                tx += a1 * f2 - a2 * f1
+                ty += a2 * f0 - a0 * f2
+                tz += a0 * f1 - a1 * f0
+            for k in range(pw_start[i], pw_start[i + 1]):
+                f0, f1, f2 = pw_force[k, 0], pw_force[k, 1], pw_force[k, 2]
+                if f0 == 0.0 and f1 == 0.0 and f2 == 0.0:
+                    continue
+                a0, a1, a2 = pw_point[k, 0] - X0, pw_point[k, 1] - X1, pw_point[k, 2] - X2
+                fx += f0
+                fy += f1
+                fz += f2
+                tx += a1 * f2 - a2 * f1
+                ty += a2 * f0 - a0 * f2
+                tz += a0 * f1 - a1 * f0
+        c_force[c, 0] = fx
+        c_force[c, 1] = fy
+        c_force[c, 2] = fz
+        c_torque[c, 0] = tx
+        c_torque[c, 1] = ty
+        c_torque[c, 2] = tz
+
+
+@nb.njit(**JIT)
+def gather_wall_loads(pw_start, pw_w, pw_force, pw_point, w_center, w_force, w_torque):
+    """Force [N] and torque about the wall centre [N m] that the spheres exert on each wall (serial)."""
+    w_force[:] = 0.0
+    w_torque[:] = 0.0
+    n_sph = pw_start.shape[0] - 1
+    for i in range(n_sph):
+        for k in range(pw_start[i], pw_start[i + 1]):
+            w = pw_w[k]
+            f0, f1, f2 = -pw_force[k, 0], -pw_force[k, 1], -pw_force[k, 2]
+            a0 = pw_point[k, 0] - w_center[w, 0]
+            a1 = pw_point[k, 1] - w_center[w, 1]
+            a2 = pw_point[k, 2] - w_center[w, 2]
+            w_force[w, 0] += f0
+            w_force[w, 1] += f1
+            w_force[w, 2] += f2
+            w_torque[w, 0] += a1 * f2 - a2 * f1
+            w_torque[w, 1] += a2 * f0 - a0 * f2
+            w_torque[w, 2] += a0 * f1 - a1 * f0
+
+
+@nb.njit(inline="always", **JIT)
+def _sign(x):
+    if x > 0.0:
+        return 1.0
+    if x < 0.0:
+        return -1.0
+    return 0.0
+
+
+@nb.njit(inline="always", **JIT)
+def local_damping(f, v, alpha):
+    """Cundall local damping force of one degree of freedom: -alpha |f| sign(v) (Eq. 15)."""
+    return -alpha * abs(f) * _sign(v)
+
+
+@nb.njit(parallel=True, **JIT)
+def integrate(c_pos, c_quat, c_vel, c_angmom, c_angvel, c_mass, c_inertia, c_force, c_torque,
+              c_fixed, gravity, alpha, damp_gravity, dt, c_speed2):
+    """Leapfrog step of every clump with Cundall local damping on its six degrees of freedom.
+
+    Translation: v(t+dt/2) = v(t-dt/2) + dt (F + F_d) / m with F the unbalanced force (contacts plus,
+    when ``damp_gravity``, gravity) and F_d = -alpha |F| sign(v(t)), v(t) estimated as
+    v(t-dt/2) + dt/2 F/m (as YADE does). Rotation: angular momentum L in the world frame, principal
+    inertia in the body frame and the quaternion integrated with a half-step predictor
+    (YADE's exactAsphericalRot scheme). c_speed2 receives |v|^2 per clump.
+    """
+    for c in prange(c_pos.shape[0]):
+        if c_fixed[c]:
+            c_speed2[c] = 0.0
+            continue
+        m = c_mass[c]
+        for a in range(3):
+            fc = c_force[c, a]
+            fg = m * gravity[a]
+            fu = fc + fg if damp_gravity else fc
+            v_now = c_vel[c, a] + 0.5 * dt * (fc + fg) / m
+            f_tot = fc + fg + local_damping(fu, v_now, alpha)
+            c_vel[c, a] += dt * f_tot / m
+            c_pos[c, a] += dt * c_vel[c, a]
+        c_speed2[c] = c_vel[c, 0] ** 2 + c_vel[c, 1] ** 2 + c_vel[c, 2] ** 2
+        q0, q1, q2, q3 = c_quat[c, 0], c_quat[c, 1], c_quat[c, 2], c_quat[c, 3]
+        I0, I1, I2 = c_inertia[c, 0], c_inertia[c, 1], c_inertia[c, 2]
+        T0, T1, T2 = c_torque[c, 0], c_torque[c, 1], c_torque[c, 2]
+        # angular velocity at t (world) from L(t) estimated without damping, for the damping sign
+        Le0 = c_angmom[c, 0] + 0.5 * dt * T0
+        Le1 = c_angmom[c, 1] + 0.5 * dt * T1
+        Le2 = c_angmom[c, 2] + 0.5 * dt * T2
+        b0, b1, b2 = quat_rotate_inv(q0, q1, q2, q3, Le0, Le1, Le2)
+        we0, we1, we2 = quat_rotate(q0, q1, q2, q3, b0 / I0, b1 / I1, b2 / I2)
+        T0 += local_damping(T0, we0, alpha)
+        T1 += local_damping(T1, we1, alpha)
+        T2 += local_damping(T2, we2, alpha)
+        Lm0 = c_angmom[c, 0] + 0.5 * dt * T0
+        Lm1 = c_angmom[c, 1] + 0.5 * dt * T1
+        Lm2 = c_angmom[c, 2] + 0.5 * dt * T2
+        L0 = c_angmom[c, 0] + dt * T0
+        L1 = c_angmom[c, 1] + dt * T1
+        L2 = c_angmom[c, 2] + dt * T2
+        c_angmom[c, 0] = L0
+        c_angmom[c, 1] = L1
+        c_angmom[c, 2] = L2
+        # half-step predictor of the orientation with w(t), then the full step with w(t + dt/2)
+        b0, b1, b2 = quat_rotate_inv(q0, q1, q2, q3, Lm0, Lm1, Lm2)
+        d0, d1, d2, d3 = quat_derivative(q0, q1, q2, q3, b0 / I0, b1 / I1, b2 / I2)
+        h0, h1, h2, h3 = q0 + 0.5 * dt * d0, q1 + 0.5 * dt * d1, q2 + 0.5 * dt * d2, q3 + 0.5 * dt * d3
+        nrm = np.sqrt(h0 * h0 + h1 * h1 + h2 * h2 + h3 * h3)
+        h0, h1, h2, h3 = h0 / nrm, h1 / nrm, h2 / nrm, h3 / nrm
+        b0, b1, b2 = quat_rotate_inv(h0, h1, h2, h3, L0, L1, L2)
+        w0, w1, w2 = b0 / I0, b1 / I1, b2 / I2
+        d0, d1, d2, d3 = quat_derivative(h0, h1, h2, h3, w0, w1, w2)
+        q0, q1, q2, q3 = q0 + dt * d0, q1 + dt * d1, q2 + dt * d2, q3 + dt * d3
+        nrm = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+        q0, q1, q2, q3 = q0 / nrm, q1 / nrm, q2 / nrm, q3 / nrm
+        c_quat[c, 0] = q0
+        c_quat[c, 1] = q1
+        c_quat[c, 2] = q2
+        c_quat[c, 3] = q3
+        b0, b1, b2 = quat_rotate_inv(q0, q1, q2, q3, L0, L1, L2)
+        wx, wy, wz = quat_rotate(q0, q1, q2, q3, b0 / I0, b1 / I1, b2 / I2)
+        c_angvel[c, 0] = wx
+        c_angvel[c, 1] = wy
+        c_angvel[c, 2] = wz
+
+
+@nb.njit(parallel=True, **JIT)
+def update_spheres(c_pos, c_quat, c_sph_start, s_local, s_pos, s_ref, c_disp2):
+    """World sphere centres from clump poses; c_disp2 gets each clump's largest squared sphere
+    displacement since the last neighbour rebuild (positions in s_ref)."""
+    for c in prange(c_pos.shape[0]):
+        q0, q1, q2, q3 = c_quat[c, 0], c_quat[c, 1], c_quat[c, 2], c_quat[c, 3]
+        worst = 0.0
+        for i in range(c_sph_start[c], c_sph_start[c + 1]):
+            x, y, z = quat_rotate(q0, q1, q2, q3, s_local[i, 0], s_local[i, 1], s_local[i, 2])
+            x += c_pos[c, 0]
+            y += c_pos[c, 1]
+            z += c_pos[c, 2]
+            s_pos[i, 0] = x
+            s_pos[i, 1] = y
+            s_pos[i, 2] = z
+            d2 = (x - s_ref[i, 0]) ** 2 + (y - s_ref[i, 1]) ** 2 + (z - s_ref[i, 2]) ** 2
+            if d2 > worst:
+                worst = d2
+        c_disp2[c] = worst
+
+
+STATUS_OK = 0
+STATUS_REBUILD = 1
+STATUS_UNSTABLE = 2
+
+
+@nb.njit(**JIT)
+def advance(n_steps, dt, gravity, alpha, damp_gravity, half_skin, speed_limit,
+            c_pos, c_quat, c_vel, c_angmom, c_angvel, c_mass, c_inertia, c_force, c_torque, c_fixed,
+            c_sph_start, c_disp2, c_speed2,
+            s_local, s_pos, s_ref, s_rad, s_owner, s_mat,
+            pp_start, pp_j, pp_shear, pp_force, pp_point, rv_start, rv_pair,
+            pw_start, pw_w, pw_shear, pw_force, pw_point,
+            w_center, w_normal, w_u, w_v, w_half, w_vel, w_mat, w_force, w_torque, w_force_sum,
+            w_disp, kn_tab, ks_tab, mu_tab, counters):
+    """Run up to n_steps steps in the fixed order: contact forces, clump and wall loads, integration,
+    wall motion, sphere positions. Stops early when the neighbour list needs a rebuild or the state
+    goes unstable. counters: int64 (2,) = [steps done, active contacts of the last step].
+    Returns a STATUS_* code."""
+    counters[0] = 0
+    for step in range(n_steps):
+        counters[1] = contact_forces(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
+                                     pp_start, pp_j, pp_shear, pp_force, pp_point,
+                                     pw_start, pw_w, pw_shear, pw_force, pw_point,
+                                     w_center, w_normal, w_u, w_v, w_half, w_vel, w_mat,
+                                     kn_tab, ks_tab, mu_tab, dt)
+        gather_clump_loads(c_sph_start, c_pos, pp_start, pp_force, pp_point, rv_start, rv_pair,
+                           pw_start, pw_force, pw_point, c_force, c_torque)
+        gather_wall_loads(pw_start, pw_w, pw_force, pw_point, w_center, w_force, w_torque)
+        for w in range(w_force.shape[0]):
+            for a in range(3):
+                w_force_sum[w, a] += w_force[w, a]
+        integrate(c_pos, c_quat, c_vel, c_angmom, c_angvel, c_mass, c_inertia, c_force, c_torque,
+                  c_fixed, gravity, alpha, damp_gravity, dt, c_speed2)
+        worst_wall = 0.0
+        for w in range(w_center.shape[0]):
+            for a in range(3):
+                w_center[w, a] += dt * w_vel[w, a]
+            w_disp[w] += dt * np.sqrt(w_vel[w, 0] ** 2 + w_vel[w, 1] ** 2 + w_vel[w, 2] ** 2)
+            if w_disp[w] > worst_wall:
+                worst_wall = w_disp[w]
+        update_spheres(c_pos, c_quat, c_sph_start, s_local, s_pos, s_ref, c_disp2)
+        counters[0] = step + 1
+        worst2 = 0.0
+        vmax2 = 0.0
+        finite = True
+        for c in range(c_disp2.shape[0]):
+            if c_disp2[c] > worst2:
+                worst2 = c_disp2[c]
+            s2 = c_speed2[c]
+            if s2 != s2:
+                finite = False
+            elif s2 > vmax2:
+                vmax2 = s2
+        if not finite or vmax2 > speed_limit * speed_limit:
+            return STATUS_UNSTABLE
+        if np.sqrt(worst2) + worst_wall > half_skin:
+            return STATUS_REBUILD
+    return STATUS_OK

@@ -1,0 +1,121 @@
+"""Verlet neighbour lists on a cell grid, with the shear history carried over between rebuilds.
+
+Counting kernels fill preallocated arrays; the orchestrator in engine.py sizes them from the counts.
+"""
+import numba as nb
+import numpy as np
+from numba import prange
+
+from .kernels import JIT, wall_gap
+
+
+@nb.njit(**JIT)
+def bin_spheres(s_pos, lo, cell, dims, cell_of, cell_start, cell_items):
+    """Counting sort of spheres into cells. cell_start: (ncells + 1,), cell_items: (S,)."""
+    ncell = dims[0] * dims[1] * dims[2]
+    cell_start[:] = 0
+    for i in range(s_pos.shape[0]):
+        ix = min(max(int((s_pos[i, 0] - lo[0]) / cell), 0), dims[0] - 1)
+        iy = min(max(int((s_pos[i, 1] - lo[1]) / cell), 0), dims[1] - 1)
+        iz = min(max(int((s_pos[i, 2] - lo[2]) / cell), 0), dims[2] - 1)
+        c = (ix * dims[1] + iy) * dims[2] + iz
+        cell_of[i] = c
+        cell_start[c + 1] += 1
+    for c in range(ncell):
+        cell_start[c + 1] += cell_start[c]
+    for c in range(ncell):
+        cell_items[cell_start[c]:cell_start[c + 1]] = -1
+    for i in range(s_pos.shape[0]):
+        c = cell_of[i]
+        k = cell_start[c]
+        while cell_items[k] != -1:
+            k += 1
+        cell_items[k] = i
+
+
+@nb.njit(parallel=True, **JIT)
+def pair_counts(s_pos, s_rad, s_owner, skin, dims, cell_of, cell_start, cell_items, counts, out_j,
+                out_start, fill):
+    """Count (fill=False) or write (fill=True, into out_j at out_start) the candidate partners j > i
+    of each sphere i: other clump, gap below skin. Written segments are sorted by j."""
+    for i in prange(s_pos.shape[0]):
+        c = cell_of[i]
+        iz = c % dims[2]
+        iy = (c // dims[2]) % dims[1]
+        ix = c // (dims[1] * dims[2])
+        n = 0
+        base = out_start[i] if fill else 0
+        for ax in range(max(ix - 1, 0), min(ix + 2, dims[0])):
+            for ay in range(max(iy - 1, 0), min(iy + 2, dims[1])):
+                for az in range(max(iz - 1, 0), min(iz + 2, dims[2])):
+                    cc = (ax * dims[1] + ay) * dims[2] + az
+                    for m in range(cell_start[cc], cell_start[cc + 1]):
+                        j = cell_items[m]
+                        if j <= i or s_owner[j] == s_owner[i]:
+                            continue
+                        dx = s_pos[j, 0] - s_pos[i, 0]
+                        dy = s_pos[j, 1] - s_pos[i, 1]
+                        dz = s_pos[j, 2] - s_pos[i, 2]
+                        reach = s_rad[i] + s_rad[j] + skin
+                        if dx * dx + dy * dy + dz * dz < reach * reach:
+                            if fill:
+                                # insertion keeps the segment sorted by j
+                                p = base + n
+                                while p > base and out_j[p - 1] > j:
+                                    out_j[p] = out_j[p - 1]
+                                    p -= 1
+                                out_j[p] = j
+                            n += 1
+        counts[i] = n
+
+
+@nb.njit(parallel=True, **JIT)
+def wall_counts(s_pos, s_rad, skin, w_center, w_normal, w_u, w_v, w_half, counts, out_w, out_start,
+                fill):
+    """Count or write the walls within skin of each sphere (ascending wall index)."""
+    for i in prange(s_pos.shape[0]):
+        n = 0
+        for w in range(w_center.shape[0]):
+            d, nx, ny, nz, valid = wall_gap(s_pos[i, 0], s_pos[i, 1], s_pos[i, 2], w, w_center,
+                                            w_normal, w_u, w_v, w_half)
+            if valid and d < s_rad[i] + skin and d > -s_rad[i]:
+                if fill:
+                    out_w[out_start[i] + n] = w
+                n += 1
+        counts[i] = n
+
+
+@nb.njit(parallel=True, **JIT)
+def carry_shear(new_start, new_j, new_shear, old_start, old_j, old_shear):
+    """Copy the shear spring of every pair present in the old list into the new list (else zero)."""
+    for i in prange(new_start.shape[0] - 1):
+        o0, o1 = old_start[i], old_start[i + 1]
+        for k in range(new_start[i], new_start[i + 1]):
+            j = new_j[k]
+            new_shear[k, 0] = 0.0
+            new_shear[k, 1] = 0.0
+            new_shear[k, 2] = 0.0
+            for m in range(o0, o1):
+                if old_j[m] == j:
+                    new_shear[k, 0] = old_shear[m, 0]
+                    new_shear[k, 1] = old_shear[m, 1]
+                    new_shear[k, 2] = old_shear[m, 2]
+                    break
+
+
+@nb.njit(**JIT)
+def reverse_index(pp_start, pp_j, rv_start, rv_pair, fill):
+    """For each sphere j, the pair indices k where it is the higher sphere, ascending in k.
+    fill: (S,) int64 scratch."""
+    n = rv_start.shape[0] - 1
+    rv_start[:] = 0
+    for k in range(pp_j.shape[0]):
+        rv_start[pp_j[k] + 1] += 1
+    for j in range(n):
+        rv_start[j + 1] += rv_start[j]
+    fill[:] = 0
+    for i in range(n):
+        for k in range(pp_start[i], pp_start[i + 1]):
+            j = pp_j[k]
+            rv_pair[rv_start[j] + fill[j]] = k
+            fill[j] += 1
