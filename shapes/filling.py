@@ -1,0 +1,251 @@
+"""Ball filling: the paper's equations (mode ``paper``) and a corrected fill (mode ``fitted``).
+
+Both work in the assembly frame [mm]: x along the length, y along the width, z along the height, each
+view centred on its bounding box (main = (x, z), left = (y, z), top = (x, y)).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy import ndimage
+
+from .curves import circles_between, n_left_rule
+
+
+@dataclass
+class ViewGeometry:
+    """One view's outline in centred view coordinates.
+
+    outline: (N, 2) [mm] centred on its bounding box; size: (2,) [mm] extents (horizontal, vertical);
+    x, y_up, y_down: (n,) measured edge curves [mm], centred; upper, lower: fitted polynomials of the
+    uncentred edge curves (x from 0 at the left tip, y from 0 at the bottom).
+    """
+
+    outline: np.ndarray
+    size: np.ndarray
+    x: np.ndarray
+    y_up: np.ndarray
+    y_down: np.ndarray
+    upper: object
+    lower: object
+
+    def fit_up(self, xc):
+        """Fitted upper edge at centred x [mm] -> centred y [mm]."""
+        return self.upper(xc + 0.5 * self.size[0]) - 0.5 * self.size[1]
+
+    def fit_down(self, xc):
+        return self.lower(xc + 0.5 * self.size[0]) - 0.5 * self.size[1]
+
+    def edge_at(self, xc):
+        """Measured (y_down, y_up) at centred x [mm] (linear interpolation, 0 thickness outside)."""
+        lo = np.interp(xc, self.x, self.y_down, left=np.nan, right=np.nan)
+        hi = np.interp(xc, self.x, self.y_up, left=np.nan, right=np.nan)
+        return lo, hi
+
+
+# ---------------------------------------------------------------- paper mode
+
+def paper_fill(main: ViewGeometry, left: ViewGeometry, top: ViewGeometry, n_main: int,
+               length: float, width: float):
+    """Spheres by the published equations.
+
+    Eqs. 2-3 on the main view give n_main circles at the centres of equal parts of the length; Eq. 6 gives
+    n_left; the left-view circles (Eqs. 2-3) are copied to every main x (Fig. 7a); Eqs. 4-5 then set
+    every sphere of a slice to the main-view radius and centre height at that x (Fig. 7b); the y positions
+    are re-spread over the top-view width at that x in n_left equal parts (Fig. 7c).
+    Returns centres (S, 3) [mm], radii (S,) [mm], and a dict of the 2-D circles of Fig. 6.
+    """
+    n_left = n_left_rule(n_main, length, width)
+    Lm = main.size[0]
+    xm = -0.5 * Lm + (np.arange(n_main) + 0.5) * Lm / n_main
+    zc, rm = circles_between(xm, main.fit_up, main.fit_down)
+    Wl = left.size[0]
+    yl = -0.5 * Wl + (np.arange(n_left) + 0.5) * Wl / n_left
+    zl, rl = circles_between(yl, left.fit_up, left.fit_down)
+    y_hi, y_lo = top.fit_up(xm), top.fit_down(xm)
+    centres, radii = [], []
+    for i in range(n_main):
+        for j in range(n_left):
+            y = y_lo[i] + (j + 0.5) * (y_hi[i] - y_lo[i]) / n_left
+            centres.append((xm[i], y, zc[i]))
+            radii.append(rm[i])
+    centres, radii = np.asarray(centres, float), np.asarray(radii, float)
+    ok = radii > 1e-3 * max(length, 1e-9)
+    circles = {"main": np.column_stack([xm, zc, rm]), "left": np.column_stack([yl, zl, rl]),
+               "n_left": n_left}
+    return centres[ok], radii[ok], circles
+
+
+# ---------------------------------------------------------------- fitted mode
+
+def _raster(outline: np.ndarray, lo, h: float, shape) -> np.ndarray:
+    """Rasterise a closed polygon (N, 2) [mm] on a grid: cell (i, j) centre = lo + (i + 0.5, j + 0.5) h.
+
+    Returns (shape[0], shape[1]) bool indexed [i along the first coordinate, j along the second].
+    """
+    shift = 8
+    p = (outline - np.asarray(lo)[None, :]) / h - 0.5
+    pts = np.round(p * (1 << shift)).astype(np.int32)
+    img = np.zeros((shape[1], shape[0]), np.uint8)  # rows = second coordinate
+    cv2.fillPoly(img, [pts.reshape(-1, 1, 2)], 1, lineType=cv2.LINE_8, shift=shift)
+    return img.T.astype(bool)
+
+
+@dataclass
+class SolidGrid:
+    """Voxel reconstruction. solid: (nx, ny, nz) bool; lo: (3,) corner [mm]; h: cell [mm];
+    hull: the three-view visual hull (nx, ny, nz) bool."""
+
+    solid: np.ndarray
+    hull: np.ndarray
+    lo: np.ndarray
+    h: float
+
+    def centres(self, idx):
+        """Cell centres (k, 3) [mm] of flat indices idx."""
+        ijk = np.column_stack(np.unravel_index(idx, self.solid.shape))
+        return self.lo[None, :] + (ijk + 0.5) * self.h
+
+
+def reconstruct_solid(main: ViewGeometry, left: ViewGeometry, top: ViewGeometry,
+                      target_cells: float = 4.0e5, min_cells_short: int = 24) -> SolidGrid:
+    """The pebble as voxels: visual hull of the three outlines intersected with a section sweep.
+
+    The section sweep takes the left-view outline (normalised to its box) as the cross-section at every x,
+    stretched to the top-view width and main-view thickness at that x; it is exact for ellipsoids and
+    superellipsoids and removes the visual hull's square shoulders (+12 % volume on an ellipsoid).
+    """
+    ext = np.array([max(main.size[0], top.size[0]), max(left.size[0], top.size[1]),
+                    max(main.size[1], left.size[1])])
+    h = min(float(np.cbrt(np.prod(ext) / target_cells)), float(ext.min()) / min_cells_short)
+    shape = np.ceil(ext / h).astype(int) + 4
+    lo = -0.5 * shape * h
+    m_xz = _raster(main.outline, lo[[0, 2]], h, shape[[0, 2]])
+    l_yz = _raster(left.outline, lo[[1, 2]], h, shape[[1, 2]])
+    t_xy = _raster(top.outline, lo[[0, 1]], h, shape[[0, 1]])
+    hull = m_xz[:, None, :] & l_yz[None, :, :] & t_xy[:, :, None]
+
+    xs = lo[0] + (np.arange(shape[0]) + 0.5) * h
+    ys = lo[1] + (np.arange(shape[1]) + 0.5) * h
+    zs = lo[2] + (np.arange(shape[2]) + 0.5) * h
+    y_lo, y_hi = top.edge_at(xs)
+    z_lo, z_hi = main.edge_at(xs)
+    nres = 256
+    unit = (left.outline / left.size[None, :] + 0.5) * nres
+    lmask = _raster(unit, (0.0, 0.0), 1.0, (nres, nres))
+    valid = np.isfinite(y_lo) & np.isfinite(z_lo) & (y_hi > y_lo) & (z_hi > z_lo)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        un = (ys[None, :] - y_lo[:, None]) / (y_hi - y_lo)[:, None]
+        vn = (zs[None, :] - z_lo[:, None]) / (z_hi - z_lo)[:, None]
+    iu = np.where(np.isfinite(un), np.floor(un * nres), -1).astype(int)
+    iv = np.where(np.isfinite(vn), np.floor(vn * nres), -1).astype(int)
+    okay_u = (iu >= 0) & (iu < nres) & valid[:, None]
+    okay_v = (iv >= 0) & (iv < nres) & valid[:, None]
+    sweep = lmask[np.clip(iu, 0, nres - 1)[:, :, None], np.clip(iv, 0, nres - 1)[:, None, :]]
+    sweep &= okay_u[:, :, None] & okay_v[:, None, :]
+    return SolidGrid(solid=hull & sweep, hull=hull, lo=lo, h=h)
+
+
+def fitted_fill(grid: SolidGrid, max_spheres: int, coverage: float = 0.995):
+    """Greedy inscribed-sphere cover of the voxel solid.
+
+    Radii are the distance to the outline (Euclidean distance transform, so every sphere lies inside the
+    reconstruction). The six extreme spheres (tips along +-x, +-y, +-z: the inscribed sphere reaching
+    furthest that way) are placed first, so length, width and height are kept; then the sphere that
+    covers most not-yet-covered cells (among centres at the deepest uncovered cells) is added until
+    `coverage` of the volume is covered or max_spheres are placed.
+    Returns centres (S, 3) [mm], radii (S,) [mm].
+    """
+    solid = grid.solid
+    h = grid.h
+    edt = ndimage.distance_transform_edt(solid) * h
+    radius = np.where(solid, np.maximum(edt - 0.5 * h, 0.5 * h), 0.0)
+    flat_r = radius.ravel()
+    inside = np.flatnonzero(solid.ravel())
+    if len(inside) == 0:
+        raise ValueError("empty reconstruction")
+    pts = grid.centres(inside)
+    rr = flat_r[inside]
+    covered = np.zeros(solid.shape, bool)
+    total = float(len(inside))
+    n_cov = 0
+    centres, radii = [], []
+
+    def add(c, r):
+        nonlocal n_cov
+        i0 = np.floor((c - r - grid.lo) / h - 0.5).astype(int)
+        i1 = np.ceil((c + r - grid.lo) / h - 0.5).astype(int) + 1
+        i0 = np.maximum(i0, 0)
+        i1 = np.minimum(i1, solid.shape)
+        sl = tuple(slice(a, b) for a, b in zip(i0, i1))
+        gx = grid.lo[0] + (np.arange(i0[0], i1[0]) + 0.5) * h - c[0]
+        gy = grid.lo[1] + (np.arange(i0[1], i1[1]) + 0.5) * h - c[1]
+        gz = grid.lo[2] + (np.arange(i0[2], i1[2]) + 0.5) * h - c[2]
+        ball = (gx[:, None, None] ** 2 + gy[None, :, None] ** 2 + gz[None, None, :] ** 2) <= r * r
+        new = ball & solid[sl] & ~covered[sl]
+        n_cov += int(new.sum())
+        covered[sl] |= ball
+        centres.append(c)
+        radii.append(r)
+
+    for axis in range(3):
+        for sign in (1.0, -1.0):
+            k = int(np.argmax(sign * pts[:, axis] + rr))
+            if len(radii) >= max_spheres:
+                break
+            add(pts[k], rr[k])
+    n_probe = 24
+    while len(radii) < max_spheres and n_cov < coverage * total:
+        free = np.flatnonzero(~covered.ravel()[inside])
+        if len(free) == 0:
+            break
+        order = free[np.argsort(-rr[free])[:n_probe]]
+        best, best_gain = None, -1
+        for k in order:
+            gain = _gain(grid, covered, pts[k], rr[k])
+            if gain > best_gain:
+                best, best_gain = k, gain
+        add(pts[best], rr[best])
+    return np.asarray(centres, float), np.asarray(radii, float)
+
+
+def _gain(grid: SolidGrid, covered, c, r) -> int:
+    """Number of solid, uncovered cells inside the sphere (c (3,), r) [mm]."""
+    h = grid.h
+    i0 = np.maximum(np.floor((c - r - grid.lo) / h - 0.5).astype(int), 0)
+    i1 = np.minimum(np.ceil((c + r - grid.lo) / h - 0.5).astype(int) + 1, grid.solid.shape)
+    sl = tuple(slice(a, b) for a, b in zip(i0, i1))
+    gx = grid.lo[0] + (np.arange(i0[0], i1[0]) + 0.5) * h - c[0]
+    gy = grid.lo[1] + (np.arange(i0[1], i1[1]) + 0.5) * h - c[1]
+    gz = grid.lo[2] + (np.arange(i0[2], i1[2]) + 0.5) * h - c[2]
+    ball = (gx[:, None, None] ** 2 + gy[None, :, None] ** 2 + gz[None, None, :] ** 2) <= r * r
+    return int(np.count_nonzero(ball & grid.solid[sl] & ~covered[sl]))
+
+
+# ---------------------------------------------------------------- accuracy
+
+def projection_iou(outline: np.ndarray, circles: np.ndarray, cells: int = 600) -> float:
+    """IoU of a union of circles (K, 3) [(u, v, r) mm] against a closed outline (N, 2) [mm]."""
+    lo = np.minimum(outline.min(axis=0), (circles[:, :2] - circles[:, 2:3]).min(axis=0))
+    hi = np.maximum(outline.max(axis=0), (circles[:, :2] + circles[:, 2:3]).max(axis=0))
+    h = float((hi - lo).max()) / cells
+    shape = np.ceil((hi - lo) / h).astype(int) + 2
+    lo = lo - h
+    a = _raster(outline, lo, h, shape)
+    b = np.zeros((shape[1], shape[0]), np.uint8)
+    shift = 6
+    for u, v, r in circles:
+        cx, cy = (u - lo[0]) / h - 0.5, (v - lo[1]) / h - 0.5
+        cv2.circle(b, (int(round(cx * (1 << shift))), int(round(cy * (1 << shift)))),
+                   int(round(r / h * (1 << shift))), 1, -1, lineType=cv2.LINE_8, shift=shift)
+    b = b.T.astype(bool)
+    union = np.count_nonzero(a | b)
+    return float(np.count_nonzero(a & b) / union) if union else 0.0
+
+
+def project_spheres(centres: np.ndarray, radii: np.ndarray, view: str) -> np.ndarray:
+    """Circles (S, 3) [(u, v, r) mm] of spheres seen in a view (main=(x,z), left=(y,z), top=(x,y))."""
+    hu, hv = {"main": (0, 2), "left": (1, 2), "top": (0, 1)}[view]
+    return np.column_stack([centres[:, hu], centres[:, hv], radii])

@@ -1,0 +1,315 @@
+"""Three photos (or three silhouettes) of a pebble -> clump template plus an accuracy report.
+
+    photos --segment--> outlines [px] --align, scale--> outlines [mm] --edge curves, Eq. 1 fits-->
+    --ball filling (paper | fitted)--> spheres [mm] --ClumpTemplate.from_spheres--> template [m]
+
+Every import measures its own accuracy: clump length/width/height, per-view IoU of the clump's projection
+against the photo outline, clump volume against the three-view volume estimate, and the sphere count.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .curves import edge_curves, fit_view, n_left_rule, EdgeFit
+from .errors import InputError
+from .filling import (ViewGeometry, paper_fill, reconstruct_solid, fitted_fill, projection_iou,
+                      project_spheres)
+from .photo_io import read_photo
+from .silhouette import align_contour, segment
+from .template import ClumpTemplate
+
+VIEWS = ("main", "left", "top")
+MODES = ("paper", "fitted")
+DEFAULT_MODE = "fitted"
+DEFAULT_N_MAIN = 5
+AGREEMENT_LIMIT = 0.10
+SHARED = (("length", "main", 0, "top", 0), ("height", "main", 1, "left", 1), ("width", "left", 0, "top", 1))
+"""(dimension, view a, axis in a, view b, axis in b): the dimensions two views both show."""
+
+
+@dataclass(frozen=True)
+class Scale:
+    """Exactly one of: mm_per_px of the original photos; marker_mm, the side of a square marker in each
+    photo; dims_mm (L, W, H) caliper dimensions."""
+
+    mm_per_px: float | None = None
+    marker_mm: float | None = None
+    dims_mm: tuple | None = None
+
+    def validate(self) -> "Scale":
+        given = [k for k in ("mm_per_px", "marker_mm", "dims_mm") if getattr(self, k) is not None]
+        if not given:
+            raise InputError("missing scale: give one of --mm-per-px X, --marker-mm S (square marker side) "
+                             "or --dims-mm L,W,H (caliper dimensions)")
+        if len(given) > 1:
+            raise InputError(f"give only one scale, not {' and '.join(given)}")
+        if self.mm_per_px is not None and not (np.isfinite(self.mm_per_px) and self.mm_per_px > 0):
+            raise InputError(f"--mm-per-px must be a positive number, got {self.mm_per_px}")
+        if self.marker_mm is not None and not (np.isfinite(self.marker_mm) and self.marker_mm > 0):
+            raise InputError(f"--marker-mm must be a positive number, got {self.marker_mm}")
+        if self.dims_mm is not None:
+            d = np.asarray(self.dims_mm, float)
+            if d.shape != (3,) or not np.all(np.isfinite(d)) or np.any(d <= 0):
+                raise InputError(f"--dims-mm needs three positive numbers L,W,H, got {self.dims_mm}")
+        return self
+
+
+@dataclass
+class View:
+    """One view's outline before scaling.
+
+    outline_px: (N, 2) [px] aligned (major axis horizontal, up positive, bbox corner at 0);
+    reduction: working-pixel size / original-pixel size; affine: (2, 3) image px -> aligned px;
+    marker_side_px: side of the square marker [working px] or None; image: working photo or None.
+    """
+
+    name: str
+    source: str
+    outline_px: np.ndarray
+    angle_deg: float
+    reduction: float = 1.0
+    affine: np.ndarray | None = None
+    marker_side_px: float | None = None
+    image: np.ndarray | None = None
+
+    @property
+    def size_px(self) -> np.ndarray:
+        return self.outline_px.max(axis=0) - self.outline_px.min(axis=0)
+
+
+def view_from_photo(path, name: str) -> View:
+    """Read, segment and align one photo. Raises InputError naming the file on any problem."""
+    img, reduction = read_photo(path)
+    seg = segment(img, source=str(path))
+    outline, affine, angle = align_contour(seg.pebble.contour)
+    return View(name=name, source=str(path), outline_px=outline, angle_deg=angle, reduction=reduction,
+                affine=affine, marker_side_px=seg.marker_side_px, image=img)
+
+
+def view_from_contour(contour_px: np.ndarray, name: str, source: str) -> View:
+    """A view from an image-space contour (N, 2) [px] (col, row), e.g. a rendered silhouette."""
+    outline, affine, angle = align_contour(contour_px)
+    return View(name=name, source=source, outline_px=outline, angle_deg=angle, affine=affine)
+
+
+def view_scales(views: dict, scale: Scale) -> dict:
+    """mm per working pixel for each view."""
+    scale.validate()
+    out = {}
+    for name, v in views.items():
+        if scale.mm_per_px is not None:
+            out[name] = float(scale.mm_per_px) * v.reduction
+        elif scale.marker_mm is not None:
+            if v.marker_side_px is None:
+                raise InputError(f"{v.source}: no square scale marker found; --marker-mm needs a square of "
+                                 "known side in every photo (or use --mm-per-px / --dims-mm)")
+            out[name] = float(scale.marker_mm) / v.marker_side_px
+        else:
+            L, W, H = (float(d) for d in scale.dims_mm)
+            want = {"main": (L, H), "left": (W, H), "top": (L, W)}[name]
+            sz = v.size_px
+            out[name] = float(np.sqrt(want[0] / sz[0] * want[1] / sz[1]))
+    return out
+
+
+def check_agreement(sizes: dict, sources: dict, limit: float = AGREEMENT_LIMIT) -> dict:
+    """Relative disagreement of the shared dimensions; InputError above `limit`.
+
+    sizes: view -> (2,) [mm]. Returns {dimension: relative difference}.
+    """
+    out = {}
+    for dim, a, ia, b, ib in SHARED:
+        va, vb = float(sizes[a][ia]), float(sizes[b][ib])
+        rel = abs(va - vb) / max(va, vb)
+        out[dim] = rel
+        if rel > limit:
+            raise InputError(f"{sources[a]} and {sources[b]} disagree on the pebble {dim}: {va:.2f} mm vs "
+                             f"{vb:.2f} mm ({100 * rel:.0f} %, limit {100 * limit:.0f} %); check that the "
+                             "photos show the same pebble in the main/left/top views and the scale")
+    return out
+
+
+def geometry(outline_mm: np.ndarray, n_lines: int = 120):
+    """Edge curves, fits and centred geometry of one aligned outline (N, 2) [mm]."""
+    x, up, down = edge_curves(outline_mm, n_lines)
+    fit = fit_view(x, up, down)
+    size = outline_mm.max(axis=0) - outline_mm.min(axis=0)
+    half = 0.5 * size
+    geom = ViewGeometry(outline=outline_mm - half, size=size, x=x - half[0], y_up=up - half[1],
+                        y_down=down - half[1], upper=fit.upper, lower=fit.lower)
+    return geom, fit, (x, up, down)
+
+
+def three_view_volume(geoms: dict, n: int = 400) -> float:
+    """Three-view volume estimate [mm3]: the left outline, as a fraction of its box, taken as the
+    cross-section at every x, stretched to the top-view width and main-view thickness there.
+    Exact for ellipsoids and superellipsoids."""
+    m, l_, t = geoms["main"], geoms["left"], geoms["top"]
+    L = max(m.size[0], t.size[0])
+    xs = np.linspace(-0.5 * L, 0.5 * L, n)
+    zl, zh = m.edge_at(xs)
+    yl, yh = t.edge_at(xs)
+    w = np.nan_to_num(np.maximum(yh - yl, 0.0))
+    th = np.nan_to_num(np.maximum(zh - zl, 0.0))
+    o = l_.outline
+    area = 0.5 * abs(np.sum(o[:, 0] * np.roll(o[:, 1], -1) - np.roll(o[:, 0], -1) * o[:, 1]))
+    frac = area / (l_.size[0] * l_.size[1])
+    return float(np.trapezoid(frac * w * th, xs))
+
+
+def fitted_budget(n_main: int) -> int:
+    """Sphere budget of the fitted mode for a given n_main."""
+    return int(12 * n_main)
+
+
+def build_spheres(geoms: dict, n_main: int, mode: str, dims: dict):
+    """Spheres (S, 3), (S,) [mm] in the assembly frame and mode-specific extras."""
+    if mode == "paper":
+        c, r, circles = paper_fill(geoms["main"], geoms["left"], geoms["top"], n_main,
+                                   dims["length"], dims["width"])
+        if len(r) == 0:
+            raise InputError("paper mode: the fitted edge curves give no positive radius")
+        return c, r, {"paper_circles": {k: (v.tolist() if hasattr(v, "tolist") else v)
+                                        for k, v in circles.items()}}
+    if mode == "fitted":
+        grid = reconstruct_solid(geoms["main"], geoms["left"], geoms["top"])
+        c, r = fitted_fill(grid, max_spheres=fitted_budget(n_main))
+        return c, r, {"voxel_mm": grid.h, "solid_volume_mm3": float(grid.solid.sum() * grid.h ** 3),
+                      "visual_hull_volume_mm3": float(grid.hull.sum() * grid.h ** 3)}
+    raise InputError(f"unknown mode {mode!r}; choose one of {', '.join(MODES)}")
+
+
+@dataclass
+class ImportResult:
+    """Everything one import produced (the CLI writes it out)."""
+
+    template: ClumpTemplate
+    report: dict
+    views: dict
+    geoms: dict
+    fits: dict
+    curves: dict
+    centres_mm: np.ndarray
+    radii_mm: np.ndarray
+    extras: dict = field(default_factory=dict)
+
+
+def import_views(views: dict, scale: Scale, n_main: int = DEFAULT_N_MAIN, mode: str = DEFAULT_MODE,
+                 density: float = 2777.0, name: str = "pebble") -> ImportResult:
+    """Fit and fill from three aligned views (dict main/left/top -> View)."""
+    if mode not in MODES:
+        raise InputError(f"unknown mode {mode!r}; choose one of {', '.join(MODES)}")
+    if int(n_main) != n_main or n_main < 1 or n_main > 200:
+        raise InputError(f"n_main must be an integer from 1 to 200, got {n_main}")
+    if not (np.isfinite(density) and density > 0):
+        raise InputError(f"density must be positive, got {density}")
+    n_main = int(n_main)
+    mmpp = view_scales(views, scale)
+    outlines = {k: views[k].outline_px * mmpp[k] for k in VIEWS}
+    sizes = {k: o.max(axis=0) - o.min(axis=0) for k, o in outlines.items()}
+    agreement = check_agreement(sizes, {k: views[k].source for k in VIEWS})
+    dims = {"length": 0.5 * (sizes["main"][0] + sizes["top"][0]),
+            "width": 0.5 * (sizes["left"][0] + sizes["top"][1]),
+            "height": 0.5 * (sizes["main"][1] + sizes["left"][1])}
+    geoms, fits, curves = {}, {}, {}
+    for k in VIEWS:
+        geoms[k], fits[k], curves[k] = geometry(outlines[k])
+    centres, radii, extras = build_spheres(geoms, n_main, mode, dims)
+
+    lo = (centres - radii[:, None]).min(axis=0)
+    hi = (centres + radii[:, None]).max(axis=0)
+    ext = hi - lo
+    iou = {k: projection_iou(geoms[k].outline, project_spheres(centres, radii, k)) for k in VIEWS}
+    template = ClumpTemplate.from_spheres(centres * 1e-3, radii * 1e-3, density=density, name=name)
+    vol_mm3 = template.volume * 1e9
+    v3 = three_view_volume(geoms)
+    report = {
+        "name": name,
+        "mode": mode,
+        "n_main": n_main,
+        "n_left": n_left_rule(n_main, dims["length"], dims["width"]),
+        "n_spheres": int(len(radii)),
+        "length_mm": float(ext[0]), "width_mm": float(ext[1]), "height_mm": float(ext[2]),
+        "photo_length_mm": dims["length"], "photo_width_mm": dims["width"], "photo_height_mm": dims["height"],
+        "dims_error": {"length": float(ext[0] / dims["length"] - 1), "width": float(ext[1] / dims["width"] - 1),
+                       "height": float(ext[2] / dims["height"] - 1)},
+        "view_sizes_mm": {k: [float(v) for v in sizes[k]] for k in VIEWS},
+        "view_agreement": agreement,
+        "iou": iou,
+        "volume_mm3": vol_mm3,
+        "volume_3view_mm3": v3,
+        "volume_vs_3view": float(vol_mm3 / v3 - 1) if v3 > 0 else None,
+        "sum_sphere_volume_mm3": float(np.sum(4 / 3 * np.pi * radii ** 3)),
+        "mass_g": template.mass * 1e3,
+        "density_kg_m3": float(density),
+        "inertia_kg_m2": [float(v) for v in template.inertia],
+        "mm_per_px": {k: float(mmpp[k] / views[k].reduction) for k in VIEWS},
+        "rotation_deg": {k: views[k].angle_deg for k in VIEWS},
+        "sources": {k: views[k].source for k in VIEWS},
+        "scale": {k: (list(v) if isinstance(v, tuple) else v) for k, v in scale.__dict__.items() if v is not None},
+        "fit_rms_mm": {k: {"upper": fits[k].rms_up, "lower": fits[k].rms_down} for k in VIEWS},
+    }
+    report.update({k: v for k, v in extras.items() if k != "paper_circles"})
+    meta = {"source": report["sources"], "mode": mode, "n_main": n_main, "scale": report["scale"],
+            "coefficients": {k: fits[k].to_dict() for k in VIEWS},
+            "metrics": {k: report[k] for k in ("length_mm", "width_mm", "height_mm", "iou", "volume_mm3",
+                                                 "volume_3view_mm3", "n_spheres", "dims_error")}}
+    template.meta.update(meta)
+    return ImportResult(template=template, report=report, views=views, geoms=geoms, fits=fits,
+                        curves=curves, centres_mm=centres, radii_mm=radii, extras=extras)
+
+
+def load_views(main, left, top) -> dict:
+    """Read and segment the three photos (paths) -> dict of View."""
+    paths = {"main": main, "left": left, "top": top}
+    return {k: view_from_photo(Path(p), k) for k, p in paths.items()}
+
+
+def analyse_photos(main, left, top, scale: Scale, n_main: int = DEFAULT_N_MAIN, mode: str = DEFAULT_MODE,
+                   density: float = 2777.0, name: str | None = None) -> ImportResult:
+    """Full import from three photo paths; see import_pebble."""
+    scale = scale.validate()
+    views = load_views(main, left, top)
+    return import_views(views, scale, n_main=n_main, mode=mode, density=density,
+                        name=name or Path(main).parent.name or "pebble")
+
+
+def import_pebble(main, left, top, scale: Scale | None = None, *, mm_per_px=None, marker_mm=None,
+                  dims_mm=None, n_main: int = DEFAULT_N_MAIN, mode: str = DEFAULT_MODE,
+                  density: float = 2777.0, name: str | None = None):
+    """Photos of one pebble -> (ClumpTemplate, report dict).
+
+    main, left, top: paths of the main (length x height), left (width x height) and top (length x width)
+    photos. scale: a Scale, or give mm_per_px / marker_mm / dims_mm (L, W, H) [mm] directly.
+    """
+    if scale is None:
+        scale = Scale(mm_per_px=mm_per_px, marker_mm=marker_mm,
+                      dims_mm=tuple(dims_mm) if dims_mm is not None else None)
+    res = analyse_photos(main, left, top, scale, n_main=n_main, mode=mode, density=density, name=name)
+    return res.template, res.report
+
+
+SWEEP_N_MAIN = (3, 5, 10, 15)
+
+
+def accuracy_sweep(views: dict, scale: Scale, modes=MODES, n_mains=SWEEP_N_MAIN, density: float = 2777.0,
+                   truth: dict | None = None) -> list[dict]:
+    """Accuracy against sphere count for each mode and n_main (Fig. 8). Rows of plain numbers."""
+    rows = []
+    for mode in modes:
+        for n in n_mains:
+            r = import_views(views, scale, n_main=n, mode=mode, density=density).report
+            row = {"mode": mode, "n_main": n, "n_spheres": r["n_spheres"],
+                   "length_mm": r["length_mm"], "width_mm": r["width_mm"], "height_mm": r["height_mm"],
+                   "iou_main": r["iou"]["main"], "iou_left": r["iou"]["left"], "iou_top": r["iou"]["top"],
+                   "volume_mm3": r["volume_mm3"], "volume_3view_mm3": r["volume_3view_mm3"],
+                   "volume_vs_3view": r["volume_vs_3view"]}
+            if truth:
+                row["volume_error"] = r["volume_mm3"] / truth["volume_mm3"] - 1
+                for d in ("length", "width", "height"):
+                    row[f"{d}_error"] = r[f"{d}_mm"] / truth[f"{d}_mm"] - 1
+            rows.append(row)
+    return rows

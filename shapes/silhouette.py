@@ -1,0 +1,181 @@
+"""Silhouettes from photos: background model, threshold, components, scale marker, sub-pixel outline.
+
+The pebble may be lighter or darker than the background and of any colour: the image is turned into a
+distance-from-background map (background colour = median of the image border), thresholded with Otsu,
+cleaned by morphology; connected components are sorted into square markers and pebble candidates.
+The outline is then traced again on a 2-4x linearly upsampled crop at the mid level between background
+and pebble, which places the edge to a fraction of a pixel.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .errors import InputError
+
+
+@dataclass
+class Blob:
+    """One foreground component. contour: (N, 2) float64 [px] (col, row), sub-pixel; area [px2]."""
+
+    contour: np.ndarray
+    area: float
+    bbox: tuple
+    touches_border: bool
+    level: float = 0.0
+
+
+@dataclass
+class Segmentation:
+    """pebble: the single pebble blob; marker: the square scale marker blob or None;
+    marker_side_px: its side [px] or None; level: the distance-from-background level of the edge."""
+
+    pebble: Blob
+    marker: Blob | None
+    marker_side_px: float | None
+    level: float
+
+
+def distance_from_background(img: np.ndarray, border_frac: float = 0.02):
+    """(H, W) float32 colour distance of each pixel from the background colour, and the border mask.
+
+    img: (H, W, 3) uint8 BGR. The background colour is the median of a frame of width border_frac.
+    """
+    f = cv2.GaussianBlur(img, (0, 0), 1.0).astype(np.float32)
+    h, w = f.shape[:2]
+    b = max(3, int(round(border_frac * min(h, w))))
+    frame = np.zeros((h, w), bool)
+    frame[:b] = frame[-b:] = True
+    frame[:, :b] = frame[:, -b:] = True
+    bg = np.median(f[frame], axis=0)
+    d = np.sqrt(((f - bg[None, None, :]) ** 2).sum(axis=2))
+    return d, frame
+
+
+def _is_square(contour: np.ndarray) -> bool:
+    c = contour.astype(np.float32).reshape(-1, 1, 2)
+    peri = cv2.arcLength(c, True)
+    approx = cv2.approxPolyDP(c, 0.04 * peri, True)
+    if len(approx) != 4 or not cv2.isContourConvex(approx):
+        return False
+    (_, _), (rw, rh), _ = cv2.minAreaRect(c)
+    if min(rw, rh) <= 0:
+        return False
+    fill = cv2.contourArea(c) / (rw * rh)
+    return min(rw, rh) / max(rw, rh) >= 0.85 and fill >= 0.93
+
+
+def _subpixel_contour(dmap: np.ndarray, comp_mask: np.ndarray, bbox, level: float) -> np.ndarray:
+    """Outer contour (N, 2) [px] of one component traced at `level` on an upsampled crop."""
+    x, y, w, h = bbox
+    H, W = dmap.shape
+    m = 3
+    x0, y0, x1, y1 = max(x - m, 0), max(y - m, 0), min(x + w + m, W), min(y + h + m, H)
+    crop = dmap[y0:y1, x0:x1]
+    sel = cv2.dilate(comp_mask[y0:y1, x0:x1], np.ones((5, 5), np.uint8))
+    f = int(np.clip(np.floor(np.sqrt(4.0e6 / max(crop.size, 1))), 1, 4))
+    up = cv2.resize(crop, None, fx=f, fy=f, interpolation=cv2.INTER_LINEAR) if f > 1 else crop
+    upsel = cv2.resize(sel, (up.shape[1], up.shape[0]), interpolation=cv2.INTER_NEAREST)
+    binary = ((up >= level) & (upsel > 0)).astype(np.uint8)
+    binary = cv2.morphologyEx(binary, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3)))
+    cs, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    c = max(cs, key=cv2.contourArea).reshape(-1, 2).astype(np.float64)
+    # boundary pixel centres lie half an (upsampled) pixel inside the edge: push them out along the normal
+    tang = np.roll(c, -1, axis=0) - np.roll(c, 1, axis=0)
+    nrm = np.stack([tang[:, 1], -tang[:, 0]], axis=1)
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-9)
+    area2 = np.sum(c[:, 0] * np.roll(c[:, 1], -1) - np.roll(c[:, 0], -1) * c[:, 1])
+    if area2 < 0:
+        nrm = -nrm
+    c = c + 0.5 * nrm
+    c = (c + 0.5) / f - 0.5  # upsampled pixel centres -> crop pixel coordinates
+    c = cv2.approxPolyDP(c.astype(np.float32).reshape(-1, 1, 2), 0.05, True).reshape(-1, 2).astype(np.float64)
+    return c + np.array([x0, y0], float)
+
+
+def segment(img: np.ndarray, source: str = "photo") -> Segmentation:
+    """Find the pebble (and a square marker, if any) in one photo.
+
+    img: (H, W, 3) uint8 BGR. Raises InputError naming `source` if no pebble, several pebbles, or a
+    pebble cut by the image border is found.
+    """
+    h, w = img.shape[:2]
+    dmap, frame = distance_from_background(img)
+    top = float(np.percentile(dmap, 99.9))
+    if top < 12.0:
+        raise InputError(f"{source}: no pebble found (the image is nearly uniform; "
+                         "photograph the pebble on a plain contrasting background)")
+    d8 = np.clip(dmap * (255.0 / top), 0, 255).astype(np.uint8)
+    t_otsu, fg = cv2.threshold(d8, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    if fg.mean() > 0.85:
+        raise InputError(f"{source}: no pebble found (foreground covers {100 * fg.mean():.0f} % of the "
+                         "image; the border must show plain background)")
+    k = max(3, int(round(min(h, w) / 300)) | 1)
+    ker = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+    fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, ker)
+    fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, ker)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=8)
+    min_area = max(100.0, 2e-4 * h * w)
+    bg_level = float(np.median(dmap[(labels == 0) & frame])) if np.any((labels == 0) & frame) else 0.0
+    blobs, markers = [], []
+    for i in range(1, n):
+        x, y, bw, bh, area = stats[i]
+        if area < min_area:
+            continue
+        comp = (labels == i).astype(np.uint8)
+        core = cv2.erode(comp, ker, iterations=2)
+        fg_level = float(np.median(dmap[core > 0])) if core.any() else float(np.median(dmap[comp > 0]))
+        level = 0.5 * (bg_level + fg_level)
+        contour = _subpixel_contour(dmap, comp, (x, y, bw, bh), level)
+        touches = x <= 1 or y <= 1 or x + bw >= w - 1 or y + bh >= h - 1
+        blob = Blob(contour=contour, area=float(cv2.contourArea(contour.astype(np.float32))),
+                    bbox=(int(x), int(y), int(bw), int(bh)), touches_border=bool(touches), level=level)
+        (markers if (not touches and _is_square(contour)) else blobs).append(blob)
+    if not blobs:
+        raise InputError(f"{source}: no pebble found (no object of at least {min_area:.0f} pixels "
+                         "that is not the square scale marker)")
+    blobs.sort(key=lambda b: -b.area)
+    if len(blobs) > 1 and blobs[1].area > 0.2 * blobs[0].area:
+        raise InputError(f"{source}: several pebbles found ({sum(b.area > 0.2 * blobs[0].area for b in blobs)} "
+                         "objects of similar size); photograph one pebble at a time")
+    peb = blobs[0]
+    if peb.touches_border:
+        raise InputError(f"{source}: the pebble is cut by the image border; leave background all around it")
+    marker, side = None, None
+    if markers:
+        marker = max(markers, key=lambda b: b.area)
+        side = float(np.sqrt(marker.area))
+    return Segmentation(pebble=peb, marker=marker, marker_side_px=side, level=float(peb.level))
+
+
+def major_axis_angle(contour: np.ndarray) -> float:
+    """Angle [rad] in (-pi/2, pi/2] of the major axis of a closed polygon (N, 2) in y-up coordinates."""
+    m = cv2.moments(contour.astype(np.float32).reshape(-1, 1, 2))
+    if m["m00"] == 0:
+        return 0.0
+    ang = 0.5 * np.arctan2(2 * m["mu11"], m["mu20"] - m["mu02"])
+    if ang <= -np.pi / 2:
+        ang += np.pi
+    return float(ang)
+
+
+def align_contour(contour_px: np.ndarray):
+    """Rotate an image contour so its major axis is horizontal, vertical axis up, bbox corner at 0.
+
+    contour_px: (N, 2) [px] (col, row). Returns (aligned (N, 2) [px], affine (2, 3)) where affine maps
+    image (col, row) to aligned (u, v) coordinates.
+    """
+    p = np.column_stack([contour_px[:, 0], -contour_px[:, 1]])
+    ang = major_axis_angle(p)
+    c, s = np.cos(-ang), np.sin(-ang)
+    rot = np.array([[c, -s], [s, c]])
+    q = p @ rot.T
+    lo = q.min(axis=0)
+    q -= lo
+    # (col, row) -> (col, -row) -> rot -> -lo
+    flip = np.array([[1.0, 0.0], [0.0, -1.0]])
+    lin = rot @ flip
+    affine = np.column_stack([lin, -lo])
+    return q, affine, float(np.rad2deg(ang))
