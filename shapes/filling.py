@@ -148,7 +148,7 @@ def reconstruct_solid(main: ViewGeometry, left: ViewGeometry, top: ViewGeometry,
     return SolidGrid(solid=hull & sweep, hull=hull, lo=lo, h=h)
 
 
-def fitted_fill(grid: SolidGrid, max_spheres: int, coverage: float = 0.995):
+def fitted_fill(grid: SolidGrid, max_spheres: int, coverage: float = 0.995, refine: bool = True):
     """Greedy inscribed-sphere cover of the voxel solid.
 
     Radii are the distance to the outline (Euclidean distance transform, so every sphere lies inside the
@@ -208,7 +208,72 @@ def fitted_fill(grid: SolidGrid, max_spheres: int, coverage: float = 0.995):
             if gain > best_gain:
                 best, best_gain = k, gain
         add(pts[best], rr[best])
-    return np.asarray(centres, float), np.asarray(radii, float)
+    centres, radii = np.asarray(centres, float), np.asarray(radii, float)
+    if refine:
+        radii = refine_radii(grid, centres, radii)
+    return centres, radii
+
+
+def refine_radii(grid: SolidGrid, centres: np.ndarray, radii: np.ndarray, passes: int = 3) -> np.ndarray:
+    """Grow or shrink each radius to minimise the voxel symmetric difference between union and solid.
+
+    Inscribed spheres leave the thin rim and the scallops between spheres empty (-10 % volume on a flat
+    ellipsoid even with 400 spheres); letting a sphere poke out where that fills more than it spills
+    fixes most of it. Radii stay within the solid's bounding box, so length, width and height are kept.
+    centres: (S, 3) [mm]; radii: (S,) [mm]. Returns new radii (S,) [mm].
+    """
+    h = grid.h
+    solid = grid.solid
+    occ = np.argwhere(solid)
+    box_lo = grid.lo + occ.min(axis=0) * h
+    box_hi = grid.lo + (occ.max(axis=0) + 1) * h
+    sign = np.where(solid, 1.0, -1.0)
+    count = np.zeros(solid.shape, np.int16)
+    radii = radii.copy()
+    r_cap = np.maximum(np.min(np.minimum(centres - box_lo, box_hi - centres), axis=1), 0.5 * h)
+    step = 0.25 * h
+
+    def box(c, r):
+        i0 = np.maximum(np.floor((c - r - grid.lo) / h - 0.5).astype(int), 0)
+        i1 = np.minimum(np.ceil((c + r - grid.lo) / h - 0.5).astype(int) + 1, solid.shape)
+        sl = tuple(slice(a, b) for a, b in zip(i0, i1))
+        gx = grid.lo[0] + (np.arange(i0[0], i1[0]) + 0.5) * h - c[0]
+        gy = grid.lo[1] + (np.arange(i0[1], i1[1]) + 0.5) * h - c[1]
+        gz = grid.lo[2] + (np.arange(i0[2], i1[2]) + 0.5) * h - c[2]
+        d = np.sqrt(gx[:, None, None] ** 2 + gy[None, :, None] ** 2 + gz[None, None, :] ** 2)
+        return sl, d
+
+    for c, r in zip(centres, radii):
+        sl, d = box(c, r)
+        count[sl] += d <= r
+    for _ in range(passes):
+        changed = 0
+        for i in np.argsort(-radii):
+            c, r = centres[i], radii[i]
+            r_hi = min(r + max(2 * h, 0.3 * r), r_cap[i])
+            r_lo = max(0.5 * h, r - max(2 * h, 0.3 * r))
+            sl, d = box(c, max(r_hi, r))
+            own = d <= r
+            free = (count[sl] - own) == 0
+            val = (sign[sl] * free).ravel()
+            dd = d.ravel()
+            near = dd <= r_hi
+            bins = np.floor(dd[near] / step).astype(int)
+            gain = np.cumsum(np.bincount(bins, weights=val[near], minlength=int(r_hi / step) + 2))
+            cand = np.arange(int(np.ceil(r_lo / step)), int(np.floor(r_hi / step)) + 1)
+            if len(cand) == 0:
+                continue
+            best = cand[int(np.argmax(gain[np.minimum(cand, len(gain) - 1)]))]
+            r_new = (best + 1) * step - 1e-9  # bins hold d in [k step, (k+1) step)
+            r_new = float(np.clip(r_new, r_lo, r_hi))
+            if abs(r_new - r) > 1e-12:
+                count[sl] -= own
+                count[sl] += d <= r_new
+                radii[i] = r_new
+                changed += 1
+        if not changed:
+            break
+    return radii
 
 
 def _gain(grid: SolidGrid, covered, c, r) -> int:

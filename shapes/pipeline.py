@@ -83,9 +83,14 @@ class View:
 def view_from_photo(path, name: str) -> View:
     """Read, segment and align one photo. Raises InputError naming the file on any problem."""
     img, reduction = read_photo(path)
-    seg = segment(img, source=str(path))
+    return view_from_photo_array(img, name, str(path), reduction)
+
+
+def view_from_photo_array(img: np.ndarray, name: str, source: str, reduction: float = 1.0) -> View:
+    """A view from an already decoded photo (H, W, 3) uint8 BGR."""
+    seg = segment(img, source=source)
     outline, affine, angle = align_contour(seg.pebble.contour)
-    return View(name=name, source=str(path), outline_px=outline, angle_deg=angle, reduction=reduction,
+    return View(name=name, source=source, outline_px=outline, angle_deg=angle, reduction=reduction,
                 affine=affine, marker_side_px=seg.marker_side_px, image=img)
 
 
@@ -162,7 +167,7 @@ def three_view_volume(geoms: dict, n: int = 400) -> float:
 
 def fitted_budget(n_main: int) -> int:
     """Sphere budget of the fitted mode for a given n_main."""
-    return int(12 * n_main)
+    return int(20 * n_main)
 
 
 def build_spheres(geoms: dict, n_main: int, mode: str, dims: dict):

@@ -95,6 +95,86 @@ def _subpixel_contour(dmap: np.ndarray, comp_mask: np.ndarray, bbox, level: floa
     return c + np.array([x0, y0], float)
 
 
+def watershed_contour(dmap: np.ndarray, comp: np.ndarray, core: np.ndarray, bbox) -> np.ndarray:
+    """Outer contour (N, 2) [px] of one object, placed on its sharpest edge by a watershed.
+
+    comp: (H, W) uint8 low-threshold component (pebble plus dark rim plus, possibly, a soft shadow);
+    core: the part above the Otsu threshold. Seeds: the core slightly eroded (pebble) and everything
+    outside the slightly dilated component (background); the watershed floods the ring between them
+    through gentle slopes first, so the fronts meet on the steepest step: the silhouette edge, not the
+    shadow's soft fall-off nor the shading inside a dark rim.
+    """
+    x, y, w, h = bbox
+    H, W = dmap.shape
+    m = 6
+    x0, y0, x1, y1 = max(x - m, 0), max(y - m, 0), min(x + w + m, W), min(y + h + m, H)
+    crop = dmap[y0:y1, x0:x1]
+    k3 = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
+    sure_fg = cv2.erode(core[y0:y1, x0:x1], k3)
+    if not sure_fg.any():
+        sure_fg = core[y0:y1, x0:x1]
+    sure_bg = cv2.dilate(comp[y0:y1, x0:x1], k3) == 0
+    markers = np.zeros(crop.shape, np.int32)
+    markers[sure_bg] = 1
+    markers[sure_fg > 0] = 2
+    top = max(float(crop.max()), 1e-6)
+    d8 = np.clip(crop * (255.0 / top), 0, 255).astype(np.uint8)
+    cv2.watershed(cv2.merge([d8, d8, d8]), markers)
+    region = (markers == 2).astype(np.uint8)
+    cs, _ = cv2.findContours(region, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    c = max(cs, key=cv2.contourArea).reshape(-1, 2).astype(np.float64)
+    c = c + 0.5 * _normals(c)  # boundary pixel centres lie half a pixel inside the edge
+    return c + np.array([x0, y0], float)
+
+
+def _normals(c: np.ndarray) -> np.ndarray:
+    """Outward unit normals (N, 2) of a closed polygon (N, 2) in image coordinates."""
+    tang = np.roll(c, -2, axis=0) - np.roll(c, 2, axis=0)
+    nrm = np.stack([tang[:, 1], -tang[:, 0]], axis=1)
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-9)
+    area2 = np.sum(c[:, 0] * np.roll(c[:, 1], -1) - np.roll(c[:, 0], -1) * c[:, 1])
+    return -nrm if area2 < 0 else nrm
+
+
+def refine_edges(dmap: np.ndarray, contour: np.ndarray, inward: float = 3.0, outward: float = 3.0,
+                 step: float = 0.25, spacing: float = 1.0) -> np.ndarray:
+    """Move contour points to the steepest fall of the distance-from-background map along the normal.
+
+    A shaded pebble is often darker (or lighter) at its rim than inside, so a global threshold places
+    the edge a few pixels inside; the silhouette edge itself is the sharpest step, a soft shadow is a
+    gentle one. dmap: (H, W) float32; contour: (N, 2) [px]. Returns (M, 2) [px], resampled every
+    `spacing` px, moves smoothed along the contour.
+    """
+    seg = np.linalg.norm(np.diff(np.vstack([contour, contour[:1]]), axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    total = s[-1]
+    m = max(int(total / spacing), 16)
+    t = np.linspace(0.0, total, m, endpoint=False)
+    closed = np.vstack([contour, contour[:1]])
+    c = np.column_stack([np.interp(t, s, closed[:, 0]), np.interp(t, s, closed[:, 1])])
+    n = _normals(c)
+    offs = np.arange(-inward, outward + step / 2, step)
+    px = (c[:, None, 0] + offs[None, :] * n[:, None, 0]).astype(np.float32)
+    py = (c[:, None, 1] + offs[None, :] * n[:, None, 1]).astype(np.float32)
+    prof = cv2.remap(dmap, px, py, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    fall = -(prof[:, 2:] - prof[:, :-2]) / (2 * step)
+    k = np.argmax(fall, axis=1)
+    k = np.clip(k, 1, fall.shape[1] - 2)
+    rows = np.arange(len(k))
+    f0, f1, f2 = fall[rows, k - 1], fall[rows, k], fall[rows, k + 1]
+    den = f0 - 2 * f1 + f2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        frac = np.where(np.abs(den) > 1e-9, 0.5 * (f0 - f2) / den, 0.0)
+    move = offs[1:-1][k] + np.clip(frac, -1, 1) * step
+    # accept only clear steps, smooth the moves along the contour
+    strong = f1 > 0.25 * np.median(f1)
+    move = np.where(strong, move, 0.0)
+    w = 5
+    padded = np.concatenate([move[-w:], move, move[:w]])
+    move = np.array([np.median(padded[i:i + 2 * w + 1]) for i in range(len(move))])
+    return c + move[:, None] * n
+
+
 def segment(img: np.ndarray, source: str = "photo") -> Segmentation:
     """Find the pebble (and a square marker, if any) in one photo.
 
@@ -108,27 +188,37 @@ def segment(img: np.ndarray, source: str = "photo") -> Segmentation:
         raise InputError(f"{source}: no pebble found (the image is nearly uniform; "
                          "photograph the pebble on a plain contrasting background)")
     d8 = np.clip(dmap * (255.0 / top), 0, 255).astype(np.uint8)
-    t_otsu, fg = cv2.threshold(d8, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-    if fg.mean() > 0.85:
-        raise InputError(f"{source}: no pebble found (foreground covers {100 * fg.mean():.0f} % of the "
+    t_otsu, fg_hi = cv2.threshold(d8, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    if fg_hi.mean() > 0.85:
+        raise InputError(f"{source}: no pebble found (foreground covers {100 * fg_hi.mean():.0f} % of the "
                          "image; the border must show plain background)")
+    bg_level = float(np.median(dmap[frame]))
+    bg_spread = float(np.median(np.abs(dmap[frame] - bg_level))) + 1e-3
+    t_hi = t_otsu * top / 255.0
+    # low threshold: catches dark rims (and soft shadows, which the watershed then cuts off)
+    t_lo = max(bg_level + 6.0 * bg_spread, bg_level + 0.3 * (t_hi - bg_level))
+    fg_lo = (dmap >= t_lo).astype(np.uint8)
     k = max(3, int(round(min(h, w) / 300)) | 1)
     ker = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
-    fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, ker)
-    fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, ker)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=8)
+    fg_hi = cv2.morphologyEx(fg_hi, cv2.MORPH_OPEN, ker)
+    fg_lo = cv2.morphologyEx(cv2.morphologyEx(fg_lo, cv2.MORPH_OPEN, ker), cv2.MORPH_CLOSE, ker)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(fg_lo, connectivity=8)
     min_area = max(100.0, 2e-4 * h * w)
-    bg_level = float(np.median(dmap[(labels == 0) & frame])) if np.any((labels == 0) & frame) else 0.0
     blobs, markers = [], []
     for i in range(1, n):
         x, y, bw, bh, area = stats[i]
         if area < min_area:
             continue
-        comp = (labels == i).astype(np.uint8)
-        core = cv2.erode(comp, ker, iterations=2)
-        fg_level = float(np.median(dmap[core > 0])) if core.any() else float(np.median(dmap[comp > 0]))
-        level = 0.5 * (bg_level + fg_level)
-        contour = _subpixel_contour(dmap, comp, (x, y, bw, bh), level)
+        sl = (slice(y, y + bh), slice(x, x + bw))
+        comp = np.zeros((h, w), np.uint8)
+        comp[sl] = labels[sl] == i
+        core = comp & fg_hi
+        if core.sum() < 0.25 * min_area:
+            continue  # a shadow or a smudge, nothing above the main threshold
+        level = 0.5 * (bg_level + float(np.median(dmap[core > 0])))
+        contour = watershed_contour(dmap, comp, core, (x, y, bw, bh))
+        contour = refine_edges(dmap, contour)
+        x, y, bw, bh = cv2.boundingRect(np.round(contour).astype(np.int32).reshape(-1, 1, 2))
         touches = x <= 1 or y <= 1 or x + bw >= w - 1 or y + bh >= h - 1
         blob = Blob(contour=contour, area=float(cv2.contourArea(contour.astype(np.float32))),
                     bbox=(int(x), int(y), int(bw), int(bh)), touches_border=bool(touches), level=level)
