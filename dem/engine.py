@@ -213,15 +213,19 @@ class Simulation:
 
     # ----- settings -------------------------------------------------------------------------
     def critical_time_step(self) -> float:
-        """min over clumps of sqrt(m / k) and sqrt(I_min / (k R^2)) [s], with k the stiffest
-        series contact stiffness the clump can meet and R its bounding radius."""
+        """min over clumps of sqrt(m / k) and, per principal axis a, sqrt(I_a / (k r_a^2)) [s]: k is
+        the stiffest series contact stiffness the clump can meet, r_a the largest lever arm about
+        axis a (sphere centre distance from the axis plus radius)."""
         if len(self.c_mass) == 0:
             return np.inf
         kmax = np.maximum(self.kn_tab, self.ks_tab).max(axis=1)[self.c_material]
-        reach = np.zeros(len(self.c_mass))
-        np.maximum.at(reach, self.s_owner, np.linalg.norm(self.s_local, axis=1) + self.s_rad)
+        sq = self.s_local ** 2
+        arm = np.zeros((len(self.c_mass), 3))
+        for a in range(3):
+            off_axis = np.sqrt(sq.sum(axis=1) - sq[:, a]) + self.s_rad
+            np.maximum.at(arm[:, a], self.s_owner, off_axis)
         dt_t = np.sqrt(self.c_mass / kmax)
-        dt_r = np.sqrt(self.c_inertia.min(axis=1) / (kmax * reach ** 2))
+        dt_r = np.sqrt(self.c_inertia / (kmax[:, None] * arm ** 2))
         return float(min(dt_t.min(), dt_r.min()))
 
     def set_time_step(self, dt: float) -> None:

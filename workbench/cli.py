@@ -11,13 +11,8 @@ from shapes.errors import InputError as ShapeInputError
 
 
 def _input_errors():
-    errs = [ShapeInputError]
-    try:
-        from dem.errors import InputError as DemInputError
-        errs.append(DemInputError)
-    except ImportError:
-        pass
-    return tuple(errs)
+    from dem.errors import InputError as DemInputError
+    return (ShapeInputError, DemInputError)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -25,11 +20,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     from . import shape_commands
     shape_commands.register(sub)
-    try:
-        from . import dem_commands
-        dem_commands.register(sub)
-    except ImportError:
-        pass
+    from . import dem_commands
+    dem_commands.register(sub)
     return parser
 
 
