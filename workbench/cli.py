@@ -22,6 +22,8 @@ def build_parser() -> argparse.ArgumentParser:
     shape_commands.register(sub)
     from . import dem_commands
     dem_commands.register(sub)
+    from . import ui_commands
+    ui_commands.register(sub)
     return parser
 
 

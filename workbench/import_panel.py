@@ -1,0 +1,191 @@
+"""Photo-to-clump import tab: three uploads, a scale, the fitted outlines, a 3-D preview, add to library.
+
+Uploads are checked for size and type (file signature) before anything decodes them and are written
+only to fixed names inside the session's work folder (``<work_dir>/uploads``); the user's file name
+is never used as a path.
+"""
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from shapes.errors import InputError
+
+MAX_UPLOAD_BYTES = 50 * 1024 * 1024
+VIEWS = ("main", "left", "top")
+SIGNATURES = ((b"\x89PNG\r\n\x1a\n", ".png"), (b"\xff\xd8\xff", ".jpg"), (b"II*\x00", ".tif"), (b"MM\x00*", ".tif"))
+SCALE_KINDS = ("mm per pixel", "marker side [mm]", "caliper L,W,H [mm]")
+
+
+def check_upload(name: str, content: bytes) -> str:
+    """The file suffix for an uploaded photo, after checking its size and signature; raises InputError."""
+    if len(content) == 0:
+        raise InputError(f"{name}: the upload is empty")
+    if len(content) > MAX_UPLOAD_BYTES:
+        raise InputError(f"{name}: {len(content) / 2**20:.1f} MB is over the {MAX_UPLOAD_BYTES // 2**20} MB limit")
+    for sig, ext in SIGNATURES:
+        if content.startswith(sig):
+            return ext
+    raise InputError(f"{name}: not a PNG, JPEG or TIFF photo (unknown file signature)")
+
+
+def save_upload(folder: Path, view: str, name: str, content: bytes) -> Path:
+    """Write a checked upload as <folder>/<view><ext> (any older photo of that view is removed)."""
+    if view not in VIEWS:
+        raise InputError(f"unknown view {view!r}")
+    ext = check_upload(name, content)
+    folder.mkdir(parents=True, exist_ok=True)
+    for old in folder.glob(f"{view}.*"):
+        old.unlink()
+    path = folder / f"{view}{ext}"
+    tmp = folder / f".{view}.part"
+    tmp.write_bytes(content)
+    tmp.replace(path)
+    return path
+
+
+def parse_scale(kind: str, text: str):
+    """A shapes.pipeline.Scale from the scale dropdown and its text field; raises InputError."""
+    from shapes.pipeline import Scale
+
+    try:
+        vals = [float(v) for v in text.replace(";", ",").split(",") if v.strip()]
+    except ValueError:
+        raise InputError(f"scale {text!r} is not a number") from None
+    if kind == SCALE_KINDS[2]:
+        if len(vals) != 3:
+            raise InputError("caliper scale needs three numbers L,W,H in mm")
+        return Scale(dims_mm=tuple(vals)).validate()
+    if len(vals) != 1:
+        raise InputError(f"{kind} needs one number")
+    if kind == SCALE_KINDS[0]:
+        return Scale(mm_per_px=vals[0]).validate()
+    return Scale(marker_mm=vals[0]).validate()
+
+
+def accuracy_markdown(report: dict) -> str:
+    r = report
+    iou = r["iou"]
+    v3 = r.get("volume_vs_3view")
+    return (f"**{r['name']}** · mode {r['mode']} · n_main {r['n_main']} · **{r['n_spheres']} spheres**  \n"
+            f"L × W × H = {r['length_mm']:.2f} × {r['width_mm']:.2f} × {r['height_mm']:.2f} mm "
+            f"(photos {r['photo_length_mm']:.2f} × {r['photo_width_mm']:.2f} × {r['photo_height_mm']:.2f})  \n"
+            f"IoU main {iou['main']:.3f} · left {iou['left']:.3f} · top {iou['top']:.3f}  \n"
+            f"volume {r['volume_mm3']:.0f} mm³ (three-view estimate {r['volume_3view_mm3']:.0f}"
+            + (f", {v3 * 100:+.1f} %" if v3 is not None else "") + f") · mass {r['mass_g']:.2f} g")
+
+
+class ImportPanel:
+    """The Import tab. Fitting runs on the callback thread, never on the simulation thread."""
+
+    def __init__(self, server, controller, preview_offset=None):
+        self.server = server
+        self.controller = controller
+        self.folder = Path(controller.work_dir) / "uploads"
+        self.paths: dict = {}
+        self.result = None
+        self._lock = threading.Lock()
+        self._count = 0
+        gui = server.gui
+        gui.add_markdown("Three photos of one pebble: **main** (length × height), **left** (width × height), "
+                         "**top** (length × width). PNG, JPEG or TIFF, at most 50 MB each.")
+        self.uploads = {}
+        self.upload_notes = {}
+        for v in VIEWS:
+            self.uploads[v] = gui.add_upload_button(f"Upload {v} photo", icon=None,
+                                                    mime_type="image/png,image/jpeg,image/tiff")
+            self.upload_notes[v] = gui.add_markdown(f"_{v}: no photo yet_")
+            self.uploads[v].on_upload(self._upload_handler(v))
+        self.scale_kind = gui.add_dropdown("Scale from", SCALE_KINDS, initial_value=SCALE_KINDS[1])
+        self.scale_value = gui.add_text("Scale value", "5.0", hint="mm per pixel, marker side in mm, or L,W,H in mm")
+        self.n_main = gui.add_slider("Balls along the length (n_main)", 1, 20, 1, 5)
+        self.mode = gui.add_dropdown("Ball filling", ("fitted", "paper"), initial_value="fitted")
+        self.fit_button = gui.add_button("Fit clump", disabled=True)
+        self.error_box = gui.add_markdown("", visible=False)
+        self.figure = gui.add_image(np.full((8, 8, 3), 255, np.uint8), label="silhouettes and fitted curves",
+                                    visible=False)
+        self.accuracy = gui.add_markdown("")
+        self.add_button = gui.add_button("Add to the bed's template library", disabled=True)
+        self.fit_button.on_click(lambda _: self.fit())
+        self.add_button.on_click(lambda _: self.add_to_library())
+        self._preview = None
+        box = controller.cfg.box_size
+        self.preview_position = preview_offset or (float(box[0]) + 0.04, float(box[1]) / 2, 0.02)
+
+    def _upload_handler(self, view: str):
+        def handler(_event):
+            f = self.uploads[view].value
+            self.receive(view, f.name, f.content)
+        return handler
+
+    def receive(self, view: str, name: str, content: bytes) -> Path | None:
+        """Check and store one photo; shows the problem in the page and returns None when bad."""
+        try:
+            path = save_upload(self.folder, view, name, content)
+        except InputError as exc:
+            self.paths.pop(view, None)
+            self.upload_notes[view].content = f"_{view}: refused_"
+            self._error(str(exc))
+            self.fit_button.disabled = True
+            return None
+        self.paths[view] = path
+        self.upload_notes[view].content = f"{view}: **{name}** ({len(content) / 1024:.0f} kB)"
+        self._error(None)
+        self.fit_button.disabled = not all(v in self.paths for v in VIEWS)
+        return path
+
+    def _error(self, text: str | None) -> None:
+        self.error_box.content = f"**import error:** {text}" if text else ""
+        self.error_box.visible = bool(text)
+
+    def fit(self):
+        """Import the three stored photos; returns the ImportResult or None (error shown)."""
+        from shapes.outputs import clump_mesh, plot_import
+        from shapes.pipeline import analyse_photos
+
+        with self._lock:
+            try:
+                missing = [v for v in VIEWS if v not in self.paths]
+                if missing:
+                    raise InputError(f"upload the {', '.join(missing)} photo first")
+                scale = parse_scale(self.scale_kind.value, self.scale_value.value)
+                self._count += 1
+                res = analyse_photos(self.paths["main"], self.paths["left"], self.paths["top"], scale,
+                                     n_main=int(self.n_main.value), mode=self.mode.value,
+                                     name=f"imported_{self._count:02d}")
+                png = self.folder / "fit.png"
+                plot_import(res, png)
+            except (InputError, ValueError) as exc:
+                self._error(str(exc))
+                self.add_button.disabled = True
+                return None
+            except Exception as exc:  # a photo the pipeline cannot handle: say so, stay usable
+                self._error(f"{type(exc).__name__}: {exc}")
+                self.add_button.disabled = True
+                return None
+            import cv2
+            img = cv2.cvtColor(cv2.imread(str(png)), cv2.COLOR_BGR2RGB)
+            self.result = res
+            with self.server.atomic():
+                self._error(None)
+                self.figure.image = img
+                self.figure.visible = True
+                self.accuracy.content = accuracy_markdown(res.report)
+                mesh = clump_mesh(res.template.centers, res.template.radii, subdivisions=2)
+                if self._preview is not None:
+                    self._preview.remove()
+                self._preview = self.server.scene.add_mesh_simple(
+                    "/import_preview", np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.uint32),
+                    color=(230, 170, 60), position=self.preview_position)
+                self.add_button.disabled = False
+            return res
+
+    def add_to_library(self) -> None:
+        if self.result is None:
+            self._error("fit a clump first")
+            return
+        self.controller.add_template(self.result.template)
+        self.accuracy.content += "  \n_added to the bed's template library; press **Build bed** to use it_"
+        self.add_button.disabled = True

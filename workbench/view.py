@@ -1,0 +1,328 @@
+"""The 3-D scene of a Frame: box, plate, clumps (one batched mesh per template), force chains, velocities.
+
+Array helpers (colours, chain binning, arrows) are plain functions; SceneView keeps the viser handles
+and sends only what a new frame changed. Callers wrap update() in ``server.atomic()``.
+"""
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+
+COLOUR_MODES = ("clump", "speed", "height")
+CHAIN_BINS = (0.25, 0.5, 0.75)
+"""Force chains are drawn in four groups of |F| / max |F|, each thicker than the last."""
+CHAIN_THICKNESS = (0.25, 0.45, 0.7, 1.0)
+"""Line thickness of each group, in units of the mean sphere radius."""
+
+
+def colormap_lut(name: str, n: int = 256) -> np.ndarray:
+    """(n, 3) uint8 samples of a matplotlib colormap."""
+    import matplotlib
+
+    cmap = matplotlib.colormaps[name]
+    return (np.asarray(cmap(np.linspace(0.0, 1.0, n)))[:, :3] * 255).round().astype(np.uint8)
+
+
+_LUTS: dict = {}
+
+
+def lut(name: str) -> np.ndarray:
+    if name not in _LUTS:
+        _LUTS[name] = colormap_lut(name)
+    return _LUTS[name]
+
+
+def map_colours(values: np.ndarray, lo: float, hi: float, cmap: str) -> np.ndarray:
+    """(N,) values -> (N, 3) uint8 on a colormap spanning [lo, hi]."""
+    table = lut(cmap)
+    span = hi - lo if hi > lo else 1.0
+    k = np.clip((np.asarray(values, np.float64) - lo) / span, 0.0, 1.0) * (len(table) - 1)
+    return table[k.astype(np.int64)]
+
+
+def clump_palette(n: int) -> np.ndarray:
+    """(n, 3) uint8 distinct muted colours, one per clump id (golden-ratio hues)."""
+    import colorsys
+
+    h = (np.arange(n) * 0.618033988749895) % 1.0
+    s = 0.35 + 0.25 * ((np.arange(n) * 7) % 3) / 2
+    v = 0.72 + 0.2 * ((np.arange(n) * 5) % 4) / 3
+    return (np.array([colorsys.hsv_to_rgb(a, b, c) for a, b, c in zip(h, s, v)]).reshape(n, 3) * 255).astype(np.uint8)
+
+
+@dataclass(frozen=True)
+class Legend:
+    """A colour scale: title, unit, range and colormap name (None for categorical colours)."""
+
+    title: str
+    unit: str = ""
+    lo: float = 0.0
+    hi: float = 1.0
+    cmap: str | None = None
+
+    def html(self) -> str:
+        if self.cmap is None:
+            return f"<div style='font-size:0.8em'><b>{self.title}</b></div>"
+        stops = ", ".join(f"rgb({r},{g},{b})" for r, g, b in lut(self.cmap)[::32].tolist() + [lut(self.cmap)[-1].tolist()])
+        return (f"<div style='font-size:0.8em'><b>{self.title}</b> [{self.unit}]"
+                f"<div style='height:12px;border-radius:3px;margin:3px 0;background:linear-gradient(to right, {stops})'></div>"
+                f"<div style='display:flex;justify-content:space-between'><span>{self.lo:.3g}</span>"
+                f"<span>{0.5 * (self.lo + self.hi):.3g}</span><span>{self.hi:.3g}</span></div></div>")
+
+
+def clump_colours(frame, mode: str, palette: np.ndarray | None = None):
+    """(N, 3) uint8 colours of the frame's clumps and their Legend."""
+    n = frame.n_clumps
+    if mode == "clump":
+        pal = palette if palette is not None and len(palette) >= n else clump_palette(max(n, 1))
+        return pal[:n], Legend("coloured by clump id (each clump its own colour)")
+    if mode == "speed":
+        sp = np.linalg.norm(frame.clump_vel, axis=1) * 1e3
+        hi = float(np.percentile(sp, 99)) if n else 1.0
+        hi = hi if hi > 0 else 1.0
+        return map_colours(sp, 0.0, hi, "viridis"), Legend("clump speed", "mm/s", 0.0, hi, "viridis")
+    if mode == "height":
+        z = frame.clump_pos[:, 2] * 1e3 if n else np.zeros(0)
+        lo, hi = (float(z.min()), float(z.max())) if n else (0.0, 1.0)
+        return map_colours(z, lo, hi, "cividis"), Legend("clump height z", "mm", lo, hi, "cividis")
+    raise ValueError(f"unknown colour mode {mode!r}; choose one of {', '.join(COLOUR_MODES)}")
+
+
+def chain_groups(a, b, force, threshold: float, max_segments: int):
+    """Force chains at or above threshold x max |F| split into len(CHAIN_THICKNESS) groups.
+
+    Returns (fmax, [(points (M, 2, 3) float32, colours (M, 2, 3) uint8) per group]); a, b, force are
+    sorted strongest first (as Frame holds them), so the cap keeps the strongest.
+    """
+    if len(force) == 0:
+        return 0.0, [(np.zeros((0, 2, 3), np.float32), np.zeros((0, 2, 3), np.uint8)) for _ in CHAIN_THICKNESS]
+    fmax = float(force[0]) if force[0] >= force[-1] else float(force.max())
+    fmax = fmax if fmax > 0 else 1.0
+    keep = np.flatnonzero(force >= threshold * fmax)[:max_segments]
+    rel = force[keep] / fmax
+    group = np.searchsorted(np.asarray(CHAIN_BINS), rel, side="right")
+    col = map_colours(rel, 0.0, 1.0, "inferno")
+    out = []
+    for g in range(len(CHAIN_THICKNESS)):
+        sel = keep[group == g]
+        pts = np.stack([a[sel], b[sel]], axis=1).astype(np.float32)
+        c = col[group == g]
+        out.append((pts, np.repeat(c[:, None, :], 2, axis=1)))
+    return fmax, out
+
+
+def velocity_arrows(pos, vel, length: float, min_fraction: float = 0.02, max_arrows: int = 20000):
+    """Arrows (M, 2, 3) from clump centres along their velocity, the fastest `length` [m] long, and
+    their speeds (M,) [m/s]; clumps slower than min_fraction of the fastest are left out."""
+    sp = np.linalg.norm(vel, axis=1)
+    if len(sp) == 0 or sp.max() <= 0:
+        return np.zeros((0, 2, 3), np.float32), np.zeros(0)
+    vmax = float(sp.max())
+    sel = np.flatnonzero(sp >= min_fraction * vmax)
+    if len(sel) > max_arrows:
+        sel = sel[np.argsort(-sp[sel])[:max_arrows]]
+    start = pos[sel]
+    end = start + vel[sel] * (length / vmax)
+    return np.stack([start, end], axis=1).astype(np.float32), sp[sel]
+
+
+def template_mesh(template, subdivisions: int = 1):
+    """(vertices (V, 3) float32 [m], faces (F, 3) uint32) of a clump template's surface."""
+    from shapes.outputs import clump_mesh
+
+    m = clump_mesh(np.asarray(template.centers), np.asarray(template.radii), subdivisions=subdivisions)
+    return np.asarray(m.vertices, np.float32), np.asarray(m.faces, np.uint32)
+
+
+def box_edges(size) -> np.ndarray:
+    """(12, 2, 3) edges of the box [0, Lx] x [0, Ly] x [0, Lz]."""
+    lx, ly, lz = size
+    c = np.array([[x, y, z] for x in (0, lx) for y in (0, ly) for z in (0, lz)], np.float32)
+    pairs = [(0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7), (0, 4), (1, 5), (2, 6), (3, 7)]
+    return np.stack([c[[p for p, _ in pairs]], c[[q for _, q in pairs]]], axis=1)
+
+
+@dataclass
+class ViewOptions:
+    colour_by: str = "clump"
+    show_clumps: bool = True
+    show_box: bool = True
+    show_chains: bool = True
+    chain_threshold: float = 0.2
+    show_arrows: bool = False
+    arrow_length_mm: float = 15.0
+
+
+class SceneView:
+    """viser scene nodes for frames. update() may be called from any thread; it takes a lock."""
+
+    def __init__(self, scene, mesh_detail: int = 1, max_chain_segments: int = 40000, max_arrows: int = 20000,
+                 on_clump_click=None):
+        self.scene = scene
+        self.mesh_detail = mesh_detail
+        self.max_chain_segments = max_chain_segments
+        self.max_arrows = max_arrows
+        self.on_clump_click = on_clump_click
+        self.options = ViewOptions()
+        self.legend = Legend("")
+        self.frame = None
+        self._lock = threading.RLock()
+        self._template_key = None
+        self._meshes: list = []
+        self._groups: list = []
+        self._mesh_cache: dict = {}
+        self._box_size = None
+        self._box = self._edges = self._plate = None
+        self._chains: list = []
+        self._arrows = None
+        self._palette = np.zeros((0, 3), np.uint8)
+        self._radius = 0.003
+        self.chain_fmax = 0.0
+        self.n_chains_shown = 0
+
+    # ----- public --------------------------------------------------------------------------------
+    def update(self, frame=None) -> None:
+        """Show frame (or redraw the last one with the current options)."""
+        with self._lock:
+            if frame is None:
+                frame = self.frame
+            if frame is None:
+                return
+            self.frame = frame
+            self._update_box(frame)
+            self._update_plate(frame)
+            self._update_clumps(frame)
+            self._update_chains(frame)
+            self._update_arrows(frame)
+
+    def clump_id(self, template_index: int, instance_index: int) -> int | None:
+        """Clump id of instance instance_index of template template_index in the frame on show."""
+        with self._lock:
+            if template_index >= len(self._groups):
+                return None
+            g = self._groups[template_index]
+            return int(g[instance_index]) if 0 <= instance_index < len(g) else None
+
+    # ----- parts -----------------------------------------------------------------------------
+    def _update_box(self, frame) -> None:
+        size = tuple(float(v) for v in frame.box_size)
+        if size != self._box_size:
+            for h in (self._box, self._edges):
+                if h is not None:
+                    h.remove()
+            self._box = self.scene.add_box("/rig/box", color=(150, 180, 210), dimensions=size, opacity=0.12,
+                                           side="double", cast_shadow=False, receive_shadow=False,
+                                           position=(size[0] / 2, size[1] / 2, size[2] / 2))
+            self._edges = self.scene.add_line_segments("/rig/box_edges", box_edges(size), (90, 110, 140),
+                                                       thickness=1.5, thickness_units="screen")
+            self._box_size = size
+        vis = bool(self.options.show_box)
+        self._box.visible = vis
+        self._edges.visible = vis
+
+    def _update_plate(self, frame) -> None:
+        if frame.plate_center is None:
+            if self._plate is not None:
+                self._plate.visible = False
+            return
+        t = float(frame.plate_thickness)
+        pos = (float(frame.plate_center[0]), float(frame.plate_center[1]), float(frame.plate_center[2]) + t / 2)
+        if self._plate is None:
+            self._plate = self.scene.add_box("/rig/plate", color=(200, 80, 60),
+                                             dimensions=(frame.plate_size[0], frame.plate_size[1], t),
+                                             opacity=0.85, position=pos)
+        self._plate.position = pos
+        self._plate.visible = True
+
+    def _update_clumps(self, frame) -> None:
+        key = tuple((t.name, t.n_spheres, float(t.mass)) for t in frame.templates)
+        if key != self._template_key:
+            for h in self._meshes:
+                h.remove()
+            self._meshes = []
+            r = [float(np.mean(t.radii)) for t in frame.templates]
+            self._radius = float(np.mean(r)) if r else 0.003
+            for k, t in enumerate(frame.templates):
+                mk = (key[k], self.mesh_detail)
+                if mk not in self._mesh_cache:
+                    self._mesh_cache[mk] = template_mesh(t, self.mesh_detail)
+                v, f = self._mesh_cache[mk]
+                h = self.scene.add_batched_meshes_simple(
+                    f"/clumps/t{k:03d}", v, f, batched_wxyzs=np.array([[1.0, 0, 0, 0]], np.float32),
+                    batched_positions=np.zeros((1, 3), np.float32), lod="off", visible=False,
+                    cast_shadow=False, receive_shadow=False)
+                h.on_click(self._click_handler(k))
+                self._meshes.append(h)
+            self._template_key = key
+            self._groups = [np.zeros(0, np.int64)] * len(self._meshes)
+        if len(self._palette) < frame.n_clumps:
+            self._palette = clump_palette(max(frame.n_clumps, 64))
+        colours, self.legend = clump_colours(frame, self.options.colour_by, self._palette)
+        order = np.argsort(frame.clump_template, kind="stable")
+        counts = np.bincount(frame.clump_template, minlength=len(self._meshes)) if frame.n_clumps else \
+            np.zeros(len(self._meshes), np.int64)
+        starts = np.concatenate([[0], np.cumsum(counts)])
+        groups = []
+        for k, h in enumerate(self._meshes):
+            idx = order[starts[k]:starts[k + 1]]
+            groups.append(idx)
+            if len(idx) == 0 or not self.options.show_clumps:
+                h.visible = False
+                continue
+            h.batched_positions = frame.clump_pos[idx]
+            h.batched_wxyzs = frame.clump_quat[idx]
+            h.batched_colors = colours[idx]
+            h.visible = True
+        self._groups = groups
+
+    def _click_handler(self, template_index: int):
+        def handler(event):
+            if self.on_clump_click is None or event.instance_index is None:
+                return
+            cid = self.clump_id(template_index, int(event.instance_index))
+            if cid is not None:
+                self.on_clump_click(cid)
+        return handler
+
+    def _update_chains(self, frame) -> None:
+        if not self._chains:
+            for g, w in enumerate(CHAIN_THICKNESS):
+                self._chains.append(self.scene.add_line_segments(
+                    f"/force_chains/g{g}", np.zeros((1, 2, 3), np.float32), (0, 0, 0),
+                    thickness=w * 0.6 * self._radius, visible=False))
+        fmax, groups = chain_groups(frame.chain_a, frame.chain_b, frame.chain_force,
+                                    self.options.chain_threshold, self.max_chain_segments)
+        self.chain_fmax = fmax
+        self.n_chains_shown = int(sum(len(p) for p, _ in groups))
+        for h, (pts, col), w in zip(self._chains, groups, CHAIN_THICKNESS):
+            if len(pts) == 0 or not self.options.show_chains:
+                h.visible = False
+                continue
+            h.points = pts
+            h.colors = col
+            h.thickness = w * 0.6 * self._radius
+            h.visible = True
+
+    def _update_arrows(self, frame) -> None:
+        if not self.options.show_arrows:
+            if self._arrows is not None:
+                self._arrows.visible = False
+            return
+        pts, sp = velocity_arrows(frame.clump_pos, frame.clump_vel, self.options.arrow_length_mm * 1e-3,
+                                  max_arrows=self.max_arrows)
+        if len(pts) == 0:
+            if self._arrows is not None:
+                self._arrows.visible = False
+            return
+        hi = float(sp.max())
+        col = map_colours(sp, 0.0, hi, "viridis")
+        r = self._radius
+        if self._arrows is None:
+            self._arrows = self.scene.add_arrows("/velocity", pts, col, shaft_radius=0.12 * r,
+                                                 head_radius=0.3 * r, head_length=0.7 * r)
+        else:
+            self._arrows.points = pts
+            self._arrows.colors = col
+        self._arrows.visible = True
