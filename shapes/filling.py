@@ -148,8 +148,160 @@ def reconstruct_solid(main: ViewGeometry, left: ViewGeometry, top: ViewGeometry,
     return SolidGrid(solid=hull & sweep, hull=hull, lo=lo, h=h)
 
 
+SMALL_BUDGET = 40
+"""Budgets up to this use the net-gain greedy (fitted_fill_small); larger ones the inscribed cover."""
+
+
 def fitted_fill(grid: SolidGrid, max_spheres: int, coverage: float = 0.995, refine: bool = True):
-    """Greedy inscribed-sphere cover of the voxel solid.
+    """Spheres for the voxel solid within a budget of max_spheres (exactly max_spheres unless the
+    inscribed cover reaches `coverage` earlier). Small budgets (<= SMALL_BUDGET): fitted_fill_small;
+    larger: fitted_fill_cover."""
+    if max_spheres < 1:
+        raise ValueError("max_spheres must be at least 1")
+    if max_spheres <= SMALL_BUDGET:
+        return fitted_fill_small(grid, max_spheres, refine=refine)
+    return fitted_fill_cover(grid, max_spheres, coverage=coverage, refine=refine)
+
+
+def _ball_box(grid: SolidGrid, c, r):
+    """Slice of the cells within r of c and their distances to c [mm]."""
+    h = grid.h
+    i0 = np.maximum(np.floor((c - r - grid.lo) / h - 0.5).astype(int), 0)
+    i1 = np.minimum(np.ceil((c + r - grid.lo) / h - 0.5).astype(int) + 1, grid.solid.shape)
+    sl = tuple(slice(a, b) for a, b in zip(i0, i1))
+    gx = grid.lo[0] + (np.arange(i0[0], i1[0]) + 0.5) * h - c[0]
+    gy = grid.lo[1] + (np.arange(i0[1], i1[1]) + 0.5) * h - c[1]
+    gz = grid.lo[2] + (np.arange(i0[2], i1[2]) + 0.5) * h - c[2]
+    return sl, np.sqrt(gx[:, None, None] ** 2 + gy[None, :, None] ** 2 + gz[None, None, :] ** 2)
+
+
+def score_union(grid: SolidGrid, centres: np.ndarray, radii: np.ndarray) -> float:
+    """Voxel accuracy of a sphere union against the solid: mean IoU of the three axis projections
+    minus 2 |volume error| minus half the summed |L/W/H error| (higher is better)."""
+    union = np.zeros(grid.solid.shape, bool)
+    for c, r in zip(centres, radii):
+        sl, d = _ball_box(grid, c, r)
+        union[sl] |= d <= r
+    solid = grid.solid
+    ious = []
+    for ax in range(3):
+        a, b = solid.any(axis=ax), union.any(axis=ax)
+        ious.append(np.count_nonzero(a & b) / max(np.count_nonzero(a | b), 1))
+    vs = max(np.count_nonzero(solid), 1)
+    verr = abs(np.count_nonzero(union & solid) + np.count_nonzero(union & ~solid) * 1.0 - vs) / vs
+    occ = np.argwhere(solid)
+    ext_s = (occ.max(axis=0) - occ.min(axis=0) + 1) * grid.h
+    ext_u = (centres + radii[:, None]).max(axis=0) - (centres - radii[:, None]).min(axis=0)
+    return float(np.mean(ious) - 2.0 * verr - 0.5 * np.sum(np.abs(ext_u / ext_s - 1)))
+
+
+def fitted_fill_small(grid: SolidGrid, max_spheres: int, refine: bool = True, n_probe: int = 40):
+    """Exactly max_spheres spheres minimising the voxel symmetric difference, for small budgets.
+
+    With ~10 spheres inscribed spheres leave a third of the volume empty, so every sphere here may poke
+    out of the solid: greedily, the candidate (centre on the medial surface of the uncovered solid, radius
+    from 0.5 to 1.6 x its inscribed radius; candidates are the n_probe/2 deepest and n_probe drawn with
+    weight r^3 from a fixed-seed generator, so the result is deterministic, within the solid's bounding box) that adds most
+    (uncovered solid cells - new cells outside) is placed; then refine_radii. Tried with 0, 2 (+-x) and
+    6 (+-x, +-y, +-z) tip spheres placed first; the variant with the best score_union is kept, and
+    finally all radii are scaled by the factor in [1, 1.2] with the best score_union (the scallops
+    between few spheres otherwise leave the volume 5-15 % short).
+    Returns centres (S, 3) [mm], radii (S,) [mm], S = max_spheres.
+    """
+    solid = grid.solid
+    h = grid.h
+    edt = ndimage.distance_transform_edt(solid) * h
+    radius = np.where(solid, np.maximum(edt - 0.5 * h, 0.5 * h), 0.0)
+    medial = np.zeros(solid.shape, bool)  # ridge cells: a local maximum of the EDT along some axis
+    for ax in range(3):
+        fwd, back = np.roll(edt, 1, axis=ax), np.roll(edt, -1, axis=ax)
+        medial |= (edt >= fwd) & (edt >= back)
+    medial &= solid
+    inside = np.flatnonzero(solid.ravel())
+    if len(inside) == 0:
+        raise ValueError("empty reconstruction")
+    pts_all = grid.centres(inside)
+    rr_all = radius.ravel()[inside]
+    med_idx = np.flatnonzero(medial.ravel())
+    med_pts = grid.centres(med_idx)
+    med_r = radius.ravel()[med_idx]
+    occ = np.argwhere(solid)
+    box_lo = grid.lo + occ.min(axis=0) * h
+    box_hi = grid.lo + (occ.max(axis=0) + 1) * h
+    sign = np.where(solid, 1.0, -1.0)
+    step = 0.25 * h
+
+    def run(n_tips):
+        rng = np.random.default_rng(0)
+        covered = np.zeros(solid.shape, bool)
+        centres, radii = [], []
+
+        def place(c, r):
+            sl, d = _ball_box(grid, c, r)
+            covered[sl] |= d <= r
+            centres.append(c)
+            radii.append(r)
+
+        tips = [(0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0), (2, 1.0), (2, -1.0)][:n_tips]
+        for axis, sgn in tips:
+            if len(radii) >= max_spheres:
+                break
+            k = int(np.argmax(sgn * pts_all[:, axis] + rr_all))
+            place(pts_all[k], rr_all[k])
+        while len(radii) < max_spheres:
+            free = ~covered.ravel()[med_idx]
+            cand = np.flatnonzero(free)
+            if len(cand) == 0:
+                cand = np.arange(len(med_idx))
+            deep = cand[np.argsort(-med_r[cand])[:n_probe // 2]]
+            w = med_r[cand] ** 3
+            spread = rng.choice(cand, size=min(n_probe, len(cand)), replace=False, p=w / w.sum())
+            cand = np.unique(np.concatenate([deep, spread]))
+            best = None
+            for k in cand:
+                c, r0 = med_pts[k], med_r[k]
+                cap = max(float(np.min(np.minimum(c - box_lo, box_hi - c))), 0.5 * h)
+                r_hi = min(1.6 * r0 + 2 * h, max(cap, r0))
+                sl, d = _ball_box(grid, c, r_hi)
+                val = (sign[sl] * ~covered[sl]).ravel()
+                dd = d.ravel()
+                near = dd <= r_hi
+                gain = np.cumsum(np.bincount((dd[near] / step).astype(int), weights=val[near],
+                                             minlength=int(r_hi / step) + 2))
+                lo_bin = int(np.ceil(min(0.5 * r0, r_hi) / step))
+                hi_bin = int(np.floor(r_hi / step))
+                if hi_bin < lo_bin:
+                    continue
+                j = lo_bin + int(np.argmax(gain[lo_bin:hi_bin + 1]))
+                if best is None or gain[j] > best[0]:
+                    best = (gain[j], c, (j + 1) * step - 1e-9)
+            if best is None:
+                break
+            place(best[1], best[2])
+        centres, radii = np.asarray(centres, float), np.asarray(radii, float)
+        if refine:
+            radii = refine_radii(grid, centres, radii)
+        return centres, radii
+
+    best = None
+    for n_tips in (0, 2, 6):
+        if n_tips and n_tips > max_spheres // 2:
+            continue
+        c, r = run(n_tips)
+        sc = score_union(grid, c, r)
+        if best is None or sc > best[0]:
+            best = (sc, c, r)
+    # few spheres leave scallops between them: a common radius factor that trades some spill for volume
+    _, c, r = best
+    for f in (1.02, 1.04, 1.06, 1.08, 1.10, 1.13, 1.16, 1.20):
+        sc = score_union(grid, c, r * f)
+        if sc > best[0]:
+            best = (sc, c, r * f)
+    return best[1], best[2]
+
+
+def fitted_fill_cover(grid: SolidGrid, max_spheres: int, coverage: float = 0.995, refine: bool = True):
+    """Greedy inscribed-sphere cover of the voxel solid (large budgets).
 
     Radii are the distance to the outline (Euclidean distance transform, so every sphere lies inside the
     reconstruction). The six extreme spheres (tips along +-x, +-y, +-z: the inscribed sphere reaching

@@ -53,9 +53,15 @@ def silhouette_photo(mesh, view: str, mm_per_px: float) -> np.ndarray:
     return np.repeat(np.clip(img, 0, 255).astype(np.uint8)[..., None], 3, axis=2)
 
 
+LIBRARY_META = ("mode", "n_main", "max_spheres", "coefficients", "metrics")
+"""Template meta kept in library files (the photo sources, scale and frame are the same for all)."""
+
+
 def make_library(count: int = 50, seed: int = 1, n_main: int = 4, mode: str = DEFAULT_MODE,
-                 density: float = 2777.0, px_per_length: int = 400):
-    """Random pebble templates. Returns a list of (ClumpTemplate, report with the true dims/volume)."""
+                 density: float = 2777.0, px_per_length: int = 400, max_spheres: int | None = None):
+    """Random pebble templates. Returns a list of (ClumpTemplate, report with the true dims/volume).
+
+    Sphere count per template: n_main x n_left (both modes), or max_spheres in the fitted mode."""
     if count < 1 or count > 10000:
         raise InputError(f"--count must be from 1 to 10000, got {count}")
     rng = np.random.default_rng(seed)
@@ -70,12 +76,17 @@ def make_library(count: int = 50, seed: int = 1, n_main: int = 4, mode: str = DE
             img = silhouette_photo(mesh, k, mmpp)
             views[k] = view_from_photo_array(img, k, f"synthetic pebble {i} ({k} silhouette)")
         name = f"pebble_{i:03d}"
-        res = import_views(views, Scale(mm_per_px=mmpp), n_main=n_main, mode=mode, density=density, name=name)
+        res = import_views(views, Scale(mm_per_px=mmpp), n_main=n_main, mode=mode, density=density, name=name,
+                           max_spheres=max_spheres)
         ext = np.asarray(mesh.vertices).max(axis=0) - np.asarray(mesh.vertices).min(axis=0)
         res.report["true_dims_mm"] = [float(v) for v in ext]
         res.report["true_volume_mm3"] = float(mesh.volume)
         res.report["generator"] = {"seed": seed, "index": i, **peb.params}
-        res.template.meta["source"] = {"generator": "shapes.synthetic.random_pebble", "seed": seed, "index": i}
-        res.template.meta["true_dims_mm"] = res.report["true_dims_mm"]
+        meta = {k: res.template.meta[k] for k in LIBRARY_META if k in res.template.meta}
+        meta["source"] = {"generator": "shapes.synthetic.random_pebble", "seed": seed, "index": i}
+        meta["true_dims_mm"] = res.report["true_dims_mm"]
+        meta["true_volume_mm3"] = res.report["true_volume_mm3"]
+        res.template.meta.clear()
+        res.template.meta.update(meta)
         out.append((res.template, res.report))
     return out

@@ -199,18 +199,23 @@ def plot_accuracy(rows: list, path, truth: dict | None = None) -> None:
     import matplotlib.pyplot as plt
 
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4.5))
-    for mode, style in (("paper", "--"), ("fitted", "-")):
-        rr = [r for r in rows if r["mode"] == mode]
-        if not rr:
-            continue
+    series = []
+    for r in rows:
+        key = (r["mode"], str(r.get("budget", "paper")))
+        if key not in series:
+            series.append(key)
+    for mode, budget in series:
+        style = "--" if mode == "paper" else ("-" if budget == "paper" else ":")
+        rr = [r for r in rows if r["mode"] == mode and str(r.get("budget", "paper")) == budget]
+        label = mode if budget == "paper" else f"{mode} {budget}"
         n = [r["n_spheres"] for r in rr]
         for k, c in (("main", "C0"), ("left", "C1"), ("top", "C2")):
-            a1.plot(n, [r[f"iou_{k}"] for r in rr], style, marker="o", color=c, label=f"{mode} {k}")
+            a1.plot(n, [r[f"iou_{k}"] for r in rr], style, marker="o", color=c, label=f"{label} {k}")
         ref = "volume_error" if truth else "volume_vs_3view"
-        a2.plot(n, [100 * r[ref] for r in rr], style, marker="s", color="k", label=f"{mode} volume")
+        a2.plot(n, [100 * r[ref] for r in rr], style, marker="s", color="k", label=f"{label} volume")
         if truth:
             for d, c in (("length", "C3"), ("width", "C4"), ("height", "C5")):
-                a2.plot(n, [100 * r[f"{d}_error"] for r in rr], style, marker=".", color=c, label=f"{mode} {d}")
+                a2.plot(n, [100 * r[f"{d}_error"] for r in rr], style, marker=".", color=c, label=f"{label} {d}")
         for r in rr:
             a1.annotate(f"n_main {r['n_main']}", (r["n_spheres"], r["iou_main"]), fontsize=6)
     a1.set_xscale("log")

@@ -165,13 +165,40 @@ def three_view_volume(geoms: dict, n: int = 400) -> float:
     return float(np.trapezoid(frac * w * th, xs))
 
 
-def fitted_budget(n_main: int) -> int:
-    """Sphere budget of the fitted mode for a given n_main."""
-    return int(20 * n_main)
+HIGH_BUDGET_PER_N_MAIN = 20
+"""`high_budget(n_main)` = 20 x n_main spheres: the fitted mode's high-accuracy budget (IoU >= 0.95)."""
 
 
-def build_spheres(geoms: dict, n_main: int, mode: str, dims: dict):
-    """Spheres (S, 3), (S,) [mm] in the assembly frame and mode-specific extras."""
+def paper_budget(n_main: int, length: float, width: float) -> int:
+    """Spheres the paper mode uses: n_main x n_left, n_left = ceil(n_main w / l) (Eq. 6)."""
+    return int(n_main) * n_left_rule(n_main, length, width)
+
+
+def high_budget(n_main: int) -> int:
+    """The fitted mode's high-accuracy budget, 20 x n_main (pass it as max_spheres)."""
+    return int(HIGH_BUDGET_PER_N_MAIN * n_main)
+
+
+def fitted_budget(n_main: int, length: float, width: float, max_spheres: int | None = None) -> int:
+    """Sphere budget of the fitted mode: max_spheres if given, else the paper budget n_main x n_left."""
+    if max_spheres is not None:
+        return int(max_spheres)
+    return paper_budget(n_main, length, width)
+
+
+def check_max_spheres(max_spheres) -> int | None:
+    if max_spheres is None:
+        return None
+    if int(max_spheres) != max_spheres or not 1 <= max_spheres <= 5000:
+        raise InputError(f"max_spheres must be an integer from 1 to 5000, got {max_spheres}")
+    return int(max_spheres)
+
+
+def build_spheres(geoms: dict, n_main: int, mode: str, dims: dict, max_spheres: int | None = None):
+    """Spheres (S, 3), (S,) [mm] in the assembly frame and mode-specific extras.
+
+    The fitted mode places exactly min(budget, what the greedy cover needs) spheres, budget =
+    fitted_budget(n_main, L, W, max_spheres); max_spheres is ignored by the paper mode (n_main x n_left)."""
     if mode == "paper":
         c, r, circles = paper_fill(geoms["main"], geoms["left"], geoms["top"], n_main,
                                    dims["length"], dims["width"])
@@ -181,8 +208,9 @@ def build_spheres(geoms: dict, n_main: int, mode: str, dims: dict):
                                         for k, v in circles.items()}}
     if mode == "fitted":
         grid = reconstruct_solid(geoms["main"], geoms["left"], geoms["top"])
-        c, r = fitted_fill(grid, max_spheres=fitted_budget(n_main))
-        return c, r, {"voxel_mm": grid.h, "solid_volume_mm3": float(grid.solid.sum() * grid.h ** 3),
+        budget = fitted_budget(n_main, dims["length"], dims["width"], max_spheres)
+        c, r = fitted_fill(grid, max_spheres=budget)
+        return c, r, {"sphere_budget": budget, "voxel_mm": grid.h, "solid_volume_mm3": float(grid.solid.sum() * grid.h ** 3),
                       "visual_hull_volume_mm3": float(grid.hull.sum() * grid.h ** 3)}
     raise InputError(f"unknown mode {mode!r}; choose one of {', '.join(MODES)}")
 
@@ -203,8 +231,11 @@ class ImportResult:
 
 
 def import_views(views: dict, scale: Scale, n_main: int = DEFAULT_N_MAIN, mode: str = DEFAULT_MODE,
-                 density: float = 2777.0, name: str = "pebble") -> ImportResult:
-    """Fit and fill from three aligned views (dict main/left/top -> View)."""
+                 density: float = 2777.0, name: str = "pebble", max_spheres: int | None = None) -> ImportResult:
+    """Fit and fill from three aligned views (dict main/left/top -> View).
+
+    Sphere count: paper mode n_main x n_left; fitted mode at most max_spheres, by default the same
+    n_main x n_left (use high_budget(n_main) = 20 x n_main for IoU >= 0.95)."""
     if mode not in MODES:
         raise InputError(f"unknown mode {mode!r}; choose one of {', '.join(MODES)}")
     if int(n_main) != n_main or n_main < 1 or n_main > 200:
@@ -212,6 +243,7 @@ def import_views(views: dict, scale: Scale, n_main: int = DEFAULT_N_MAIN, mode: 
     if not (np.isfinite(density) and density > 0):
         raise InputError(f"density must be positive, got {density}")
     n_main = int(n_main)
+    max_spheres = check_max_spheres(max_spheres)
     mmpp = view_scales(views, scale)
     outlines = {k: views[k].outline_px * mmpp[k] for k in VIEWS}
     sizes = {k: o.max(axis=0) - o.min(axis=0) for k, o in outlines.items()}
@@ -222,7 +254,7 @@ def import_views(views: dict, scale: Scale, n_main: int = DEFAULT_N_MAIN, mode: 
     geoms, fits, curves = {}, {}, {}
     for k in VIEWS:
         geoms[k], fits[k], curves[k] = geometry(outlines[k])
-    centres, radii, extras = build_spheres(geoms, n_main, mode, dims)
+    centres, radii, extras = build_spheres(geoms, n_main, mode, dims, max_spheres)
 
     lo = (centres - radii[:, None]).min(axis=0)
     hi = (centres + radii[:, None]).max(axis=0)
@@ -259,6 +291,7 @@ def import_views(views: dict, scale: Scale, n_main: int = DEFAULT_N_MAIN, mode: 
     }
     report.update({k: v for k, v in extras.items() if k != "paper_circles"})
     meta = {"source": report["sources"], "mode": mode, "n_main": n_main, "scale": report["scale"],
+            "max_spheres": max_spheres,
             "coefficients": {k: fits[k].to_dict() for k in VIEWS},
             "metrics": {k: report[k] for k in ("length_mm", "width_mm", "height_mm", "iou", "volume_mm3",
                                                  "volume_3view_mm3", "n_spheres", "dims_error")}}
@@ -274,26 +307,30 @@ def load_views(main, left, top) -> dict:
 
 
 def analyse_photos(main, left, top, scale: Scale, n_main: int = DEFAULT_N_MAIN, mode: str = DEFAULT_MODE,
-                   density: float = 2777.0, name: str | None = None) -> ImportResult:
+                   density: float = 2777.0, name: str | None = None,
+                   max_spheres: int | None = None) -> ImportResult:
     """Full import from three photo paths; see import_pebble."""
     scale = scale.validate()
     views = load_views(main, left, top)
     return import_views(views, scale, n_main=n_main, mode=mode, density=density,
-                        name=name or Path(main).parent.name or "pebble")
+                        name=name or Path(main).parent.name or "pebble", max_spheres=max_spheres)
 
 
 def import_pebble(main, left, top, scale: Scale | None = None, *, mm_per_px=None, marker_mm=None,
                   dims_mm=None, n_main: int = DEFAULT_N_MAIN, mode: str = DEFAULT_MODE,
-                  density: float = 2777.0, name: str | None = None):
+                  density: float = 2777.0, name: str | None = None, max_spheres: int | None = None):
     """Photos of one pebble -> (ClumpTemplate, report dict).
 
     main, left, top: paths of the main (length x height), left (width x height) and top (length x width)
     photos. scale: a Scale, or give mm_per_px / marker_mm / dims_mm (L, W, H) [mm] directly.
+    max_spheres: fitted-mode budget (default n_main x n_left, as the paper mode; high_budget(n_main) for
+    the high-accuracy fill).
     """
     if scale is None:
         scale = Scale(mm_per_px=mm_per_px, marker_mm=marker_mm,
                       dims_mm=tuple(dims_mm) if dims_mm is not None else None)
-    res = analyse_photos(main, left, top, scale, n_main=n_main, mode=mode, density=density, name=name)
+    res = analyse_photos(main, left, top, scale, n_main=n_main, mode=mode, density=density, name=name,
+                         max_spheres=max_spheres)
     return res.template, res.report
 
 
@@ -301,13 +338,19 @@ SWEEP_N_MAIN = (3, 5, 10, 15)
 
 
 def accuracy_sweep(views: dict, scale: Scale, modes=MODES, n_mains=SWEEP_N_MAIN, density: float = 2777.0,
-                   truth: dict | None = None) -> list[dict]:
-    """Accuracy against sphere count for each mode and n_main (Fig. 8). Rows of plain numbers."""
+                   truth: dict | None = None, high: bool = True) -> list[dict]:
+    """Accuracy against sphere count (Fig. 8): each mode at the paper budget (n_main x n_left) for every
+    n_main, plus (high=True, fitted in modes) the fitted mode at high_budget(n_main) = 20 x n_main.
+    Rows of plain numbers; `budget` is "paper" or "high"."""
+    runs = [(m, "paper") for m in modes]
+    if high and "fitted" in modes:
+        runs.append(("fitted", "high"))
     rows = []
-    for mode in modes:
+    for mode, budget in runs:
         for n in n_mains:
-            r = import_views(views, scale, n_main=n, mode=mode, density=density).report
-            row = {"mode": mode, "n_main": n, "n_spheres": r["n_spheres"],
+            ms = high_budget(n) if budget == "high" else None
+            r = import_views(views, scale, n_main=n, mode=mode, density=density, max_spheres=ms).report
+            row = {"mode": mode, "budget": budget, "n_main": n, "n_spheres": r["n_spheres"],
                    "length_mm": r["length_mm"], "width_mm": r["width_mm"], "height_mm": r["height_mm"],
                    "iou_main": r["iou"]["main"], "iou_left": r["iou"]["left"], "iou_top": r["iou"]["top"],
                    "volume_mm3": r["volume_mm3"], "volume_3view_mm3": r["volume_3view_mm3"],

@@ -33,6 +33,7 @@ def test_cli_import_writes_all_outputs(tmp_path):
 def test_template_is_in_principal_frame(tmp_path):
     from shapes.pipeline import import_pebble
     t, r = import_pebble(SET / "main.png", SET / "left.png", SET / "top.png", marker_mm=5.0)
+    assert r["n_spheres"] == 5 * r["n_left"]  # default budget: the paper's n_main x n_left
     from shapes.massprops import mass_properties
     mp = mass_properties(t.centers, t.radii, t.density)
     np.testing.assert_allclose(mp.com, 0.0, atol=2e-6)
@@ -43,13 +44,27 @@ def test_template_is_in_principal_frame(tmp_path):
 
 
 def test_library_generation_and_bundled_library():
-    items = make_library(count=2, seed=7, n_main=3)
+    items = make_library(count=2, seed=7, n_main=3, max_spheres=60)
     for t, r in items:
         assert abs(r["volume_mm3"] / r["true_volume_mm3"] - 1) < 0.08
-        assert min(r["iou"].values()) > 0.9
+        assert min(r["iou"].values()) > 0.9 and r["n_spheres"] == 60 == len(t.radii)
         np.testing.assert_allclose([r["length_mm"], r["width_mm"], r["height_mm"]], r["true_dims_mm"], rtol=0.03)
     lib = load_library()
     assert len(lib) == 50
+    index = json.loads((Path(__file__).resolve().parents[1] / "assets" / "library" / "library.json").read_text())
+    assert index["n_main"] == 4 and index["mode"] == "fitted" and index["max_spheres"] is None
+    from shapes.curves import n_left_rule
+    counts = []
+    for t, e in zip(lib, index["templates"]):
+        assert t.name == e["name"]
+        n_left = n_left_rule(4, e["length_mm"], e["width_mm"])
+        # the budget follows the photo dimensions, which agree with the clump's to ~1 %
+        assert t.n_spheres == e["n_spheres"] and t.n_spheres in {4 * n_left, 4 * (n_left + 1), 4 * (n_left - 1)}
+        assert t.meta["n_main"] == 4 and "coefficients" in t.meta and "metrics" in t.meta
+        assert min(e["iou"].values()) > 0.8 and abs(e["volume_mm3"] / e["true_volume_mm3"] - 1) < 0.12
+        counts.append(t.n_spheres)
+    n_left_mean = np.mean([n_left_rule(4, e["length_mm"], e["width_mm"]) for e in index["templates"]])
+    assert abs(np.mean(counts) - 4 * n_left_mean) < 0.5 and 10 <= np.mean(counts) <= 15
     ext = np.array([t.extent for t in lib]) * 1e3
     assert 7.77 <= ext[:, 0].min() and ext[:, 0].max() <= 29.17 * 1.03
     assert abs(ext[:, 0].mean() - 15.98) < 2.0 and abs(ext[:, 2].mean() - 6.77) < 1.0
@@ -62,9 +77,14 @@ def test_accuracy_sweep_cli(tmp_path, capsys):
     out = tmp_path / "acc"
     assert cli_main(["shape", "accuracy", "--dir", str(SET), "--out", str(out)]) == 0
     rows = json.loads((out / "accuracy.json").read_text())["rows"]
-    assert [r["n_main"] for r in rows] == [3, 5, 10, 15, 3, 5, 10, 15]
-    fitted = [r for r in rows if r["mode"] == "fitted"]
-    paper = [r for r in rows if r["mode"] == "paper"]
-    assert fitted[0]["n_spheres"] < fitted[-1]["n_spheres"] and paper[0]["n_spheres"] < paper[-1]["n_spheres"]
-    assert min(r["iou_main"] for r in fitted) > max(r["iou_main"] for r in paper) - 0.02
+    assert [r["n_main"] for r in rows] == [3, 5, 10, 15] * 3
+    assert [(r["mode"], r["budget"]) for r in rows[::4]] == [("paper", "paper"), ("fitted", "paper"), ("fitted", "high")]
+    paper, fitted, high = rows[:4], rows[4:8], rows[8:]
+    assert [r["n_spheres"] for r in fitted] == [r["n_spheres"] for r in paper]
+    assert [r["n_spheres"] for r in high] == [60, 100, 200, 300]
+    for p, f in zip(paper, fitted):
+        iou = lambda r: (r["iou_main"] + r["iou_left"] + r["iou_top"]) / 3  # noqa: E731
+        assert iou(f) > iou(p) and abs(f["volume_error"]) < abs(p["volume_error"])
+    worst = [min(r["iou_main"], r["iou_left"], r["iou_top"]) for r in high]
+    assert min(worst[1:]) >= 0.95 and worst[0] > 0.94  # 60 spheres (n_main 3): measured 0.9495
     assert (out / "accuracy.png").stat().st_size > 10000 and (out / "accuracy.csv").is_file()

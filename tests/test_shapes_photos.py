@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from shapes.pipeline import Scale, import_views, load_views
+from shapes.pipeline import Scale, high_budget, import_views, load_views, paper_budget
 
 PHOTOS = Path(__file__).resolve().parents[1] / "assets" / "photos"
 SETS = ["ellipsoid", "superellipsoid", "pebble_a", "pebble_b", "fractured"]
@@ -22,12 +22,17 @@ def _truth(name):
 
 @pytest.fixture(scope="module")
 def results(photo_views):
+    """n_main 5: "fitted" at the high budget (20 x n_main = 100), "paper" and "fitted_pb" (fitted at the paper
+    budget n_main x n_left) at 5 x n_left; n_main 3: "paper3" and "fitted_pb3"."""
     out = {}
     for name in SETS:
-        t = _truth(name)
-        for mode in ("fitted", "paper"):
-            out[name, mode] = import_views(photo_views[name], Scale(marker_mm=t["marker_mm"]), n_main=5,
-                                           mode=mode).report
+        sc = Scale(marker_mm=_truth(name)["marker_mm"])
+        v = photo_views[name]
+        out[name, "fitted"] = import_views(v, sc, n_main=5, mode="fitted", max_spheres=high_budget(5)).report
+        out[name, "paper"] = import_views(v, sc, n_main=5, mode="paper").report
+        out[name, "fitted_pb"] = import_views(v, sc, n_main=5, mode="fitted").report
+        out[name, "paper3"] = import_views(v, sc, n_main=3, mode="paper").report
+        out[name, "fitted_pb3"] = import_views(v, sc, n_main=3, mode="fitted").report
     return out
 
 
@@ -47,7 +52,7 @@ def test_fitted_mode_matches_truth(results, name):
     else:
         assert abs(err) < 0.05, err
     assert abs(r["volume_3view_mm3"] / t["volume_mm3"] - 1) < (0.08 if name == "fractured" else 0.03)
-    assert 40 <= r["n_spheres"] <= 100
+    assert r["n_spheres"] == 100 and r["sphere_budget"] == 100  # the greedy cover stops at 99.5 % only later
 
 
 @pytest.mark.parametrize("name", SETS)
@@ -98,3 +103,47 @@ def test_scale_modes_agree(photo_views):
         assert abs(r["volume_mm3"] / t["volume_mm3"] - 1) < 0.05
     assert abs(a["mm_per_px"]["main"] / t["mm_per_px"] - 1) < 0.01
     assert b["mm_per_px"]["top"] == pytest.approx(t["mm_per_px"])
+
+
+@pytest.mark.parametrize("name", SETS)
+@pytest.mark.parametrize("n_main", [3, 5])
+def test_fitted_budget_is_the_paper_count_exactly(results, name, n_main):
+    sfx = "3" if n_main == 3 else ""
+    p, f = results[name, "paper" + sfx], results[name, "fitted_pb" + sfx]
+    assert f["n_spheres"] == p["n_spheres"] == n_main * p["n_left"] == f["sphere_budget"]
+    assert f["n_spheres"] == paper_budget(n_main, f["photo_length_mm"], f["photo_width_mm"])
+
+
+def test_fitted_at_paper_budget_at_least_as_accurate_as_paper(results):
+    """Same sphere count (n_main x n_left): fitted vs paper, per set, mean per-view IoU and |volume error|.
+
+    Measured (n_main 3 / 5), mean IoU paper -> fitted: ellipsoid 0.700 -> 0.746 / 0.792 -> 0.92,
+    superellipsoid 0.804 -> 0.893 / 0.775 -> 0.95, pebble_a 0.760 -> 0.812 / 0.772 -> 0.93, pebble_b 0.779 ->
+    0.869 / 0.797 -> 0.93, fractured 0.777 -> 0.839 / 0.782 -> 0.91; |V err| paper -> fitted at n_main 3:
+    40.4 -> 2.0, 4.5 -> 3.2, 27.3 -> 1.0, 12.0 -> 1.8, 23.7 -> 5.1 %.
+    """
+    for name in SETS:
+        vol = _truth(name)["volume_mm3"]
+        for sfx in ("3", ""):
+            p, f = results[name, "paper" + sfx], results[name, "fitted_pb" + sfx]
+            iou_p, iou_f = np.mean(list(p["iou"].values())), np.mean(list(f["iou"].values()))
+            ev_p, ev_f = abs(p["volume_mm3"] / vol - 1), abs(f["volume_mm3"] / vol - 1)
+            assert iou_f >= iou_p + 0.03, (name, sfx, iou_p, iou_f)
+            assert ev_f <= ev_p, (name, sfx, ev_p, ev_f)
+            assert ev_f < 0.08, (name, sfx, ev_f)
+        f5 = results[name, "fitted_pb"]
+        assert min(f5["iou"].values()) > 0.88, (name, f5["iou"])
+        for d in ("length", "width", "height"):
+            assert abs(f5["dims_error"][d]) < 0.05, (name, d, f5["dims_error"])
+
+
+def test_max_spheres_is_respected_exactly(photo_views):
+    v, sc = photo_views["pebble_a"], Scale(marker_mm=_truth("pebble_a")["marker_mm"])
+    for n_main, ms in ((4, 1), (4, 7), (2, 33), (3, 45)):
+        r = import_views(v, sc, n_main=n_main, mode="fitted", max_spheres=ms).report
+        assert r["n_spheres"] == ms == r["sphere_budget"], (ms, r["n_spheres"])
+    r = import_views(v, sc, n_main=4, mode="paper", max_spheres=7).report  # ignored by the paper mode
+    assert r["n_spheres"] == 4 * r["n_left"]
+    from shapes.errors import InputError
+    with pytest.raises(InputError, match="max_spheres"):
+        import_views(v, sc, n_main=4, max_spheres=0)

@@ -49,7 +49,7 @@ def cmd_import(args) -> int:
     from shapes.pipeline import analyse_photos
 
     res = analyse_photos(args.main, args.left, args.top, _scale(args), n_main=args.n_main, mode=args.mode,
-                         density=args.density, name=args.name)
+                         density=args.density, name=args.name, max_spheres=args.max_spheres)
     out = write_import(res, args.out)
     r = res.report
     print(f"{r['name']}: mode {r['mode']}, n_main {r['n_main']}, {r['n_spheres']} spheres; "
@@ -65,7 +65,7 @@ def cmd_library(args) -> int:
     from shapes.outputs import staged_dir, write_json, write_template
 
     items = make_library(count=args.count, seed=args.seed, n_main=args.n_main, mode=args.mode,
-                         density=args.density)
+                         density=args.density, max_spheres=args.max_spheres)
     with staged_dir(args.out) as tmp:
         index = []
         for t, r in items:
@@ -80,8 +80,10 @@ def cmd_library(args) -> int:
                        "mean": float(np.mean([e[f"{k}_mm"] for e in index]))} for k in ("length", "width", "height")}
         write_json(tmp / "library.json", {"format": "arrester.template_library/1", "count": len(index),
                                           "seed": args.seed, "n_main": args.n_main, "mode": args.mode,
+                                          "max_spheres": args.max_spheres,
                                           "size_summary_mm": summary, "templates": index}, digits=6, indent=1)
-    print(f"{len(items)} templates -> {args.out}; length {summary['length']['min']:.2f}-"
+    mean_n = float(np.mean([e["n_spheres"] for e in index]))
+    print(f"{len(items)} templates ({mean_n:.2f} spheres each on average) -> {args.out}; length {summary['length']['min']:.2f}-"
           f"{summary['length']['max']:.2f} (mean {summary['length']['mean']:.2f}) mm, width mean "
           f"{summary['width']['mean']:.2f}, height mean {summary['height']['mean']:.2f} mm")
     return 0
@@ -105,6 +107,21 @@ def cmd_accuracy(args) -> int:
     views = load_views(*paths)
     modes = [args.mode] if args.mode else list(MODES)
     rows = accuracy_sweep(views, scale, modes=modes, n_mains=SWEEP_N_MAIN, density=args.density, truth=truth)
+    if args.max_spheres is not None and "fitted" in modes:  # one more fitted row at the given budget
+        from shapes.pipeline import import_views
+        r = import_views(views, scale, n_main=SWEEP_N_MAIN[-1], mode="fitted", density=args.density,
+                         max_spheres=args.max_spheres).report
+        row = dict.fromkeys(rows[0])
+        row.update({"mode": "fitted", "budget": f"max_spheres {args.max_spheres}", "n_main": r["n_main"],
+                    "n_spheres": r["n_spheres"], "length_mm": r["length_mm"], "width_mm": r["width_mm"],
+                    "height_mm": r["height_mm"], "iou_main": r["iou"]["main"], "iou_left": r["iou"]["left"],
+                    "iou_top": r["iou"]["top"], "volume_mm3": r["volume_mm3"],
+                    "volume_3view_mm3": r["volume_3view_mm3"], "volume_vs_3view": r["volume_vs_3view"]})
+        if truth:
+            row["volume_error"] = r["volume_mm3"] / truth["volume_mm3"] - 1
+            for d in ("length", "width", "height"):
+                row[f"{d}_error"] = r[f"{d}_mm"] / truth[f"{d}_mm"] - 1
+        rows.append(row)
     with staged_dir(args.out) as tmp:
         buf = io.StringIO()
         wr = csv.DictWriter(buf, fieldnames=list(rows[0].keys()))
@@ -114,9 +131,13 @@ def cmd_accuracy(args) -> int:
         write_json(tmp / "accuracy.json", {"photos": [str(p) for p in paths], "truth": truth, "rows": rows},
                    indent=1)
         plot_accuracy(rows, tmp / "accuracy.png", truth)
+    print("mode   budget  n_main spheres  IoU main/left/top     V mm3" + ("   V err %" if truth else ""))
     for r in rows:
-        print(f"{r['mode']:6s} n_main {r['n_main']:2d}: {r['n_spheres']:4d} spheres, IoU "
-              f"{r['iou_main']:.3f}/{r['iou_left']:.3f}/{r['iou_top']:.3f}, V {r['volume_mm3']:.1f} mm3")
+        line = (f"{r['mode']:6s} {str(r['budget'])[:7]:7s} {r['n_main']:6d} {r['n_spheres']:7d}  "
+                f"{r['iou_main']:.3f}/{r['iou_left']:.3f}/{r['iou_top']:.3f}  {r['volume_mm3']:8.1f}")
+        if truth:
+            line += f"  {100 * r['volume_error']:+7.1f}"
+        print(line)
     return 0
 
 
@@ -133,6 +154,9 @@ def register(subparsers) -> None:
     p.add_argument("--n-main", type=int, default=DEFAULT_N_MAIN, help="circles in the main view (default 5)")
     p.add_argument("--mode", choices=MODES, default=DEFAULT_MODE, help="ball filling (default fitted)")
     p.add_argument("--density", type=float, default=2777.0, help="kg/m3 (default 2777)")
+    p.add_argument("--max-spheres", type=int, default=None,
+                   help="fitted mode: sphere budget (default n_main x n_left, the paper mode's count; "
+                        "20 x n_main gives per-view IoU >= 0.95)")
     p.add_argument("--name", default=None, help="template name (default: the photo folder's name)")
     p.add_argument("--out", required=True, help="output folder (replaced)")
     p.set_defaults(handler=cmd_import)
@@ -142,15 +166,22 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--n-main", type=int, default=4)
     p.add_argument("--mode", choices=MODES, default=DEFAULT_MODE)
+    p.add_argument("--max-spheres", type=int, default=None,
+                   help="fitted mode: sphere budget (default n_main x n_left, the paper mode's count; "
+                        "20 x n_main gives per-view IoU >= 0.95)")
     p.add_argument("--density", type=float, default=2777.0)
     p.add_argument("--out", required=True)
     p.set_defaults(handler=cmd_library)
 
-    p = sub.add_parser("accuracy", help="accuracy against sphere count, n_main 3, 5, 10, 15 (Fig. 8)")
+    p = sub.add_parser("accuracy", help="accuracy against sphere count, n_main 3, 5, 10, 15 (Fig. 8): both "
+                                        "modes at n_main x n_left spheres, fitted also at 20 x n_main")
     _add_photos(p, required=False)
     p.add_argument("--dir", help="photo set folder with main.png, left.png, top.png (and truth.json)")
     _add_scale(p)
     p.add_argument("--mode", choices=MODES, default=None, help="one mode (default: both)")
+    p.add_argument("--max-spheres", type=int, default=None,
+                   help="also run the fitted mode once at this budget (the sweep itself always reports both "
+                        "modes at n_main x n_left and the fitted mode at 20 x n_main)")
     p.add_argument("--density", type=float, default=2777.0)
     p.add_argument("--out", required=True)
     p.set_defaults(handler=cmd_accuracy)
