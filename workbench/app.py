@@ -17,21 +17,30 @@ from .controller import BUSY_PHASES, Controller
 from .export import paper_points
 from .view import COLOUR_MODES, SceneView
 
-DEFAULT_BED = Path(__file__).with_name("default_bed.npz")
-"""A settled quick-preset bed of the bundled library, so the page opens ready to press."""
+BEDS = Path(__file__).with_name("beds")
+SCENES = {
+    "quick": ((), BEDS / "quick.npz"),
+    "tiny": (("box_size=0.06,0.06,0.05", "plate_size=0.03,0.03", "layer_thickness=0.02", "press_depth=0.001",
+              "max_clumps=16"), BEDS / "tiny.npz"),
+}
+"""Embedded scenes: quick-preset overrides and a settled bed of the bundled library built with them,
+so the page opens ready to press. 'quick' is the default; 'tiny' (16 clumps) is for tests."""
 
 
-def default_config(overrides=()):
+def default_config(overrides=(), scene: str = "quick"):
     from dem.config import apply_overrides, preset
-    return apply_overrides(preset("quick"), list(overrides)).check()
+    if scene not in SCENES:
+        from dem.errors import InputError
+        raise InputError(f"unknown scene {scene!r}; choose one of {', '.join(SCENES)}")
+    return apply_overrides(preset("quick"), list(SCENES[scene][0]) + list(overrides)).check()
 
 
-def make_controller(cfg=None, work_dir="arrester_workbench", bed=None, **kw) -> Controller:
-    """A Controller on cfg (default: the quick preset) that opens `bed` (default: the embedded bed when
-    it fits cfg; otherwise it builds one)."""
-    cfg = cfg or default_config()
-    if bed is None and DEFAULT_BED.exists():
-        bed = DEFAULT_BED
+def make_controller(cfg=None, work_dir="arrester_workbench", bed=None, scene: str = "quick", **kw) -> Controller:
+    """A Controller on cfg (default: the scene's settings) that opens `bed` (default: the scene's
+    embedded bed; when it is missing or does not fit cfg, the controller builds a new bed)."""
+    cfg = cfg or default_config(scene=scene)
+    if bed is None and SCENES[scene][1].exists():
+        bed = SCENES[scene][1]
     return Controller(cfg, bed=bed, work_dir=work_dir, **kw)
 
 
@@ -75,7 +84,7 @@ class WorkbenchApp:
     # ----- GUI --------------------------------------------------------------------------------
     def _build_gui(self) -> None:
         gui = self.server.gui
-        gui.configure_theme(control_width="large", dark_mode=False)
+        gui.configure_theme(control_width="large", dark_mode=False, show_share_button=False)
         tabs = gui.add_tab_group()
         with tabs.add_tab("Test", icon=None):
             self.status = gui.add_markdown("starting ...")
@@ -298,9 +307,10 @@ class WorkbenchApp:
 
 
 def serve(cfg=None, host: str = "127.0.0.1", port: int = 8080, work_dir="arrester_workbench",
-          bed=None) -> int:
+          bed=None, scene: str = "quick", threads: int | None = None) -> int:
     """Run the workbench until interrupted."""
-    app = WorkbenchApp(make_controller(cfg, work_dir=work_dir, bed=bed), host=host, port=port)
+    app = WorkbenchApp(make_controller(cfg, work_dir=work_dir, bed=bed, scene=scene, threads=threads),
+                       host=host, port=port)
     app.start()
     print(f"arrester workbench on http://{host}:{app.port} (work folder {Path(work_dir).resolve()}); "
           "Ctrl-C to stop", flush=True)
@@ -311,14 +321,15 @@ def serve(cfg=None, host: str = "127.0.0.1", port: int = 8080, work_dir="arreste
         app.stop()
 
 
-def run_headless(cfg=None, out="arrester_workbench", bed=None, timeout_s: float = 3600.0, log=print) -> dict:
+def run_headless(cfg=None, out="arrester_workbench", bed=None, timeout_s: float = 3600.0, log=print,
+                 scene: str = "quick", threads: int | None = None) -> dict:
     """The default scene through the same Controller: open (or build) the bed, press, export.
 
     Returns the summary dict; writes force_displacement.csv, summary.json, force_displacement.png,
     spheres.vtk and config.toml into out.
     """
     out = Path(out)
-    ctl = make_controller(cfg, work_dir=out, bed=bed)
+    ctl = make_controller(cfg, work_dir=out, bed=bed, scene=scene, threads=threads)
     ctl.start()
     try:
         fr = ctl.wait_for(lambda f: f.phase in ("ready", "new") or f.error, timeout_s)

@@ -34,7 +34,7 @@ class Frame:
 
     clump_pos (N, 3) [m], clump_quat (N, 4) w-x-y-z, clump_template (N,), clump_vel (N, 3) [m/s],
     clump_contacts (N,) active contacts per clump; chain_a, chain_b (M, 3) [m] centres of two clumps in
-    contact and chain_force (M,) [N] the magnitude of the summed force between them; plate_center (3,)
+    contact and chain_force (M,) [N] (in no order) the magnitude of the summed force between them; plate_center (3,)
     [m] centre of the plate's lower face; record: 'displacement_mm', 'force_N' arrays.
     """
 
@@ -103,7 +103,8 @@ class LatestSlot:
 
 
 def force_chains(sim, max_chains: int | None = None, contacts=None):
-    """Clump-to-clump force chains of a Simulation: (a (M, 3), b (M, 3), |F| (M,)), strongest first.
+    """Clump-to-clump force chains of a Simulation: (a (M, 3), b (M, 3), |F| (M,)), in no order;
+    max_chains keeps the strongest.
 
     Sphere contacts between the same two clumps are summed into one chain between their centres.
     contacts: sim.active_contacts() if already at hand.
@@ -112,18 +113,24 @@ def force_chains(sim, max_chains: int | None = None, contacts=None):
     if len(i) == 0:
         z = np.zeros((0, 3), np.float32)
         return z, z.copy(), np.zeros(0, np.float32)
+    n = sim.n_clumps
     oi, oj = sim.s_owner[i], sim.s_owner[j]
-    lo, hi = np.minimum(oi, oj), np.maximum(oi, oj)
-    sign = np.where(oi == lo, 1.0, -1.0)[:, None]
-    key = lo.astype(np.int64) * sim.n_clumps + hi
-    uniq, inv = np.unique(key, return_inverse=True)
-    fs = np.stack([np.bincount(inv, weights=(f * sign)[:, k], minlength=len(uniq)) for k in range(3)], 1)
-    mag = np.linalg.norm(fs, axis=1)
-    order = np.argsort(-mag, kind="stable")
-    if max_chains is not None:
-        order = order[:max_chains]
-    a, b = uniq[order] // sim.n_clumps, uniq[order] % sim.n_clumps
-    return (sim.c_pos[a].astype(np.float32), sim.c_pos[b].astype(np.float32), mag[order].astype(np.float32))
+    swap = oi > oj
+    lo, hi = np.where(swap, oj, oi), np.where(swap, oi, oj)
+    key = lo.astype(np.int64) * n + hi
+    order = np.argsort(key)
+    ks = key[order]
+    first = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
+    fo = f[order]
+    fo[swap[order]] *= -1.0
+    fs = np.add.reduceat(fo, first, axis=0)
+    mag = np.sqrt(np.einsum("ij,ij->i", fs, fs))
+    uniq = ks[first]
+    if max_chains is not None and len(mag) > max_chains:
+        top = np.argpartition(-mag, max_chains)[:max_chains]
+        uniq, mag = uniq[top], mag[top]
+    a, b = uniq // n, uniq % n
+    return sim.c_pos[a].astype(np.float32), sim.c_pos[b].astype(np.float32), mag.astype(np.float32)
 
 
 def clump_contact_counts(sim, i=None, j=None) -> np.ndarray:
@@ -156,11 +163,13 @@ class Controller:
 
     cfg: CompressionConfig; templates: list of ClumpTemplate or None (the library named by cfg);
     bed: path of a saved bed to open ready to press (None: start empty, call build());
-    work_dir: the session's own folder (exports, saved beds, uploads).
+    work_dir: the session's own folder (exports, saved beds, uploads); threads: Numba threads of the
+    simulation thread (None: Numba's default).
     """
 
     def __init__(self, cfg, templates=None, bed=None, work_dir="arrester_ui", frame_interval: float = 0.05,
-                 chunk_seconds: float = 0.03, max_chains: int = 150_000, test_factory=None, bed_loader=None):
+                 chunk_seconds: float = 0.03, max_chains: int = 150_000, test_factory=None, bed_loader=None,
+                 threads: int | None = None):
         self.cfg = cfg
         self.base_templates = list(templates) if templates is not None else None
         self.extra_templates: list = []
@@ -188,7 +197,11 @@ class Controller:
         self._chunk = 20
         self._rate = (time.monotonic(), 0, 0.0)
         self.steps_per_s = 0.0
+        self.snapshot_s = 0.0
         self._export_results: dict = {}
+        self.threads = threads
+        self.applied_log: list = []
+        """(setting, value, sim step) for each live setting the test took, in order."""
 
     # ----- lifecycle --------------------------------------------------------------------------
     def start(self) -> "Controller":
@@ -274,6 +287,9 @@ class Controller:
 
     # ----- the simulation thread -------------------------------------------------------------
     def _loop(self) -> None:
+        if self.threads:
+            import numba
+            numba.set_num_threads(int(self.threads))  # per thread in Numba: set it here
         last_pub = 0.0
         while not self._stop.is_set():
             changed = self._drain(block=not self._running())
@@ -286,8 +302,12 @@ class Controller:
                     self._fault(exc, halt=True)
                     changed = True
             now = time.monotonic()
-            if changed and (now - last_pub >= self.frame_interval or not self._running()):
+            # a snapshot takes at most ~10 % of the thread's time (paper-scale beds: ~30 ms each)
+            interval = max(self.frame_interval, 10.0 * self.snapshot_s)
+            if changed and (now - last_pub >= interval or not self._running()):
+                t0 = time.perf_counter()
                 self._publish()
+                self.snapshot_s = time.perf_counter() - t0
                 last_pub = now
 
     def _running(self) -> bool:
@@ -406,6 +426,8 @@ class Controller:
                  "damping": lambda t: t.set_damping}[name](self.test)(value)
             self.applied[name] = value
             self.cfg = dataclasses.replace(self.cfg, **{name: value})
+            steps = self.test.sim.steps if self.test is not None and self.test.sim is not None else None
+            self.applied_log.append((name, value, steps))
             return True
         # bed settings: remembered, used by the next build
         if value == getattr(self.cfg, name):

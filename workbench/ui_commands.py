@@ -19,6 +19,9 @@ def register(sub) -> None:
                         "and the plot into --out")
     p.add_argument("--out", default="arrester_workbench",
                    help="work folder: exports, saved beds and uploads (default ./arrester_workbench)")
+    p.add_argument("--scene", default="quick", choices=("quick", "tiny"),
+                   help="embedded scene: quick (default) or tiny (16 clumps, for checks)")
+    p.add_argument("--threads", type=int, default=None, help="Numba threads of the simulation thread")
     p.add_argument("--bed", default=None,
                    help="settled bed checkpoint to open (default: the embedded quick-preset bed)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
@@ -33,13 +36,13 @@ def run_ui(args) -> int:
         raise InputError(f"--port must be from 1 to 65535, got {args.port}")
     if args.bed is not None and not Path(args.bed).is_file():
         raise InputError(f"--bed {args.bed}: no such bed checkpoint")
-    cfg = default_config(args.overrides)
+    cfg = default_config(args.overrides, scene=args.scene)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out} exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)
     if args.headless:
-        run_headless(cfg, out=out, bed=args.bed)
+        run_headless(cfg, out=out, bed=args.bed, scene=args.scene, threads=args.threads)
         return 0
-    serve(cfg, host=args.host, port=args.port, work_dir=out, bed=args.bed)
+    serve(cfg, host=args.host, port=args.port, work_dir=out, bed=args.bed, scene=args.scene, threads=args.threads)
     return 0

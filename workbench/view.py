@@ -93,14 +93,16 @@ def clump_colours(frame, mode: str, palette: np.ndarray | None = None):
 def chain_groups(a, b, force, threshold: float, max_segments: int):
     """Force chains at or above threshold x max |F| split into len(CHAIN_THICKNESS) groups.
 
-    Returns (fmax, [(points (M, 2, 3) float32, colours (M, 2, 3) uint8) per group]); a, b, force are
-    sorted strongest first (as Frame holds them), so the cap keeps the strongest.
+    Returns (fmax, [(points (M, 2, 3) float32, colours (M, 2, 3) uint8) per group]); beyond
+    max_segments only the strongest are kept.
     """
     if len(force) == 0:
         return 0.0, [(np.zeros((0, 2, 3), np.float32), np.zeros((0, 2, 3), np.uint8)) for _ in CHAIN_THICKNESS]
-    fmax = float(force[0]) if force[0] >= force[-1] else float(force.max())
+    fmax = float(force.max())
     fmax = fmax if fmax > 0 else 1.0
-    keep = np.flatnonzero(force >= threshold * fmax)[:max_segments]
+    keep = np.flatnonzero(force >= threshold * fmax)
+    if len(keep) > max_segments:
+        keep = keep[np.argpartition(-force[keep], max_segments)[:max_segments]]
     rel = force[keep] / fmax
     group = np.searchsorted(np.asarray(CHAIN_BINS), rel, side="right")
     col = map_colours(rel, 0.0, 1.0, "inferno")
@@ -159,7 +161,9 @@ class SceneView:
     """viser scene nodes for frames. update() may be called from any thread; it takes a lock."""
 
     def __init__(self, scene, mesh_detail: int = 1, max_chain_segments: int = 40000, max_arrows: int = 20000,
-                 on_clump_click=None):
+                 on_clump_click=None, move_tolerance: float = 2e-5, turn_tolerance: float = 2e-4):
+        """move_tolerance [m], turn_tolerance (quaternion components): a template's instances are
+        re-sent only when one of its clumps moved or turned more than this since the last send."""
         self.scene = scene
         self.mesh_detail = mesh_detail
         self.max_chain_segments = max_chain_segments
@@ -172,6 +176,11 @@ class SceneView:
         self._template_key = None
         self._meshes: list = []
         self._groups: list = []
+        self._sent: dict = {}
+        self._visible: dict = {}
+        self._sent_mode = None
+        self.move_tolerance = move_tolerance
+        self.turn_tolerance = turn_tolerance
         self._mesh_cache: dict = {}
         self._box_size = None
         self._box = self._edges = self._plate = None
@@ -190,12 +199,12 @@ class SceneView:
                 frame = self.frame
             if frame is None:
                 return
-            self.frame = frame
             self._update_box(frame)
             self._update_plate(frame)
             self._update_clumps(frame)
             self._update_chains(frame)
             self._update_arrows(frame)
+            self.frame = frame
 
     def clump_id(self, template_index: int, instance_index: int) -> int | None:
         """Clump id of instance instance_index of template template_index in the frame on show."""
@@ -257,6 +266,8 @@ class SceneView:
                 self._meshes.append(h)
             self._template_key = key
             self._groups = [np.zeros(0, np.int64)] * len(self._meshes)
+            self._sent = {}
+            self._visible = {}
         if len(self._palette) < frame.n_clumps:
             self._palette = clump_palette(max(frame.n_clumps, 64))
         colours, self.legend = clump_colours(frame, self.options.colour_by, self._palette)
@@ -265,17 +276,32 @@ class SceneView:
             np.zeros(len(self._meshes), np.int64)
         starts = np.concatenate([[0], np.cumsum(counts)])
         groups = []
+        recolour = self.options.colour_by != "clump" or self._sent_mode != self.options.colour_by
         for k, h in enumerate(self._meshes):
             idx = order[starts[k]:starts[k + 1]]
             groups.append(idx)
             if len(idx) == 0 or not self.options.show_clumps:
-                h.visible = False
+                self._show(h, False)
                 continue
-            h.batched_positions = frame.clump_pos[idx]
-            h.batched_wxyzs = frame.clump_quat[idx]
-            h.batched_colors = colours[idx]
-            h.visible = True
+            pos, quat = frame.clump_pos[idx], frame.clump_quat[idx]
+            last = self._sent.get(k)
+            same = last is not None and len(last[0]) == len(idx) and np.array_equal(last[0], idx)
+            if not (same and np.abs(pos - last[1]).max() < self.move_tolerance
+                    and np.abs(quat - last[2]).max() < self.turn_tolerance):
+                h.batched_positions = pos
+                h.batched_wxyzs = quat
+                self._sent[k] = (idx, pos, quat)
+            if recolour or not same:
+                h.batched_colors = colours[idx]
+            self._show(h, True)
+        self._sent_mode = self.options.colour_by
         self._groups = groups
+
+    def _show(self, handle, visible: bool) -> None:
+        """Assign visibility only when it changes (every assignment costs a props cast in viser)."""
+        if self._visible.get(id(handle)) != visible:
+            handle.visible = visible
+            self._visible[id(handle)] = visible
 
     def _click_handler(self, template_index: int):
         def handler(event):
@@ -298,12 +324,12 @@ class SceneView:
         self.n_chains_shown = int(sum(len(p) for p, _ in groups))
         for h, (pts, col), w in zip(self._chains, groups, CHAIN_THICKNESS):
             if len(pts) == 0 or not self.options.show_chains:
-                h.visible = False
+                self._show(h, False)
                 continue
             h.points = pts
             h.colors = col
             h.thickness = w * 0.6 * self._radius
-            h.visible = True
+            self._show(h, True)
 
     def _update_arrows(self, frame) -> None:
         if not self.options.show_arrows:
