@@ -96,6 +96,7 @@ class WorkbenchApp:
             self.pause_button = gui.add_button("Pause", hint="pause or resume the current job")
             self.reset_button = gui.add_button("Reset", hint="back to the last built bed")
             self.export_button = gui.add_button("Export", hint="CSV, PNG plot, summary and VTK into the work folder")
+            self.plot = self._make_plot()
             cfg = self.controller.cfg
             with gui.add_folder("Settings"):
                 self.plate_speed_slider = gui.add_slider("Plate speed [mm/s]", 0.5, 40.0, 0.1,
@@ -109,7 +110,6 @@ class WorkbenchApp:
                 self.thickness_slider = gui.add_slider("Layer thickness [mm]", 10.0, round(zmax, 1), 0.5,
                                                        round(cfg.layer_thickness * 1e3, 1), hint="needs a new bed")
                 self.bed_note = gui.add_markdown("")
-            self.plot = self._make_plot()
         with tabs.add_tab("Layers"):
             self.colour_dropdown = gui.add_dropdown("Colour clumps by", COLOUR_MODES, initial_value="clump")
             self.legend = gui.add_html("")
@@ -139,9 +139,21 @@ class WorkbenchApp:
                                                                   stroke=p["color"])))
         return self.server.gui.add_uplot(
             (x, *ys), tuple(series), title="plate force against displacement",
-            scales={"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True)},
+            scales=self._plot_scales({}),
             axes=(uplot.Axis(label="displacement [mm]"), uplot.Axis(label="force [N]")),
             legend=uplot.Legend(show=True), aspect=1.2)
+
+    @staticmethod
+    def _plot_scales(record: dict) -> dict:
+        """Explicit axis ranges (uPlot's auto range does not skip the NaN gaps): x to the larger of the
+        record and 7 mm, y to 1.1 x the larger of the record's peak and 650 N (the paper's 4.2 mm points)."""
+        from viser import uplot
+        d = np.asarray(record.get("displacement_mm", []), float)
+        f = np.asarray(record.get("force_N", []), float)
+        xmax = max(float(d.max()) if len(d) else 0.0, 7.0)
+        ymax = 1.1 * max(float(np.nanmax(f)) if len(f) else 0.0, 650.0)
+        return {"x": uplot.Scale(time=False, auto=False, range=(0.0, round(xmax, 3))),
+                "y": uplot.Scale(auto=False, range=(0.0, float(f"{ymax:.3g}")))}
 
     @staticmethod
     def _plot_data(record: dict):
@@ -303,6 +315,7 @@ class WorkbenchApp:
         if n != self._record_len:
             x, ys = self._plot_data(fr.record)
             self.plot.data = (x, *ys)
+            self.plot.scales = self._plot_scales(fr.record)
             self._record_len = n
 
 

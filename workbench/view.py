@@ -241,7 +241,7 @@ class SceneView:
         if self._plate is None:
             self._plate = self.scene.add_box("/rig/plate", color=(200, 80, 60),
                                              dimensions=(frame.plate_size[0], frame.plate_size[1], t),
-                                             opacity=0.85, position=pos)
+                                             opacity=0.45, position=pos)
         self._plate.position = pos
         self._plate.visible = True
 
