@@ -155,7 +155,8 @@ def main() -> None:
                           "updates_per_s": round(rate, 1), "MB_per_update": round(mb, 2),
                           "chains_shown": app.view.n_chains_shown}
         print(f"{label}: frame update {med:.1f} ms median, {p95:.1f} ms p95; {rate:.1f} updates/s "
-              f"(back to back, new frame each time); {mb:.2f} MB per update to the client; "
+              f"(back to back, new frame each time); {mb:.2f} MB received per push (viser drops superseded "
+              f"updates for a client that lags); "
               f"{app.view.n_chains_shown} chains shown")
     client.stop()
     app.server.stop()

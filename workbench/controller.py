@@ -302,8 +302,8 @@ class Controller:
                     self._fault(exc, halt=True)
                     changed = True
             now = time.monotonic()
-            # a snapshot takes at most ~10 % of the thread's time (paper-scale beds: ~30 ms each)
-            interval = max(self.frame_interval, 10.0 * self.snapshot_s)
+            # snapshots take at most ~20 % of the thread's time (paper-scale beds: ~45 ms each here)
+            interval = max(self.frame_interval, 4.0 * self.snapshot_s)
             if changed and (now - last_pub >= interval or not self._running()):
                 t0 = time.perf_counter()
                 self._publish()
