@@ -78,7 +78,8 @@ class Simulation:
 
     gravity (3,) [m/s2]; damping: Cundall local damping coefficient alpha; damp_gravity: whether
     gravity is part of the damped unbalanced force (True as in PFC and the paper, Eq. 14-15).
-    dt: time step [s] (default dt_safety x the critical step); skin: Verlet skin [m].
+    dt: time step [s] (default dt_safety x the critical step); skin: Verlet skin [m] (default 0.4 mean
+    sphere radii).
     """
 
     def __init__(self, templates: list[ClumpTemplate], template_ids, positions, quaternions,
@@ -132,8 +133,8 @@ class Simulation:
             self.dt = dt_safety * self.dt_critical
         else:
             self.set_time_step(dt)
-        rmin = float(self.s_rad.min()) if S else 1e-3
-        self.skin = float(skin) if skin is not None else 0.3 * rmin
+        # a skin of 0.4 mean radii: few rebuilds while pebbles fall, few extra candidate pairs
+        self.skin = float(skin) if skin is not None else 0.4 * (float(self.s_rad.mean()) if S else 1e-3)
         self.time = 0.0
         self.steps = 0
         self.n_contacts = 0

@@ -1,0 +1,358 @@
+"""The paper's compression test as a resumable procedure: rainfall, trim, settle, press, record.
+
+A CompressionTest is driven in chunks (``advance(max_steps)``) so that one thread can own it and
+apply commands between chunks (the workbench does); ``build_bed()`` and ``press()`` run it to the end.
+
+Numerics (documented in docs/compression.md): while raining and settling, the density is scaled by
+``rain_density_scale`` (weight and inertia together: free fall is unchanged and overlaps stay far
+below 1 % of a radius), which lengthens the critical step by its square root. While pressing, the
+inertia is scaled by ``press_mass_scale`` with gravity divided by the same factor, so every weight
+is the true one and only the (quasi-static) dynamics slow down.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from shapes.template import ClumpTemplate, load_library
+
+from .config import CompressionConfig
+from .engine import Material, Simulation
+from .errors import InputError
+from .measure import bed_surface, solid_fraction
+from .walls import box_walls, plate_wall
+
+G = 9.81
+PHASES = ("new", "rainfall", "settling", "trimming", "ready", "pressing", "done")
+ASSUMED_POROSITY = 0.40
+
+
+def library_for(cfg: CompressionConfig) -> list[ClumpTemplate]:
+    """Templates for a bed: cfg.library, else the bundled library when it matches n_main,
+    else a library made with the same generator and cfg.n_main."""
+    if cfg.library:
+        templates = load_library(cfg.library)
+    else:
+        templates = load_library()
+        if any(t.meta.get("n_main") != cfg.n_main for t in templates):
+            from shapes.library import make_library
+            templates = [t for t, _ in make_library(count=cfg.n_templates, seed=1, n_main=cfg.n_main)]
+    templates = templates[: cfg.n_templates]
+    if cfg.density != templates[0].density:
+        templates = [rescale_density(t, cfg.density) for t in templates]
+    return templates
+
+
+def rescale_density(t: ClumpTemplate, density: float) -> ClumpTemplate:
+    f = density / t.density
+    return replace(t, mass=t.mass * f, inertia=t.inertia * f, density=density)
+
+
+class CompressionTest:
+    """One bed and its pressing. Phases: new -> rainfall -> settling -> trimming -> ready ->
+    pressing -> done. ``record`` holds the force-displacement samples."""
+
+    def __init__(self, cfg: CompressionConfig, templates: list[ClumpTemplate] | None = None):
+        self.cfg = cfg.check()
+        self.templates = list(templates) if templates is not None else library_for(cfg)
+        if not self.templates:
+            raise InputError("the template library is empty")
+        self.phase = "new"
+        self.progress = 0.0
+        self.sim: Simulation | None = None
+        self.porosity: float | None = None
+        self.bed_height: float | None = None
+        self.record = {"displacement_mm": [], "force_N": [], "contacts": [], "time_s": []}
+        self._job_left = 0
+        self._settle_start = 0.0
+        self._settle_stage = ""
+        self._press = {}
+        self.rng = np.random.default_rng(cfg.seed)
+
+    # ----- building the bed -------------------------------------------------------------------
+    def _materials(self):
+        c = self.cfg
+        wall_mu = c.friction if c.wall_friction < 0 else c.wall_friction
+        return [Material(c.kn, c.ks, c.friction), Material(c.kn, c.ks, wall_mu)]
+
+    def start_build(self) -> None:
+        """Place the pebbles on the rainfall grid and let them fall."""
+        c = self.cfg
+        lx, ly, lz = c.box_size
+        s = c.grid_spacing
+        reach = max(t.bounding_radius for t in self.templates)
+        if 2 * reach > s:
+            raise InputError(f"setting grid_spacing = {s} m is smaller than the largest pebble "
+                             f"({2 * reach:.4f} m across); raise it")
+        nx, ny = int(lx // s), int(ly // s)
+        if nx < 1 or ny < 1:
+            raise InputError(f"setting box_size {list(c.box_size)} is smaller than one rainfall grid cell")
+        mean_volume = float(np.mean([t.volume for t in self.templates]))
+        n = int(math.ceil(1.15 * lx * ly * c.layer_thickness * (1 - ASSUMED_POROSITY) / mean_volume))
+        if c.max_clumps:
+            n = min(n, c.max_clumps)
+        k = np.arange(n)
+        x0, y0 = (lx - nx * s) / 2, (ly - ny * s) / 2
+        pos = np.column_stack([x0 + (k % nx + 0.5) * s, y0 + ((k // nx) % ny + 0.5) * s,
+                               (k // (nx * ny) + 0.5) * s])
+        tid = self.rng.integers(0, len(self.templates), n)
+        quat = self.rng.normal(size=(n, 4))
+        column = float(pos[:, 2].max() + s)
+        # side walls reach above the rainfall column, as a guide for the falling pebbles
+        walls = box_walls(c.box_size, height=max(lz, column), material=1)
+        self.sim = Simulation(self.templates, tid, pos, quat, walls, materials=self._materials(),
+                              damping=c.damping, damp_gravity=False, dt_safety=c.dt_safety)
+        self._scale_mass(c.rain_density_scale, keep_weight=False)
+        self.column_height = column
+        fall = math.sqrt(2 * column / G)
+        self._begin_settle("rainfall", fall + c.settle_max_time)
+
+    def _scale_mass(self, factor: float, keep_weight: bool) -> None:
+        """Multiply masses and inertias (relative to the true ones) by factor; with keep_weight the
+        gravity is divided by it so that weights stay true."""
+        sim = self.sim
+        true_mass = np.array([self.templates[t].mass for t in sim.c_template])
+        true_inertia = np.array([self.templates[t].inertia for t in sim.c_template]).reshape(-1, 3)
+        old = sim.c_mass / true_mass
+        sim.c_mass = true_mass * factor
+        sim.c_inertia = true_inertia * factor
+        sim.c_angmom = sim.c_angmom * (factor / old[:, None])
+        sim.gravity = np.array([0.0, 0.0, -G / factor if keep_weight else -G])
+        sim.dt_critical = sim.critical_time_step()
+        sim.dt = self.cfg.dt_safety * sim.dt_critical
+        self.mass_scale = factor
+
+    def _begin_settle(self, phase: str, max_time: float) -> None:
+        self.phase = phase
+        self._settle_start = self.sim.time
+        self._settle_max = max_time
+        self.progress = 0.0
+
+    def settle_state(self):
+        """(ratio of mean unbalanced force to mean contact force, max clump speed [m/s])."""
+        sim = self.sim
+        weight = sim.c_mass[:, None] * sim.gravity[None, :]
+        unbalanced = np.linalg.norm(sim.c_force + weight, axis=1).mean()
+        _, _, f, _ = sim.active_contacts()
+        _, _, fw, _ = sim.active_wall_contacts()
+        forces = np.concatenate([np.linalg.norm(f, axis=1), np.linalg.norm(fw, axis=1)])
+        ratio = float(unbalanced / forces.mean()) if len(forces) else math.inf
+        vmax = float(np.sqrt(np.max(np.sum(sim.c_vel ** 2, axis=1)))) if sim.n_clumps else 0.0
+        return ratio, vmax
+
+    def _settled(self) -> bool:
+        ratio, vmax = self.settle_state()
+        return ratio < self.cfg.settle_ratio and vmax < self.cfg.settle_speed
+
+    def _advance_settle(self, max_steps: int) -> bool:
+        sim = self.sim
+        check = max(1, int(2e-3 / sim.dt))
+        done = 0
+        while done < max_steps:
+            k = min(check, max_steps - done)
+            sim.run(k)
+            done += k
+            elapsed = sim.time - self._settle_start
+            self.progress = min(elapsed / self._settle_max, 1.0)
+            if self._settled() or elapsed >= self._settle_max:
+                self.settle_reached = self.settle_state()
+                self._after_settle()
+                return self.phase not in ("ready", "done")
+        return True
+
+    def _after_settle(self) -> None:
+        c = self.cfg
+        if self.phase == "rainfall":
+            self.phase = "trimming"
+            remove = self.sim.c_pos[:, 2] > c.layer_thickness
+            if remove.all():
+                raise InputError(f"setting layer_thickness = {c.layer_thickness} m is below every pebble")
+            self.sim.remove_clumps(remove)
+            self._begin_settle("settling", c.settle_max_time)
+        elif self.phase == "settling":
+            self._measure_bed()
+            self.phase = "ready"
+            self.progress = 1.0
+
+    def _measure_bed(self) -> None:
+        sim, c = self.sim, self.cfg
+        self.bed_height = bed_surface(sim.s_pos, sim.s_rad)
+        lx, ly, _ = c.box_size
+        # below the surface by one mean pebble height, so the rough top layer is left out
+        top = self.bed_height - float(np.mean([t.extent[2] for t in self.templates]))
+        self.porosity = 1.0 - solid_fraction(sim.s_pos, sim.s_rad, (0, 0, 0), (lx, ly, max(top, 1e-3)),
+                                             c.porosity_voxel)
+
+    def build_bed(self, progress=None) -> None:
+        """Rainfall, trim and settle to the end. progress(phase, fraction) is called per chunk."""
+        if self.phase == "new":
+            self.start_build()
+        while self.advance(20000):
+            if progress:
+                progress(self.phase, self.progress)
+
+    # ----- pressing ---------------------------------------------------------------------------
+    def start_press(self) -> None:
+        if self.phase != "ready":
+            raise InputError(f"the bed is not ready to press (phase {self.phase}); build it first")
+        c, sim = self.cfg, self.sim
+        self._scale_mass(c.press_mass_scale, keep_weight=True)
+        sim.damp_gravity = True
+        lx, ly, _ = c.box_size
+        cx, cy = lx / 2, ly / 2
+        under = (np.abs(sim.s_pos[:, 0] - cx) < c.plate_size[0] / 2 + sim.s_rad) & \
+                (np.abs(sim.s_pos[:, 1] - cy) < c.plate_size[1] / 2 + sim.s_rad)
+        top = float(np.max(sim.s_pos[under, 2] + sim.s_rad[under])) if under.any() else self.bed_height
+        if "plate" not in sim.wall_names:
+            sim.add_wall(plate_wall((cx, cy, top), c.plate_size, material=1))
+        else:
+            sim.move_wall("plate", (cx, cy, top))
+        sim.set_wall_velocity("plate", (0.0, 0.0, -c.plate_velocity))
+        self.plate_start = top
+        self.record = {"displacement_mm": [0.0], "force_N": [0.0], "contacts": [0], "time_s": [0.0]}
+        self._press_t0 = sim.time
+        sim.mean_wall_force("plate", reset=True)
+        self.phase = "pressing"
+        self.progress = 0.0
+
+    @property
+    def plate_displacement(self) -> float:
+        """Plate travel since the press started [m]."""
+        if self.sim is None or "plate" not in self.sim.wall_names:
+            return 0.0
+        return self.plate_start - float(self.sim.w_center[self.sim.wall_names.index("plate"), 2])
+
+    def _advance_press(self, max_steps: int) -> bool:
+        sim, c = self.sim, self.cfg
+        v = c.plate_velocity
+        done = 0
+        while done < max_steps:
+            # steps to the next sample point (the plate speed may change between chunks)
+            next_d = (len(self.record["force_N"])) * c.sample_interval
+            k = max(1, int(math.ceil((next_d - self.plate_displacement) / (v * sim.dt) - 1e-9)))
+            k = min(k, max_steps - done)
+            sim.run(k)
+            done += k
+            d = self.plate_displacement
+            if d + 1e-12 >= next_d or d >= c.press_depth:
+                f = sim.mean_wall_force("plate", reset=True)
+                self.record["displacement_mm"].append(d * 1e3)
+                self.record["force_N"].append(float(f[2]))
+                self.record["contacts"].append(int(sim.n_contacts))
+                self.record["time_s"].append(sim.time - self._press_t0)
+            self.progress = min(d / c.press_depth, 1.0)
+            if d >= c.press_depth - 1e-12:
+                sim.set_wall_velocity("plate", (0.0, 0.0, 0.0))
+                self.phase = "done"
+                return False
+        return True
+
+    def press(self, progress=None) -> dict:
+        """Press to press_depth; returns the record."""
+        if self.phase == "ready":
+            self.start_press()
+        while self.advance(20000):
+            if progress:
+                progress(self.phase, self.progress)
+        return self.record
+
+    # ----- driving ----------------------------------------------------------------------------
+    def advance(self, max_steps: int) -> bool:
+        """Up to max_steps of the current job; False when it has finished (phase ready or done)."""
+        if self.phase in ("rainfall", "settling"):
+            return self._advance_settle(max_steps)
+        if self.phase == "pressing":
+            return self._advance_press(max_steps)
+        return False
+
+    def set_plate_velocity(self, v: float) -> None:
+        if not (math.isfinite(v) and v > 0):
+            raise InputError(f"plate velocity must be positive (m/s), got {v}")
+        self.cfg = replace(self.cfg, plate_velocity=float(v))
+        if self.phase == "pressing":
+            self.sim.set_wall_velocity("plate", (0.0, 0.0, -v))
+
+    def set_friction(self, mu: float) -> None:
+        self.cfg = replace(self.cfg, friction=float(mu)).check()
+        if self.sim is not None:
+            mats = self._materials()
+            for k, m in enumerate(mats):
+                self.sim.set_material(k, m)
+
+    def set_damping(self, alpha: float) -> None:
+        self.cfg = replace(self.cfg, damping=float(alpha)).check()
+        if self.sim is not None:
+            self.sim.damping = float(alpha)
+
+    # ----- results and checkpoints ------------------------------------------------------------
+    def force_at(self, displacement_mm: float) -> float:
+        """Plate force [N] interpolated at a displacement [mm] of the record."""
+        d = np.asarray(self.record["displacement_mm"])
+        f = np.asarray(self.record["force_N"])
+        if len(d) < 2 or displacement_mm > d[-1] + 1e-9:
+            return float("nan")
+        return float(np.interp(displacement_mm, d, f))
+
+    def summary(self) -> dict:
+        sim, c = self.sim, self.cfg
+        f = self.record["force_N"]
+        out = {
+            "porosity": self.porosity, "bed_height_m": self.bed_height,
+            "spheres": sim.n_spheres if sim else 0, "clumps": sim.n_clumps if sim else 0,
+            "force_at_max_N": float(f[-1]) if len(f) > 1 else None,
+            "max_displacement_mm": float(self.record["displacement_mm"][-1]) if len(f) > 1 else None,
+            "plate_velocity_m_s": c.plate_velocity, "layer_thickness_m": c.layer_thickness,
+            "friction": c.friction, "damping": c.damping, "seed": c.seed, "n_main": c.n_main,
+            "kn": c.kn, "ks": c.ks, "effects": dict(c.effects),
+            "contacts_at_max": int(self.record["contacts"][-1]) if len(f) > 1 else None,
+            "phase": self.phase,
+        }
+        for dmm in (0.9255, 3.5, 4.0, 4.2):
+            if len(f) > 1 and dmm <= out["max_displacement_mm"] + 1e-9:
+                out[f"force_at_{dmm:g}mm_N".replace(".", "p")] = self.force_at(dmm)
+        return out
+
+    def save_bed(self, path) -> None:
+        """Checkpoint of the settled bed (phase ready), reusable for any number of presses."""
+        if self.phase != "ready":
+            raise InputError(f"only a settled bed can be saved (phase {self.phase})")
+        self.sim.save(path, extra={"kind": "compression_bed", "config": self.cfg.to_dict(),
+                                   "porosity": self.porosity, "bed_height": self.bed_height,
+                                   "mass_scale": self.mass_scale,
+                                   "settle_reached": list(getattr(self, "settle_reached", ()))})
+
+    @classmethod
+    def from_bed(cls, cfg: CompressionConfig, path) -> "CompressionTest":
+        """A test at phase ready on a saved bed; cfg may change pressing settings (velocity,
+        friction, damping, depth, effects) but not the bed (box, thickness, pebbles, seed)."""
+        sim = Simulation.load(path)
+        extra = getattr(sim, "extra", {})
+        if extra.get("kind") != "compression_bed":
+            raise InputError(f"{path}: not a compression bed checkpoint")
+        saved = extra["config"]
+        for key in ("box_size", "layer_thickness", "n_main", "seed", "grid_spacing", "library",
+                    "n_templates", "density"):
+            now = cfg.to_dict()[key]
+            if now != saved[key]:
+                raise InputError(f"{path}: the bed was built with {key} = {saved[key]}, not {now}; "
+                                 "build a new bed for that")
+        test = cls.__new__(cls)
+        test.cfg = cfg.check()
+        test.templates = sim.templates
+        test.sim = sim
+        test.phase = "ready"
+        test.progress = 1.0
+        test.porosity = extra["porosity"]
+        test.bed_height = extra["bed_height"]
+        test.mass_scale = extra["mass_scale"]
+        test.record = {"displacement_mm": [], "force_N": [], "contacts": [], "time_s": []}
+        test.rng = np.random.default_rng(cfg.seed)
+        if cfg.friction != saved["friction"] or cfg.wall_friction != saved["wall_friction"] \
+                or cfg.kn != saved["kn"] or cfg.ks != saved["ks"]:
+            for k, m in enumerate(test._materials()):
+                sim.set_material(k, m)
+        sim.damping = cfg.damping
+        return test
