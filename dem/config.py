@@ -47,15 +47,16 @@ class CompressionConfig:
     ks: float = 2.4e6
     friction: float = 0.4
     wall_friction: float = -1.0  # < 0: the pebbles' friction
+    rain_friction: float = 0.1   # friction while raining and settling (a looser bed above); < 0: the pebbles' friction
     density: float = 2777.0
     damping: float = 0.7
     # numerics
     dt_safety: float = 0.3
     rain_density_scale: float = 25.0   # density x this while raining (overlaps stay < 1 % of radii)
     press_mass_scale: float = 100.0    # inertia x this while pressing, weight unchanged
-    settle_ratio: float = 0.01         # settled when mean unbalanced / mean contact force is below
+    settle_ratio: float = 0.05         # settled when mean unbalanced / mean contact force is below
     settle_speed: float = 0.02         # ... and no clump moves faster [m/s]
-    settle_max_time: float = 1.0       # [s] simulated, per settling stage
+    settle_max_time: float = 0.5       # [s] simulated, per settling stage
     sample_interval: float = 2e-5      # plate travel between force samples [m]
     porosity_voxel: float = 5e-4       # [m]
     effects: dict = field(default_factory=dict)

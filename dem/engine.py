@@ -124,6 +124,8 @@ class Simulation:
         if not (0.0 <= self.damping < 1.0):
             raise InputError(f"damping must be in [0, 1), got {damping}")
         self.damp_gravity = bool(damp_gravity)
+        # False: clumps without any contact fly undamped (contact damping needs a contact)
+        self.damp_free_flight = True
         self.speed_limit = float(speed_limit)
         self._update_tables()
         self.dt_critical = self.critical_time_step()
@@ -345,7 +347,8 @@ class Simulation:
         left = int(n_steps)
         while left > 0:
             status = K.advance(
-                left, self.dt, self.gravity, self.damping, self.damp_gravity, 0.5 * self.skin,
+                left, self.dt, self.gravity, self.damping, self.damp_gravity, self.damp_free_flight,
+                0.5 * self.skin,
                 self.speed_limit,
                 self.c_pos, self.c_quat, self.c_vel, self.c_angmom, self.c_angvel, self.c_mass,
                 self.c_inertia, self.c_force, self.c_torque, self.c_fixed, self.c_sph_start,
@@ -481,6 +484,7 @@ class Simulation:
             "format": CHECKPOINT_FORMAT, "time": self.time, "steps": self.steps, "dt": self.dt,
             "skin": self.skin, "damping": self.damping, "damp_gravity": self.damp_gravity,
             "gravity": self.gravity.tolist(), "speed_limit": self.speed_limit,
+            "damp_free_flight": self.damp_free_flight,
             "materials": [asdict(m) for m in self.materials], "wall_names": self.wall_names,
             "templates": [t.to_dict() for t in self.templates], "extra": extra or {},
         }
@@ -522,6 +526,7 @@ class Simulation:
         sim.w_force = np.array(arrays["w_force"])
         sim.gravity = np.asarray(meta["gravity"], float)
         sim.damping, sim.damp_gravity = float(meta["damping"]), bool(meta["damp_gravity"])
+        sim.damp_free_flight = bool(meta.get("damp_free_flight", True))
         sim.speed_limit, sim.skin = float(meta["speed_limit"]), float(meta["skin"])
         sim._update_tables()
         sim.dt_critical = sim.critical_time_step()

@@ -265,26 +265,32 @@ def local_damping(f, v, alpha):
 
 @nb.njit(parallel=True, **JIT)
 def integrate(c_pos, c_quat, c_vel, c_angmom, c_angvel, c_mass, c_inertia, c_force, c_torque,
-              c_fixed, gravity, alpha, damp_gravity, dt, c_speed2):
+              c_fixed, gravity, alpha, damp_gravity, dt, c_speed2, damp_free_flight=True):
     """Leapfrog step of every clump with Cundall local damping on its six degrees of freedom.
 
     Translation: v(t+dt/2) = v(t-dt/2) + dt (F + F_d) / m with F the unbalanced force (contacts plus,
     when ``damp_gravity``, gravity) and F_d = -alpha |F| sign(v(t)), v(t) estimated as
     v(t-dt/2) + dt/2 F/m (as YADE does). Rotation: angular momentum L in the world frame, principal
     inertia in the body frame and the quaternion integrated with a half-step predictor
-    (YADE's exactAsphericalRot scheme). c_speed2 receives |v|^2 per clump.
+    (YADE's exactAsphericalRot scheme). c_speed2 receives |v|^2 per clump. With
+    damp_free_flight False, a clump without any contact (zero contact force and torque) is not damped.
     """
     for c in prange(c_pos.shape[0]):
         if c_fixed[c]:
             c_speed2[c] = 0.0
             continue
         m = c_mass[c]
+        a_damp = alpha
+        if not damp_free_flight and c_force[c, 0] == 0.0 and c_force[c, 1] == 0.0 and \
+                c_force[c, 2] == 0.0 and c_torque[c, 0] == 0.0 and c_torque[c, 1] == 0.0 and \
+                c_torque[c, 2] == 0.0:
+            a_damp = 0.0
         for a in range(3):
             fc = c_force[c, a]
             fg = m * gravity[a]
             fu = fc + fg if damp_gravity else fc
             v_now = c_vel[c, a] + 0.5 * dt * (fc + fg) / m
-            f_tot = fc + fg + local_damping(fu, v_now, alpha)
+            f_tot = fc + fg + local_damping(fu, v_now, a_damp)
             c_vel[c, a] += dt * f_tot / m
             c_pos[c, a] += dt * c_vel[c, a]
         c_speed2[c] = c_vel[c, 0] ** 2 + c_vel[c, 1] ** 2 + c_vel[c, 2] ** 2
@@ -297,9 +303,9 @@ def integrate(c_pos, c_quat, c_vel, c_angmom, c_angvel, c_mass, c_inertia, c_for
         Le2 = c_angmom[c, 2] + 0.5 * dt * T2
         b0, b1, b2 = quat_rotate_inv(q0, q1, q2, q3, Le0, Le1, Le2)
         we0, we1, we2 = quat_rotate(q0, q1, q2, q3, b0 / I0, b1 / I1, b2 / I2)
-        T0 += local_damping(T0, we0, alpha)
-        T1 += local_damping(T1, we1, alpha)
-        T2 += local_damping(T2, we2, alpha)
+        T0 += local_damping(T0, we0, a_damp)
+        T1 += local_damping(T1, we1, a_damp)
+        T2 += local_damping(T2, we2, a_damp)
         Lm0 = c_angmom[c, 0] + 0.5 * dt * T0
         Lm1 = c_angmom[c, 1] + 0.5 * dt * T1
         Lm2 = c_angmom[c, 2] + 0.5 * dt * T2
@@ -359,7 +365,7 @@ STATUS_UNSTABLE = 2
 
 
 @nb.njit(**JIT)
-def advance(n_steps, dt, gravity, alpha, damp_gravity, half_skin, speed_limit,
+def advance(n_steps, dt, gravity, alpha, damp_gravity, damp_free_flight, half_skin, speed_limit,
             c_pos, c_quat, c_vel, c_angmom, c_angvel, c_mass, c_inertia, c_force, c_torque, c_fixed,
             c_sph_start, c_disp2, c_speed2,
             s_local, s_pos, s_ref, s_rad, s_owner, s_mat,
@@ -385,7 +391,7 @@ def advance(n_steps, dt, gravity, alpha, damp_gravity, half_skin, speed_limit,
             for a in range(3):
                 w_force_sum[w, a] += w_force[w, a]
         integrate(c_pos, c_quat, c_vel, c_angmom, c_angvel, c_mass, c_inertia, c_force, c_torque,
-                  c_fixed, gravity, alpha, damp_gravity, dt, c_speed2)
+                  c_fixed, gravity, alpha, damp_gravity, dt, c_speed2, damp_free_flight)
         worst_wall = 0.0
         for w in range(w_center.shape[0]):
             for a in range(3):

@@ -73,10 +73,13 @@ class CompressionTest:
         self.rng = np.random.default_rng(cfg.seed)
 
     # ----- building the bed -------------------------------------------------------------------
-    def _materials(self):
+    def _materials(self, building: bool = False):
         c = self.cfg
+        mu = c.rain_friction if building and c.rain_friction >= 0 else c.friction
         wall_mu = c.friction if c.wall_friction < 0 else c.wall_friction
-        return [Material(c.kn, c.ks, c.friction), Material(c.kn, c.ks, wall_mu)]
+        if building and c.rain_friction >= 0:
+            wall_mu = c.rain_friction
+        return [Material(c.kn, c.ks, mu), Material(c.kn, c.ks, wall_mu)]
 
     def start_build(self) -> None:
         """Place the pebbles on the rainfall grid and let them fall."""
@@ -103,12 +106,15 @@ class CompressionTest:
         column = float(pos[:, 2].max() + s)
         # side walls reach above the rainfall column, as a guide for the falling pebbles
         walls = box_walls(c.box_size, height=max(lz, column), material=1)
-        self.sim = Simulation(self.templates, tid, pos, quat, walls, materials=self._materials(),
-                              damping=c.damping, damp_gravity=False, dt_safety=c.dt_safety)
+        # the whole unbalanced force is damped (Eq. 14-15), but only for clumps in contact, so that
+        # pebbles fall at 1 g between collisions
+        self.sim = Simulation(self.templates, tid, pos, quat, walls, materials=self._materials(True),
+                              damping=c.damping, damp_gravity=True, dt_safety=c.dt_safety)
+        self.sim.damp_free_flight = False
         self._scale_mass(c.rain_density_scale, keep_weight=False)
         self.column_height = column
-        fall = math.sqrt(2 * column / G)
-        self._begin_settle("rainfall", fall + c.settle_max_time)
+        self.fall_time = math.sqrt(2 * column / G)
+        self._begin_settle("rainfall", self.fall_time + c.settle_max_time)
 
     def _scale_mass(self, factor: float, keep_weight: bool) -> None:
         """Multiply masses and inertias (relative to the true ones) by factor; with keep_weight the
@@ -145,6 +151,8 @@ class CompressionTest:
 
     def _settled(self) -> bool:
         ratio, vmax = self.settle_state()
+        if self.phase == "rainfall" and self.sim.time - self._settle_start < self.fall_time:
+            return False
         return ratio < self.cfg.settle_ratio and vmax < self.cfg.settle_speed
 
     def _advance_settle(self, max_steps: int) -> bool:
@@ -172,6 +180,14 @@ class CompressionTest:
                 raise InputError(f"setting layer_thickness = {c.layer_thickness} m is below every pebble")
             self.sim.remove_clumps(remove)
             self._begin_settle("settling", c.settle_max_time)
+        elif self.phase == "settling" and self._settle_stage != "true weight":
+            # from the scaled density to the pressing scale (true weights, heavier inertia): the bed
+            # unloads elastically, so let it relax before the plate is placed on it
+            for k, m in enumerate(self._materials()):
+                self.sim.set_material(k, m)
+            self._scale_mass(c.press_mass_scale, keep_weight=True)
+            self._begin_settle("settling", c.settle_max_time)
+            self._settle_stage = "true weight"
         elif self.phase == "settling":
             self._measure_bed()
             self.phase = "ready"
@@ -199,8 +215,8 @@ class CompressionTest:
         if self.phase != "ready":
             raise InputError(f"the bed is not ready to press (phase {self.phase}); build it first")
         c, sim = self.cfg, self.sim
-        self._scale_mass(c.press_mass_scale, keep_weight=True)
-        sim.damp_gravity = True
+        if self.mass_scale != c.press_mass_scale:
+            self._scale_mass(c.press_mass_scale, keep_weight=True)
         lx, ly, _ = c.box_size
         cx, cy = lx / 2, ly / 2
         under = (np.abs(sim.s_pos[:, 0] - cx) < c.plate_size[0] / 2 + sim.s_rad) & \

@@ -30,6 +30,7 @@ def register(sub) -> None:
     p.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
     p.add_argument("--out", required=True, help="final scene .npz")
     p.set_defaults(handler=run_simulate)
+    register_compression(sub)
 
 
 def set_threads(k: int | None) -> int:
@@ -82,3 +83,170 @@ def run_simulate(args) -> int:
         "contacts": sim.n_contacts, "kinetic_energy": sim.kinetic_energy(), "threads": threads,
     }))
     return 0
+
+
+# ----- compression test commands ------------------------------------------------------------
+def _add_config_args(p) -> None:
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--preset", choices=("quick", "paper"), help="built-in settings")
+    g.add_argument("--config", help="TOML settings file (may name preset = \"quick\" as its base)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a setting, e.g. --set friction=0.3 (repeatable)")
+
+
+def _resolve(args):
+    from dem.config import resolve
+    return resolve(args.preset, args.config, args.set)
+
+
+def _out_dir(path) -> Path:
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out} exists and is not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+class _Progress:
+    """A tqdm bar with ETA per phase on a terminal; silent otherwise."""
+
+    def __init__(self):
+        self.bar = None
+        self.phase = None
+        self.enabled = sys.stderr.isatty()
+
+    def __call__(self, phase, fraction):
+        if not self.enabled:
+            return
+        from tqdm import tqdm
+        if phase != self.phase:
+            self.close()
+            self.phase = phase
+            self.bar = tqdm(total=1000, desc=phase, file=sys.stderr, unit="‰",
+                            bar_format="{desc:>9}: {percentage:3.0f}%|{bar}| [{elapsed}<{remaining}]")
+        self.bar.n = int(fraction * 1000)
+        self.bar.refresh()
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+def _log(msg):
+    print(msg, file=sys.stderr, flush=True)
+
+
+def run_compress(args) -> int:
+    from dem.procedure import CompressionTest
+    from dem.studies import atomic_write, write_run
+
+    cfg = _resolve(args)
+    out = _out_dir(args.out)
+    bed = Path(args.bed) if args.bed else out / "bed.npz"
+    atomic_write(out / "config.toml", cfg.to_toml())
+    progress = _Progress()
+    t0 = time.perf_counter()
+    try:
+        if bed.exists():
+            _log(f"reusing the settled bed {bed}")
+            test = CompressionTest.from_bed(cfg, bed)
+            build_s = 0.0
+        else:
+            if args.bed:
+                raise InputError(f"--bed {bed}: file not found")
+            test = CompressionTest(cfg)
+            test.build_bed(progress)
+            test.save_bed(bed)
+            build_s = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        record = test.press(progress)
+        press_s = time.perf_counter() - t1
+    finally:
+        progress.close()
+    summary = test.summary()
+    summary.update(wall_s=time.perf_counter() - t0, build_s=build_s, press_s=press_s, bed=str(bed))
+    write_run(out, cfg, record, summary, title=f"{args.preset or Path(args.config).stem}: friction "
+                                               f"{cfg.friction}, {cfg.plate_velocity * 1e3:.3g} mm/s")
+    print(json.dumps({k: summary[k] for k in ("porosity", "spheres", "clumps", "force_at_max_N", "wall_s")}))
+    return 0
+
+
+def run_sweep_cmd(args) -> int:
+    from dem.studies import parse_vary, run_sweep
+
+    cfg = _resolve(args)
+    vary = parse_vary(args.vary)
+    out = _out_dir(args.out)
+    rows = run_sweep(cfg, vary, out, scheduler=args.scheduler, workers=args.workers, log=_log)
+    _log(f"wrote {out / 'sweep.csv'} ({len(rows)} runs) and {out / 'sweep.png'}")
+    return 0
+
+
+def _parse_range(text):
+    try:
+        lo, hi = (float(x) for x in text.split(":"))
+    except ValueError:
+        raise InputError(f"--range {text!r}: expected LO:HI, e.g. 0.2:0.6") from None
+    if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+        raise InputError(f"--range {text!r}: need LO < HI")
+    return lo, hi
+
+
+CALIBRATABLE = ("friction", "damping", "kn", "ks", "wall_friction")
+
+
+def run_calibrate(args) -> int:
+    from dem.studies import calibrate, read_measured
+
+    if args.param not in CALIBRATABLE:
+        raise InputError(f"--param {args.param}: choose one of {', '.join(CALIBRATABLE)}")
+    lo, hi = _parse_range(args.range)
+    cfg = _resolve(args)
+    measured = read_measured(args.measured)
+    out = _out_dir(args.out)
+    rep = calibrate(cfg, measured, args.param, lo, hi, out, log=_log, max_evals=args.max_evals)
+    print(json.dumps({k: rep[k] for k in ("param", "value", "rmse_N", "relative_rmse")}))
+    return 0
+
+
+def run_reproduce(args) -> int:
+    from dem.reproduce import reproduce
+
+    from dem.config import apply_overrides, preset
+    cfg = apply_overrides(preset(args.preset), args.set).check()
+    out = _out_dir(args.out)
+    reproduce(cfg, args.preset, out, log=_log)
+    _log(f"wrote {out / 'report.md'}")
+    return 0
+
+
+def register_compression(sub) -> None:
+    p = sub.add_parser("compress", help="the paper's compression test: rainfall, trim, press, record")
+    _add_config_args(p)
+    p.add_argument("--bed", help="reuse this settled bed checkpoint instead of building one")
+    p.add_argument("--out", required=True, help="output folder")
+    p.set_defaults(handler=run_compress)
+
+    p = sub.add_parser("sweep", help="run every combination of --vary values (settle once, press many)")
+    _add_config_args(p)
+    p.add_argument("--vary", action="append", default=[], metavar="KEY=V1,V2,...", required=True)
+    p.add_argument("--scheduler", help="Dask distributed scheduler address, e.g. tcp://host:8786")
+    p.add_argument("--workers", type=int, help="local worker processes (default: cores)")
+    p.add_argument("--out", required=True)
+    p.set_defaults(handler=run_sweep_cmd)
+
+    p = sub.add_parser("calibrate", help="fit one parameter to a measured force-displacement curve")
+    p.add_argument("--measured", required=True, help="CSV with columns displacement_mm,force_N")
+    _add_config_args(p)
+    p.add_argument("--param", default="friction", help=f"one of {', '.join(CALIBRATABLE)}")
+    p.add_argument("--range", required=True, help="LO:HI search interval")
+    p.add_argument("--max-evals", type=int, default=12, help="most presses the optimiser may run")
+    p.add_argument("--out", required=True)
+    p.set_defaults(handler=run_calibrate)
+
+    p = sub.add_parser("reproduce", help="the paper's three studies and a report beside its numbers")
+    p.add_argument("--preset", choices=("quick", "paper"), required=True)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--out", required=True)
+    p.set_defaults(handler=run_reproduce)

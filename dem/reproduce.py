@@ -1,0 +1,112 @@
+"""The paper's three studies (friction, plate velocity, layer thickness) and a report beside its
+printed numbers (assets/paper_results.json)."""
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from .config import CompressionConfig, apply_overrides
+from .studies import atomic_write, plot_curves, read_record, run_sweep
+
+PAPER = Path(__file__).resolve().parents[1] / "assets" / "paper_results.json"
+
+
+def paper_results() -> dict:
+    return json.loads(PAPER.read_text())
+
+
+def _linearity(d, f) -> float:
+    """R^2 of a straight-line fit of force against displacement."""
+    d, f = np.asarray(d), np.asarray(f)
+    if len(d) < 3 or np.var(f) == 0:
+        return float("nan")
+    p = np.polyfit(d, f, 1)
+    return float(1 - np.var(f - np.polyval(p, d)) / np.var(f))
+
+
+def _stage_slopes(d, f, split_mm):
+    d, f = np.asarray(d), np.asarray(f)
+    a, b = d <= split_mm, d >= split_mm
+    s1 = np.polyfit(d[a], f[a], 1)[0] if a.sum() > 2 else float("nan")
+    s2 = np.polyfit(d[b], f[b], 1)[0] if b.sum() > 2 else float("nan")
+    return float(s1), float(s2)
+
+
+def _monotone(values) -> str:
+    v = np.diff(np.asarray(values, float))
+    if np.all(v > 0):
+        return "increasing"
+    if np.all(v < 0):
+        return "decreasing"
+    return "not monotone"
+
+
+def reproduce(cfg: CompressionConfig, preset_name: str, out, log=print) -> dict:
+    ref = paper_results()
+    out = Path(out)
+    studies = {}
+    frics = ref["dem_calibration"]["friction_sweep"]["friction"]
+    vels = ref["velocity_sweep"]["plate_velocity_m_s"]
+    thick = ref["thickness_sweep"]["layer_thickness_m"]
+    base = replace(cfg, press_depth=max(cfg.press_depth, 0.0042))
+    log("study 1: friction")
+    studies["friction"] = run_sweep(base, {"friction": [str(x) for x in frics]}, out / "friction", log=log)
+    log("study 2: plate velocity")
+    studies["velocity"] = run_sweep(base, {"plate_velocity": [str(x) for x in vels]}, out / "velocity", log=log)
+    log("study 3: layer thickness")
+    th_cfg = replace(base, plate_velocity=ref["thickness_sweep"]["plate_velocity_mm_per_min"] / 60000.0)
+    studies["thickness"] = run_sweep(th_cfg, {"layer_thickness": [str(x) for x in thick]}, out / "thickness", log=log)
+
+    def curve(study, row):
+        return read_record(out / study / row["run"] / "force_displacement.csv")
+
+    lines = [f"# Reproduction of the paper's compression studies ({preset_name} preset)", "",
+             f"Made by `arrester reproduce --preset {preset_name} --out {out}`. Settings: "
+             f"box {list(cfg.box_size)} m, plate {list(cfg.plate_size)} m, layer {cfg.layer_thickness} m "
+             f"(friction and velocity studies), kn {cfg.kn:g} N/m, ks {cfg.ks:g} N/m, damping {cfg.damping}, "
+             f"seed {cfg.seed}. Forces are the plate's normal force; the paper's are for its full rig "
+             "(0.1 x 0.1 m plate, 0.343 x 0.236 m box).", ""]
+    fr = ref["dem_calibration"]["friction_sweep"]
+    lines += ["## Study 1: friction coefficient (paper Fig. 18)", "",
+              "| friction | paper F(0.9255 mm) [N] | ours [N] | paper F(4.2 mm) [N] | ours [N] | ours R² linear | stage-2/stage-1 slope |",
+              "|---|---|---|---|---|---|---|"]
+    ours_42 = []
+    for mu, p1, p2, row in zip(frics, fr["force_at_stage1_end_N"], fr["force_at_4p2mm_N"], studies["friction"]):
+        d, f = curve("friction", row)
+        f1, f2 = np.interp(0.9255, d, f), np.interp(4.2, d, f)
+        ours_42.append(f2)
+        s1, s2 = _stage_slopes(d, f, 0.9255)
+        lines.append(f"| {mu} | {p1} | {f1:.2f} | {p2} | {f2:.2f} | {_linearity(d, f):.3f} | {s2 / s1 if s1 else float('nan'):.2f} |")
+    lines += ["", f"Trend of F(4.2 mm) with friction: paper {_monotone(fr['force_at_4p2mm_N'])}, "
+              f"ours {_monotone(ours_42)}.", "", "![friction](friction/sweep.png)", ""]
+    vs = ref["velocity_sweep"]
+    lines += ["## Study 2: plate velocity (paper Fig. 20)", "",
+              "| velocity [m/s] | paper F(4 mm) [N] | ours [N] | ours R² linear |", "|---|---|---|---|"]
+    ours_4 = []
+    for v, p, row in zip(vels, vs["force_at_4mm_N"], studies["velocity"]):
+        d, f = curve("velocity", row)
+        ours_4.append(np.interp(4.0, d, f))
+        lines.append(f"| {v} | {p} | {ours_4[-1]:.2f} | {_linearity(d, f):.3f} |")
+    slope = np.polyfit(vels, ours_4, 1)[0]
+    pslope = np.polyfit(vels, vs["force_at_4mm_N"], 1)[0]
+    lines += ["", f"Trend with velocity: paper {_monotone(vs['force_at_4mm_N'])} ({pslope:.0f} N per m/s), "
+              f"ours {_monotone(ours_4)} ({slope:.0f} N per m/s). The linear model with local damping is "
+              "nearly rate-independent at these speeds; see docs/discovery.md.", "",
+              "![velocity](velocity/sweep.png)", ""]
+    ts = ref["thickness_sweep"]
+    lines += ["## Study 3: layer thickness (paper Fig. 21)", "",
+              "| thickness [m] | paper F(3.5 mm) [N] | ours [N] | porosity | ours R² linear |", "|---|---|---|---|---|"]
+    ours_35 = []
+    for h, p, row in zip(thick, ts["force_at_3p5mm_N"], studies["thickness"]):
+        d, f = curve("thickness", row)
+        ours_35.append(np.interp(3.5, d, f))
+        lines.append(f"| {h} | {p} | {ours_35[-1]:.2f} | {row.get('porosity', float('nan')):.3f} | {_linearity(d, f):.3f} |")
+    lines += ["", f"Trend with thickness: paper's numbers {_monotone(ts['force_at_3p5mm_N'])} (its text says "
+              f"decreasing), ours {_monotone(ours_35)}.", "", "![thickness](thickness/sweep.png)", ""]
+    atomic_write(out / "report.md", "\n".join(lines) + "\n")
+    res = {"friction_F4p2": ours_42, "velocity_F4": ours_4, "thickness_F3p5": ours_35}
+    atomic_write(out / "reproduce.json", json.dumps(res, indent=1, default=float))
+    return res

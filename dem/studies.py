@@ -1,0 +1,340 @@
+"""Compression-test studies on top of CompressionTest: one press from a saved bed, sweeps on a
+process pool or a Dask cluster, calibration against a measured curve, measured-curve I/O.
+
+Settle once, press many: every run that shares the bed-defining settings reuses one checkpoint.
+"""
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import itertools
+import json
+import math
+import os
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from .config import CompressionConfig, apply_overrides
+from .errors import InputError
+from .procedure import CompressionTest
+
+# settings that define the bed; everything else only changes the pressing
+BED_KEYS = ("seed", "box_size", "layer_thickness", "n_main", "library", "n_templates", "grid_spacing",
+            "max_clumps", "kn", "ks", "density", "dt_safety", "rain_density_scale", "settle_ratio",
+            "settle_speed", "settle_max_time", "porosity_voxel")
+# settings the bed's own friction and damping were settled with
+SETTLE_KEYS = ("friction", "wall_friction", "rain_friction", "damping")
+
+
+def bed_key(cfg: CompressionConfig) -> str:
+    d = cfg.to_dict()
+    sub = {k: d[k] for k in BED_KEYS + SETTLE_KEYS}
+    return hashlib.sha1(json.dumps(sub, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def bed_config(cfg: CompressionConfig, settle_with: CompressionConfig | None = None) -> CompressionConfig:
+    """The config a bed is settled with: cfg's bed settings, the settle friction/damping of
+    settle_with (default: cfg itself)."""
+    base = settle_with or cfg
+    return replace(cfg, **{k: getattr(base, k) for k in SETTLE_KEYS})
+
+
+def atomic_write(path, data, mode="w") -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, mode) as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def ensure_bed(cfg: CompressionConfig, path, progress=None) -> Path:
+    """Build and checkpoint the bed for cfg at path unless a bed is already there."""
+    path = Path(path)
+    if path.exists():
+        return path
+    test = CompressionTest(cfg)
+    test.build_bed(progress)
+    test.save_bed(path)
+    return path
+
+
+def press_from_bed(cfg: CompressionConfig, bed_path, progress=None) -> tuple[dict, dict]:
+    """One press on a saved bed. Returns (record, summary)."""
+    t0 = time.perf_counter()
+    test = CompressionTest.from_bed(cfg, bed_path)
+    record = test.press(progress)
+    summary = test.summary()
+    summary["wall_s"] = time.perf_counter() - t0
+    return record, summary
+
+
+def record_csv(record: dict) -> str:
+    out = io.StringIO()
+    out.write("displacement_mm,force_N,contacts,time_s\n")
+    for d, f, c, t in zip(record["displacement_mm"], record["force_N"], record["contacts"], record["time_s"]):
+        out.write(f"{d:.6f},{f:.6f},{c},{t:.6f}\n")
+    return out.getvalue()
+
+
+def plot_curves(path, curves, title: str, measured=None, paper_points=None) -> None:
+    """curves: list of (label, displacement_mm, force_N)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=110)
+    for label, d, f in curves:
+        ax.plot(d, f, label=label, lw=1.4)
+    if measured is not None:
+        for name, (d, f) in measured.items():
+            ax.plot(d, f, "k.", ms=3, label=f"measured {name}")
+    if paper_points:
+        for label, (d, f) in paper_points.items():
+            ax.plot(d, f, "r*", ms=9, label=label)
+    ax.set_xlabel("plate displacement [mm]")
+    ax.set_ylabel("plate force [N]")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    atomic_write(path, buf.getvalue(), mode="wb")
+
+
+def write_run(folder, cfg: CompressionConfig, record: dict, summary: dict, title: str = "") -> None:
+    """A run's outputs; summary.json last, so its presence marks a finished run."""
+    folder = Path(folder)
+    atomic_write(folder / "force_displacement.csv", record_csv(record))
+    atomic_write(folder / "config.toml", cfg.to_toml())
+    plot_curves(folder / "force_displacement.png",
+                [(title or "simulation", record["displacement_mm"], record["force_N"])],
+                title or "compression test")
+    atomic_write(folder / "summary.json", json.dumps(summary, indent=1))
+
+
+# ----- sweeps ---------------------------------------------------------------------------------
+def parse_vary(items) -> dict[str, list[str]]:
+    vary = {}
+    for item in items or ():
+        if "=" not in item:
+            raise InputError(f"--vary {item!r}: expected key=v1,v2,..., e.g. --vary friction=0.2,0.4")
+        key, values = item.split("=", 1)
+        vals = [v.strip() for v in values.split(",") if v.strip()]
+        if not vals:
+            raise InputError(f"--vary {key}: no values")
+        vary[key.strip()] = vals
+    if not vary:
+        raise InputError("give at least one --vary key=v1,v2,...")
+    return vary
+
+
+def sweep_runs(cfg: CompressionConfig, vary: dict[str, list[str]]):
+    """Every combination: list of (run name, values dict, config). Checks every config first."""
+    keys = list(vary)
+    runs = []
+    for combo in itertools.product(*(vary[k] for k in keys)):
+        values = dict(zip(keys, combo))
+        c = apply_overrides(cfg, [f"{k}={v}" for k, v in values.items()]).check()
+        name = "_".join(f"{k.replace('effects.', '')}-{v}" for k, v in values.items())
+        runs.append((name, values, c))
+    return runs
+
+
+def _press_job(cfg_dict: dict, bed_path: str, folder: str, threads: int) -> dict:
+    """Worker entry (process pool or Dask): press and write one run; returns its summary."""
+    import numba
+    if threads:
+        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    from .config import from_mapping
+    cfg = from_mapping(cfg_dict)
+    record, summary = press_from_bed(cfg, bed_path)
+    write_run(folder, cfg, record, summary, title=Path(folder).name)
+    return summary
+
+
+def run_sweep(cfg: CompressionConfig, vary: dict, out, scheduler: str | None = None,
+              workers: int | None = None, log=print) -> list[dict]:
+    """Run every combination (only the missing ones), write sweep.csv and an overlay plot."""
+    out = Path(out)
+    runs = sweep_runs(cfg, vary)
+    beds = {}
+    for name, values, c in runs:
+        bc = bed_config(c, settle_with=cfg)
+        beds.setdefault(bed_key(bc), bc)
+    for key, bc in beds.items():
+        p = out / "beds" / f"bed_{key}.npz"
+        if not p.exists():
+            log(f"building bed {key} (layer {bc.layer_thickness} m, seed {bc.seed})")
+        ensure_bed(bc, p)
+    todo = [(n, v, c) for n, v, c in runs if not (out / n / "summary.json").exists()]
+    log(f"{len(runs)} runs, {len(runs) - len(todo)} already done, {len(todo)} to run")
+    jobs = [(c.to_dict(), str(out / "beds" / f"bed_{bed_key(bed_config(c, cfg))}.npz"), str(out / n))
+            for n, v, c in todo]
+    if jobs:
+        if scheduler:
+            from dask.distributed import Client
+            client = Client(scheduler) if isinstance(scheduler, str) else scheduler
+            try:
+                futures = [client.submit(_press_job, *j, 1, pure=False) for j in jobs]
+                for f in futures:
+                    f.result()
+            finally:
+                if isinstance(scheduler, str):
+                    client.close()
+        else:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
+            n = workers or min(len(jobs), os.cpu_count() or 1)
+            threads = max(1, (os.cpu_count() or 1) // n)
+            with ProcessPoolExecutor(n, mp_context=mp.get_context("spawn")) as pool:
+                for _ in pool.map(_press_job, *zip(*jobs), [threads] * len(jobs)):
+                    pass
+    rows, curves = [], []
+    for name, values, c in runs:
+        s = json.loads((out / name / "summary.json").read_text())
+        rows.append({**values, **{k: v for k, v in s.items() if not isinstance(v, dict)}, "run": name})
+        d, f = read_record(out / name / "force_displacement.csv")
+        curves.append((name, d, f))
+    cols = list(dict.fromkeys(k for r in rows for k in r))
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=cols)
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write(out / "sweep.csv", buf.getvalue())
+    plot_curves(out / "sweep.png", curves, "sweep: " + ", ".join(vary))
+    return rows
+
+
+def read_record(path):
+    """(displacement_mm, force_N) arrays of a run's force_displacement.csv."""
+    a = np.loadtxt(path, delimiter=",", skiprows=1, usecols=(0, 1), ndmin=2)
+    return a[:, 0], a[:, 1]
+
+
+# ----- measured curves ------------------------------------------------------------------------
+def read_measured(path, long_form: bool = False) -> dict[str, dict]:
+    """Measured curves. Plain: columns displacement_mm,force_N (one test). Long form: columns
+    test,plate_velocity_m_s,layer_thickness_m,displacement_mm,force_N[,porosity].
+    Returns {test: {"displacement_mm", "force_N", "plate_velocity_m_s", "layer_thickness_m", "porosity"}}."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise InputError(f"{path}: measured file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: cannot read ({exc})") from None
+    reader = csv.DictReader(io.StringIO(text))
+    cols = [c.strip() for c in (reader.fieldnames or [])]
+    need = ["displacement_mm", "force_N"]
+    if long_form:
+        need = ["test", "plate_velocity_m_s", "layer_thickness_m"] + need
+    missing = [c for c in need if c not in cols]
+    if missing:
+        raise InputError(f"{path}: missing column(s) {', '.join(missing)}; expected {','.join(need)}")
+    tests: dict[str, dict] = {}
+    for row_no, row in enumerate(reader, start=2):
+        row = {k.strip(): (v or "").strip() for k, v in row.items() if k}
+        name = row.get("test", "measured") if long_form else "measured"
+        t = tests.setdefault(name, {"displacement_mm": [], "force_N": [], "row": row_no})
+        for key in need[-2:] + (["plate_velocity_m_s", "layer_thickness_m"] if long_form else []) + \
+                (["porosity"] if "porosity" in cols and row.get("porosity") else []):
+            try:
+                v = float(row[key])
+            except ValueError:
+                raise InputError(f"{path}, row {row_no}: {key} = {row[key]!r} is not a number") from None
+            if not math.isfinite(v):
+                raise InputError(f"{path}, row {row_no}: {key} is not finite")
+            if key in ("displacement_mm", "force_N"):
+                t[key].append(v)
+            else:
+                if key in t and abs(t[key] - v) > 1e-12 * max(1, abs(v)):
+                    raise InputError(f"{path}, row {row_no}: {key} changes within test {name!r}")
+                t[key] = v
+    if not tests:
+        raise InputError(f"{path}: no data rows")
+    for name, t in tests.items():
+        d = np.asarray(t["displacement_mm"])
+        f = np.asarray(t["force_N"])
+        where = f"{path}, test {name!r} (from row {t['row']})"
+        if len(d) < 5:
+            raise InputError(f"{where}: {len(d)} points; a test needs at least 5")
+        if np.any(np.diff(d) <= 0):
+            bad = int(np.argmax(np.diff(d) <= 0)) + 1
+            raise InputError(f"{where}: displacement_mm does not increase at row {t['row'] + bad}")
+        if d.max() < 0.05:
+            raise InputError(f"{where}: displacements end at {d.max():g}; the column is in millimetres "
+                             "(values look like metres: multiply by 1000)")
+        if d.max() > 200:
+            raise InputError(f"{where}: displacements reach {d.max():g} mm; is the column in micrometres?")
+        if long_form:
+            v = t["plate_velocity_m_s"]
+            if not 0 < v < 1:
+                raise InputError(f"{where}: plate_velocity_m_s = {v} is not a plate speed in m/s "
+                                 "(200 mm/min = 0.00333)")
+            h = t["layer_thickness_m"]
+            if not 0 < h < 1:
+                raise InputError(f"{where}: layer_thickness_m = {h} is not a thickness in metres")
+        t["displacement_mm"], t["force_N"] = d, f
+        t.pop("row")
+    return tests
+
+
+def curve_rmse(record_d, record_f, meas_d, meas_f) -> float:
+    """RMSE [N] of a simulated curve against measured points, over the measured displacements the
+    simulation reached."""
+    record_d, record_f = np.asarray(record_d), np.asarray(record_f)
+    ok = meas_d <= record_d[-1] + 1e-9
+    if not ok.any():
+        return float("inf")
+    sim = np.interp(meas_d[ok], record_d, record_f)
+    return float(np.sqrt(np.mean((sim - meas_f[ok]) ** 2)))
+
+
+def calibrate(cfg: CompressionConfig, measured: dict, param: str, lo: float, hi: float, out,
+              log=print, xatol: float | None = None, max_evals: int = 12) -> dict:
+    """Fit one pressing parameter to a measured curve with a bounded scalar optimiser (Brent)."""
+    from scipy.optimize import minimize_scalar
+    out = Path(out)
+    name, meas = next(iter(measured.items()))
+    depth_m = float(meas["displacement_mm"][-1]) * 1e-3
+    base = replace(cfg, press_depth=max(cfg.press_depth, depth_m)).check()
+    bed = ensure_bed(bed_config(base), out / "bed.npz")
+    evals = []
+
+    def objective(x):
+        c = apply_overrides(base, [f"{param}={x}"]).check()
+        record, summary = press_from_bed(c, bed)
+        err = curve_rmse(record["displacement_mm"], record["force_N"], meas["displacement_mm"], meas["force_N"])
+        evals.append({"value": float(x), "rmse_N": err, "record": record})
+        log(f"  {param} = {x:.5g}: RMSE {err:.4g} N")
+        return err
+
+    res = minimize_scalar(objective, bounds=(lo, hi), method="bounded",
+                          options={"xatol": xatol or (hi - lo) * 0.01, "maxiter": max_evals})
+    best = min(evals, key=lambda e: e["rmse_N"])
+    scale = float(np.sqrt(np.mean(meas["force_N"] ** 2)))
+    report = {"param": param, "value": best["value"], "rmse_N": best["rmse_N"],
+              "relative_rmse": best["rmse_N"] / scale if scale else None,
+              "range": [lo, hi], "evaluations": [{k: e[k] for k in ("value", "rmse_N")} for e in evals],
+              "optimizer": "scipy.optimize.minimize_scalar(method='bounded')", "converged": bool(res.success),
+              "measured": name}
+    atomic_write(out / "best_force_displacement.csv", record_csv(best["record"]))
+    atomic_write(out / "config.toml", apply_overrides(base, [f"{param}={best['value']}"]).to_toml())
+    curves = [(f"{param} = {e['value']:.3g}", e["record"]["displacement_mm"], e["record"]["force_N"])
+              for e in sorted(evals, key=lambda e: e["value"])]
+    plot_curves(out / "calibration.png", curves, f"calibration of {param}: best {best['value']:.4g}",
+                measured={name: (meas["displacement_mm"], meas["force_N"])})
+    atomic_write(out / "calibration.json", json.dumps(report, indent=1))
+    return report

@@ -1,0 +1,101 @@
+"""The compression test at reduced size: a small box, few pebbles, a fast plate (CI budget)."""
+import json
+
+import numpy as np
+import pytest
+
+from dem.config import apply_overrides, preset
+from dem.procedure import CompressionTest
+from dem.studies import bed_config, curve_rmse, press_from_bed, read_measured, run_sweep
+from dem.errors import InputError
+
+SMALL = ["box_size=0.08,0.07,0.08", "plate_size=0.04,0.04", "layer_thickness=0.03",
+         "plate_velocity=0.02", "press_depth=0.002", "settle_max_time=0.3"]
+
+
+@pytest.fixture(scope="module")
+def small_cfg():
+    return apply_overrides(preset("quick"), SMALL).check()
+
+
+@pytest.fixture(scope="module")
+def bed(small_cfg, tmp_path_factory):
+    test = CompressionTest(small_cfg)
+    test.build_bed()
+    path = tmp_path_factory.mktemp("bed") / "bed.npz"
+    test.save_bed(path)
+    return test, path
+
+
+def test_bed_is_trimmed_and_porous_within_physical_range(bed, small_cfg):
+    test, _ = bed
+    sim = test.sim
+    assert test.phase == "ready"
+    assert sim.n_clumps > 40
+    assert np.all(sim.c_pos[:, 2] <= small_cfg.layer_thickness + 1e-9)
+    assert 0.3 < test.porosity < 0.5
+    assert abs(test.bed_height - small_cfg.layer_thickness) < 0.01
+
+
+def test_force_rises_with_displacement_and_friction(bed, small_cfg):
+    _, path = bed
+    curves = {}
+    for mu in (0.2, 0.6):
+        rec, summ = press_from_bed(apply_overrides(small_cfg, [f"friction={mu}"]), path)
+        d, f = np.asarray(rec["displacement_mm"]), np.asarray(rec["force_N"])
+        assert d[-1] == pytest.approx(2.0, abs=0.05)
+        # rising: the last third carries more force than the first third, and a positive slope
+        assert f[2 * len(f) // 3:].mean() > f[: len(f) // 3].mean()
+        assert np.polyfit(d, f, 1)[0] > 0
+        curves[mu] = f
+    assert curves[0.6][len(curves[0.6]) // 2:].mean() > curves[0.2][len(curves[0.2]) // 2:].mean()
+
+
+def test_checkpoint_reuse_gives_the_same_pressing_curve(bed, small_cfg):
+    _, path = bed
+    a, _ = press_from_bed(small_cfg, path)
+    b, _ = press_from_bed(small_cfg, path)
+    assert a["displacement_mm"] == b["displacement_mm"]
+    assert a["force_N"] == b["force_N"]
+    assert curve_rmse(a["displacement_mm"], a["force_N"], np.asarray(b["displacement_mm"]),
+                      np.asarray(b["force_N"])) == 0.0
+
+
+def test_bed_checkpoint_refuses_other_bed_settings(bed, small_cfg):
+    _, path = bed
+    with pytest.raises(InputError, match="layer_thickness"):
+        CompressionTest.from_bed(apply_overrides(small_cfg, ["layer_thickness=0.035"]), path)
+
+
+def test_sweep_on_dask_matches_local_pool(bed, small_cfg, tmp_path):
+    from dask.distributed import Client, LocalCluster
+    test, path = bed
+    vary = {"friction": ["0.3", "0.5"]}
+    for out in (tmp_path / "local", tmp_path / "dask"):
+        (out / "beds").mkdir(parents=True)
+        from dem.studies import bed_key
+        (out / "beds" / f"bed_{bed_key(bed_config(small_cfg))}.npz").write_bytes(path.read_bytes())
+    local = run_sweep(small_cfg, vary, tmp_path / "local", workers=2, log=lambda m: None)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl, \
+            Client(cl) as client:
+        dask = run_sweep(small_cfg, vary, tmp_path / "dask", scheduler=client, log=lambda m: None)
+    assert [r["force_at_max_N"] for r in local] == [r["force_at_max_N"] for r in dask]
+    assert local[0]["force_at_max_N"] != local[1]["force_at_max_N"]
+    assert (tmp_path / "dask" / "sweep.csv").read_text().count("\n") == 3
+    # a second call finds every run done and runs nothing
+    again = run_sweep(small_cfg, vary, tmp_path / "local", workers=2, log=lambda m: None)
+    assert [r["force_at_max_N"] for r in again] == [r["force_at_max_N"] for r in local]
+
+
+@pytest.mark.parametrize("text, words", [
+    ("displacement_mm,load\n1,2\n", "missing column"),
+    ("displacement_mm,force_N\n0.1,1\n0.2,x\n", "row 3"),
+    ("displacement_mm,force_N\n0.1,1\n0.2,2\n0.3,3\n", "at least 5"),
+    ("displacement_mm,force_N\n0.1,1\n0.2,2\n0.15,3\n0.3,4\n0.4,5\n", "does not increase"),
+    ("displacement_mm,force_N\n0.0001,1\n0.0002,2\n0.0003,3\n0.0004,4\n0.0005,5\n", "metres"),
+])
+def test_measured_csv_errors_name_the_problem(tmp_path, text, words):
+    p = tmp_path / "m.csv"
+    p.write_text(text)
+    with pytest.raises(InputError, match=words):
+        read_measured(p)

@@ -1,0 +1,61 @@
+"""Compression-test settings: TOML, overrides, and clear errors before any simulation starts."""
+import pytest
+
+from dem.config import CompressionConfig, apply_overrides, load_config, preset, resolve
+from dem.errors import InputError
+from workbench.cli import main
+
+
+def test_paper_defaults_and_short_keys():
+    cfg = preset("paper")
+    assert cfg.box_size == (0.343, 0.236, 0.1635) and cfg.plate_size == (0.1, 0.1)
+    assert cfg.layer_thickness == 0.0885 and cfg.density == 2777.0 and cfg.friction == 0.4
+    assert cfg.plate_velocity == pytest.approx(0.2 / 60)
+    assert cfg.press_depth == 0.0042
+    c = apply_overrides(cfg, ["seed=3", "friction=0.25", "damping=0.5", "plate_velocity=0.005",
+                              "layer_thickness=0.05", "n_main=5", "press_depth=0.003"]).check()
+    assert (c.seed, c.friction, c.damping, c.plate_velocity, c.layer_thickness, c.n_main, c.press_depth) == \
+        (3, 0.25, 0.5, 0.005, 0.05, 5, 0.003)
+
+
+def test_toml_round_trip(tmp_path):
+    cfg = apply_overrides(preset("quick"), ["friction=0.3"])
+    p = tmp_path / "c.toml"
+    p.write_text(cfg.to_toml())
+    assert load_config(p) == cfg
+    p.write_text('preset = "quick"\nfriction = 0.55\n')
+    c = load_config(p)
+    assert c.friction == 0.55 and c.box_size == preset("quick").box_size
+
+
+@pytest.mark.parametrize("item, words", [
+    ("frictoin=0.3", "unknown setting 'frictoin'"),
+    ("friction=nan", "friction"),
+    ("friction=-0.1", "friction"),
+    ("layer_thickness=0.2", "layer_thickness"),
+    ("plate_size=0.5,0.1", "plate_size"),
+    ("plate_velocity=0", "plate_velocity"),
+    ("n_main=2.5", "n_main"),
+    ("library=/no/such/folder", "library"),
+    ("effects.warp_drive=1", "effects.warp_drive"),
+])
+def test_bad_settings_are_named(item, words):
+    with pytest.raises(InputError, match=words.replace("(", r"\(").replace(".", r"\.")):
+        resolve("quick", None, [item])
+
+
+def test_unknown_toml_key_is_an_error(tmp_path):
+    p = tmp_path / "bad.toml"
+    p.write_text("friction = 0.3\nplate_speed = 0.01\n")
+    with pytest.raises(InputError, match="unknown setting 'plate_speed'"):
+        load_config(p)
+
+
+def test_cli_bad_input_exits_2_without_traceback(tmp_path, capsys):
+    rc = main(["compress", "--preset", "quick", "--set", "layer_thickness=0.5", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "layer_thickness" in err and "Traceback" not in err
+    assert not (tmp_path / "o" / "summary.json").exists()
+    rc = main(["compress", "--config", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "o")])
+    assert rc == 2 and "not found" in capsys.readouterr().err
