@@ -5,16 +5,15 @@ Simulation; other threads talk to it through the workbench's command queue.
 """
 from __future__ import annotations
 
+import io
 import json
-import os
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from shapes.template import ClumpTemplate
+from shapes.template import ClumpTemplate, atomic_write
 
 from . import kernels as K
 from . import neighbors as NB
@@ -489,17 +488,9 @@ class Simulation:
             "templates": [t.to_dict() for t in self.templates], "extra": extra or {},
         }
         arrays = {k: getattr(self, k) for k in self._STATE}
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez(fh, meta=np.array(json.dumps(meta)), **arrays)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        buf = io.BytesIO()
+        np.savez(buf, meta=np.array(json.dumps(meta)), **arrays)
+        atomic_write(path, buf.getvalue(), "wb")
 
     @classmethod
     def load(cls, path) -> "Simulation":

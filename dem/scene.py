@@ -5,11 +5,12 @@ box (3,) [m], density [kg/m3]; all clumps at rest in a box of five walls.
 """
 from __future__ import annotations
 
-import os
-import tempfile
+import io
 from pathlib import Path
 
 import numpy as np
+
+from shapes.template import atomic_write
 
 from .engine import Material, Simulation
 from .errors import InputError
@@ -64,16 +65,8 @@ def scene_simulation(scene: dict, material: Material, damping: float = 0.7, dt: 
 
 def save_final_scene(path, scene: dict, sim: Simulation) -> None:
     """Write the scene with final sphere positions plus clump_pos, clump_vel, clump_angvel (atomic)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, pos=sim.s_pos, radii=sim.s_rad, owner=scene["owner"], box=scene["box"],
-                     density=scene["density"], clump_pos=sim.c_pos, clump_vel=sim.c_vel,
-                     clump_angvel=sim.c_angvel, clump_quat=sim.c_quat)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    buf = io.BytesIO()
+    np.savez(buf, pos=sim.s_pos, radii=sim.s_rad, owner=scene["owner"], box=scene["box"],
+             density=scene["density"], clump_pos=sim.c_pos, clump_vel=sim.c_vel,
+             clump_angvel=sim.c_angvel, clump_quat=sim.c_quat)
+    atomic_write(path, buf.getvalue(), "wb")

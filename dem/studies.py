@@ -12,12 +12,13 @@ import itertools
 import json
 import math
 import os
-import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+
+from shapes.template import atomic_write
 
 from .config import CompressionConfig, apply_overrides
 from .errors import InputError
@@ -42,20 +43,6 @@ def bed_config(cfg: CompressionConfig, settle_with: CompressionConfig | None = N
     settle_with (default: cfg itself)."""
     base = settle_with or cfg
     return replace(cfg, **{k: getattr(base, k) for k in SETTLE_KEYS})
-
-
-def atomic_write(path, data, mode="w") -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, mode) as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def ensure_bed(cfg: CompressionConfig, path, progress=None) -> Path:

@@ -113,19 +113,28 @@ class ClumpTemplate:
         atomic_write_text(path, "x,y,z,r\n" + rows + "\n")
 
 
-def atomic_write_text(path, text: str) -> None:
-    """Write text to path through a temporary file in the same folder and a rename."""
+def atomic_write(path, data, mode: str = "w") -> None:
+    """Write text (mode "w") or bytes ("wb") to path through a temporary file in the same folder
+    and a rename, so a crash never leaves a half-written file. Permissions follow the umask."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
+        with os.fdopen(fd, mode) as fh:
+            fh.write(data)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def atomic_write_text(path, text: str) -> None:
+    """Write text to path atomically (see atomic_write)."""
+    atomic_write(path, text, "w")
 
 
 def load_template(path) -> ClumpTemplate:

@@ -7,11 +7,11 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from shapes.template import atomic_write
 
 PAPER_POINTS = Path(__file__).with_name("paper_points.json")
 
@@ -22,16 +22,7 @@ def paper_points() -> dict:
 
 
 def _atomic_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write(path, data, "wb")
 
 
 def force_displacement_csv(record: dict, plate_velocity: float, layer_thickness: float,
