@@ -99,3 +99,17 @@ def test_measured_csv_errors_name_the_problem(tmp_path, text, words):
     p.write_text(text)
     with pytest.raises(InputError, match=words):
         read_measured(p)
+
+
+def test_calibrate_recovers_the_friction_of_a_known_curve(bed, small_cfg, tmp_path):
+    from dem.studies import calibrate
+    test, path = bed
+    truth, _ = press_from_bed(apply_overrides(small_cfg, ["friction=0.45"]), path)
+    measured = {"synthetic": {"displacement_mm": np.asarray(truth["displacement_mm"][1:]),
+                              "force_N": np.asarray(truth["force_N"][1:])}}
+    (tmp_path / "bed.npz").write_bytes(path.read_bytes())
+    rep = calibrate(small_cfg, measured, "friction", 0.2, 0.7, tmp_path, log=lambda m: None, max_evals=10)
+    assert rep["value"] == pytest.approx(0.45, abs=0.03)
+    assert rep["rmse_N"] < 0.1 * np.sqrt(np.mean(measured["synthetic"]["force_N"] ** 2))
+    assert json.loads((tmp_path / "calibration.json").read_text())["value"] == rep["value"]
+    assert (tmp_path / "calibration.png").stat().st_size > 1000

@@ -1,0 +1,58 @@
+"""`arrester simulate` on a bench-format scene: output keys, JSON line, bad input."""
+import json
+
+import numpy as np
+import pytest
+
+from workbench.cli import main
+
+
+def _scene(path, n=12):
+    rng = np.random.default_rng(0)
+    pos, radii, owner = [], [], []
+    for c in range(n):
+        centre = np.array([0.02 + 0.03 * (c % 4), 0.02 + 0.03 * (c // 4), 0.01])
+        for k in range(3):
+            pos.append(centre + [0.004 * (k - 1), 0, 0])
+            radii.append(0.004)
+            owner.append(c)
+    np.savez(path, pos=np.array(pos), radii=np.array(radii), owner=np.array(owner),
+             box=np.array([0.13, 0.1, 0.1]), density=2777.0)
+
+
+def test_simulate_writes_final_scene_and_one_json_line(tmp_path, capsys):
+    scene, out = tmp_path / "scene.npz", tmp_path / "final.npz"
+    _scene(scene)
+    rc = main(["simulate", str(scene), "--time", "0.05", "--threads", "1", "--out", str(out)])
+    assert rc == 0
+    line = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    for key in ("spheres", "clumps", "steps", "dt", "wall_s", "sphere_steps_per_s", "contacts", "kinetic_energy"):
+        assert key in line
+    assert line["spheres"] == 36 and line["clumps"] == 12
+    assert line["steps"] * line["dt"] == pytest.approx(0.05, rel=1e-3)
+    z = np.load(out)
+    for key in ("pos", "radii", "owner", "box", "density", "clump_pos", "clump_vel", "clump_angvel"):
+        assert key in z.files
+    # the clumps fell onto the floor: lowest sphere bottoms touch z = 0
+    assert (z["pos"][:, 2] - z["radii"]).min() == pytest.approx(0.0, abs=1e-4)
+    assert z["clump_pos"].shape == (12, 3)
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--time", "-1"], "--time"),
+    (["--time", "0.01", "--dt", "1"], "critical"),
+    (["--time", "0.01", "--threads", "99"], "--threads"),
+])
+def test_simulate_bad_input(tmp_path, capsys, args, words):
+    scene = tmp_path / "scene.npz"
+    _scene(scene)
+    rc = main(["simulate", str(scene), *args, "--out", str(tmp_path / "f.npz")])
+    assert rc == 2 and words in capsys.readouterr().err
+    assert not (tmp_path / "f.npz").exists()
+
+
+def test_simulate_missing_keys(tmp_path, capsys):
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, pos=np.zeros((3, 3)))
+    assert main(["simulate", str(bad), "--time", "0.01", "--out", str(tmp_path / "f.npz")]) == 2
+    assert "radii" in capsys.readouterr().err
