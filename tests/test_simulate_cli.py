@@ -23,13 +23,13 @@ def _scene(path, n=12):
 def test_simulate_writes_final_scene_and_one_json_line(tmp_path, capsys):
     scene, out = tmp_path / "scene.npz", tmp_path / "final.npz"
     _scene(scene)
-    rc = main(["simulate", str(scene), "--time", "0.05", "--threads", "1", "--out", str(out)])
+    rc = main(["simulate", str(scene), "--time", "0.2", "--threads", "1", "--out", str(out)])
     assert rc == 0
     line = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     for key in ("spheres", "clumps", "steps", "dt", "wall_s", "sphere_steps_per_s", "contacts", "kinetic_energy"):
         assert key in line
     assert line["spheres"] == 36 and line["clumps"] == 12
-    assert line["steps"] * line["dt"] == pytest.approx(0.05, rel=1e-3)
+    assert line["steps"] * line["dt"] == pytest.approx(0.2, rel=1e-3)
     z = np.load(out)
     for key in ("pos", "radii", "owner", "box", "density", "clump_pos", "clump_vel", "clump_angvel"):
         assert key in z.files
