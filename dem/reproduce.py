@@ -53,12 +53,15 @@ def reproduce(cfg: CompressionConfig, preset_name: str, out, log=print) -> dict:
     thick = ref["thickness_sweep"]["layer_thickness_m"]
     base = replace(cfg, press_depth=max(cfg.press_depth, 0.0042))
     log("study 1: friction")
-    studies["friction"] = run_sweep(base, {"friction": [str(x) for x in frics]}, out / "friction", log=log)
+    studies["friction"] = run_sweep(base, {"friction": [str(x) for x in frics]}, out / "friction", log=log,
+                                    beds_dir=out / "beds")
     log("study 2: plate velocity")
-    studies["velocity"] = run_sweep(base, {"plate_velocity": [str(x) for x in vels]}, out / "velocity", log=log)
+    studies["velocity"] = run_sweep(base, {"plate_velocity": [str(x) for x in vels]}, out / "velocity", log=log,
+                                    beds_dir=out / "beds")
     log("study 3: layer thickness")
     th_cfg = replace(base, plate_velocity=ref["thickness_sweep"]["plate_velocity_mm_per_min"] / 60000.0)
-    studies["thickness"] = run_sweep(th_cfg, {"layer_thickness": [str(x) for x in thick]}, out / "thickness", log=log)
+    studies["thickness"] = run_sweep(th_cfg, {"layer_thickness": [str(x) for x in thick]}, out / "thickness",
+                                     log=log, beds_dir=out / "beds")
 
     def curve(study, row):
         return read_record(out / study / row["run"] / "force_displacement.csv")

@@ -152,22 +152,24 @@ def _press_job(cfg_dict: dict, bed_path: str, folder: str, threads: int) -> dict
 
 
 def run_sweep(cfg: CompressionConfig, vary: dict, out, scheduler: str | None = None,
-              workers: int | None = None, log=print) -> list[dict]:
-    """Run every combination (only the missing ones), write sweep.csv and an overlay plot."""
+              workers: int | None = None, log=print, beds_dir=None) -> list[dict]:
+    """Run every combination (only the missing ones), write sweep.csv and an overlay plot.
+    Beds live in beds_dir (default out/beds), one per distinct set of bed settings."""
     out = Path(out)
+    beds_dir = Path(beds_dir) if beds_dir is not None else out / "beds"
     runs = sweep_runs(cfg, vary)
     beds = {}
     for name, values, c in runs:
         bc = bed_config(c, settle_with=cfg)
         beds.setdefault(bed_key(bc), bc)
     for key, bc in beds.items():
-        p = out / "beds" / f"bed_{key}.npz"
+        p = beds_dir / f"bed_{key}.npz"
         if not p.exists():
             log(f"building bed {key} (layer {bc.layer_thickness} m, seed {bc.seed})")
         ensure_bed(bc, p)
     todo = [(n, v, c) for n, v, c in runs if not (out / n / "summary.json").exists()]
     log(f"{len(runs)} runs, {len(runs) - len(todo)} already done, {len(todo)} to run")
-    jobs = [(c.to_dict(), str(out / "beds" / f"bed_{bed_key(bed_config(c, cfg))}.npz"), str(out / n))
+    jobs = [(c.to_dict(), str(beds_dir / f"bed_{bed_key(bed_config(c, cfg))}.npz"), str(out / n))
             for n, v, c in todo]
     if jobs:
         if scheduler:

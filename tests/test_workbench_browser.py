@@ -15,7 +15,8 @@ import pytest
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
         "--disable-sync", "--no-first-run"]
-SCREENSHOT = Path(__file__).resolve().parents[1] / "docs" / "screenshot.png"
+# the README's screenshot: ARRESTER_SCREENSHOT=docs/screenshot.png python -m pytest tests/test_workbench_browser.py
+SCREENSHOT_ENV = "ARRESTER_SCREENSHOT"
 
 pytestmark = pytest.mark.skipif(not os.path.exists(CHROMIUM), reason=f"chromium not found at {CHROMIUM}")
 
@@ -92,8 +93,10 @@ def test_page_draws_scene_and_slider_reaches_simulation(tmp_path):
             if close.count():
                 close.first.click()  # the "software WebGL" notice
                 time.sleep(0.5)
-            SCREENSHOT.parent.mkdir(exist_ok=True)
-            page.screenshot(path=str(SCREENSHOT))
+            shot = Path(os.environ.get(SCREENSHOT_ENV) or tmp_path / "screenshot.png")
+            shot.parent.mkdir(parents=True, exist_ok=True)
+            page.screenshot(path=str(shot))
+            assert shot.stat().st_size > 10000
 
             page.reload()  # a browser that reconnects gets the current scene
             page.wait_for_selector("canvas", timeout=30000)
