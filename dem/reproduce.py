@@ -96,8 +96,9 @@ def reproduce(cfg: CompressionConfig, preset_name: str, out, log=print) -> dict:
     slope = np.polyfit(vels, ours_4, 1)[0]
     pslope = np.polyfit(vels, vs["force_at_4mm_N"], 1)[0]
     lines += ["", f"Trend with velocity: paper {_monotone(vs['force_at_4mm_N'])} ({pslope:.0f} N per m/s), "
-              f"ours {_monotone(ours_4)} ({slope:.0f} N per m/s). The linear model with local damping is "
-              "nearly rate-independent at these speeds; see docs/discovery.md.", "",
+              f"ours {_monotone(ours_4)} ({slope:.0f} N per m/s, least squares). One packing seed: the "
+              "differences between neighbouring speeds include how the plate meets the pebbles under it, "
+              "which changes from run to run as the plate's arrival time changes.", "",
               "![velocity](velocity/sweep.png)", ""]
     ts = ref["thickness_sweep"]
     lines += ["## Study 3: layer thickness (paper Fig. 21)", "",
