@@ -1,6 +1,10 @@
 """Optional physical effects beyond the paper's linear model, switched on as ``effects.<name>``.
 
-Each entry: name -> (description, unit of its strength, allowed range).
+Each entry: name -> (description, unit of its strength, allowed range). Strength 0 (or the name
+absent) is off and the engine computes exactly what it computes without the effect. The effects act
+while pressing (CompressionTest.start_press), on a bed built or loaded without them, so a bed never
+depends on them (dem/studies.py's bed keys hold no effects). Equations: docs/engine.md,
+"Optional effects".
 """
 from __future__ import annotations
 
@@ -8,7 +12,23 @@ import math
 
 from .errors import InputError
 
-EFFECTS: dict[str, tuple[str, str, tuple[float, float]]] = {}
+EFFECTS: dict[str, tuple[str, str, tuple[float, float]]] = {
+    "viscous_damping": ("normal and shear contact dashpots c = 2 beta sqrt(m_eff k)",
+                        "critical damping ratio beta", (0.0, 0.99)),
+    "rig_compliance": ("the test machine's stiffness: measured displacement = plate travel + F / k_rig",
+                       "k_rig [N/m]", (0.0, 1e12)),
+    "wall_friction": ("Coulomb friction coefficient of the box's four side walls (not floor, not plate)",
+                      "friction coefficient", (0.0, 2.0)),
+    "rolling_resistance": ("elastic-plastic rolling spring (Ai et al. 2011, type C)",
+                           "rolling friction coefficient mu_r", (0.0, 1.0)),
+    "hertz_contact": ("Hertz-Mindlin springs instead of the linear kn, ks (Poisson ratio 0.25)",
+                      "shear modulus G of pebbles and walls [Pa]", (0.0, 1e12)),
+}
+
+
+def strength(effects: dict, name: str) -> float:
+    """The strength of an effect in a config's effects mapping (0.0: off)."""
+    return float(effects.get(name, 0.0))
 
 
 def check_effects(effects: dict) -> None:

@@ -21,6 +21,10 @@ from .errors import InputError, SimulationError
 from .walls import Wall
 
 CHECKPOINT_FORMAT = "arrester.checkpoint/1"
+# Hertz-Mindlin contact (optional effect): Poisson ratio of pebbles and walls (one material), and the
+# overlap, as a fraction of the sphere radius, at which its stiffness enters the critical time step
+HERTZ_POISSON = 0.25
+HERTZ_REF_OVERLAP = 0.01
 
 
 @dataclass(frozen=True)
@@ -126,6 +130,11 @@ class Simulation:
         # False: clumps without any contact fly undamped (contact damping needs a contact)
         self.damp_free_flight = True
         self.speed_limit = float(speed_limit)
+        # optional effects (0: off; see set_effects and docs/engine.md, "Optional effects")
+        self.viscous_damping = 0.0
+        self.rolling_friction = 0.0
+        self.hertz_shear_modulus = 0.0
+        self.friction_pairs = {}  # (material a, material b) -> contact friction instead of the min
         self._update_tables()
         self.dt_critical = self.critical_time_step()
         if dt is None:
@@ -203,6 +212,17 @@ class Simulation:
         if self.c_material.size and self.c_material.max() >= M or (self.w_mat.size and self.w_mat.max() >= M):
             raise InputError(f"material index out of range (there are {M} materials)")
         self.kn_tab, self.ks_tab, self.mu_tab = mixing_tables(self.materials)
+        for (a, b), mu in getattr(self, "friction_pairs", {}).items():
+            if a < M and b < M:
+                self.mu_tab[a, b] = self.mu_tab[b, a] = mu
+
+    def set_contact_friction(self, a: int, b: int, mu: float) -> None:
+        """Friction of contacts between materials a and b (e.g. pebble and side wall) set to mu
+        itself instead of the smaller of the two materials' coefficients."""
+        if not (np.isfinite(mu) and mu >= 0):
+            raise InputError(f"contact friction must be >= 0, got {mu}")
+        self.friction_pairs[(int(min(a, b)), int(max(a, b)))] = float(mu)
+        self._update_tables()
 
     def _empty_lists(self):
         S = len(self.s_rad)
@@ -212,6 +232,8 @@ class Simulation:
         self.pw_start = np.zeros(S + 1, np.int64)
         self.pw_w = np.zeros(0, np.int64)
         self.pw_shear = np.zeros((0, 3))
+        self.pp_roll = np.zeros((0, 3))
+        self.pw_roll = np.zeros((0, 3))
 
     # ----- settings -------------------------------------------------------------------------
     def critical_time_step(self) -> float:
@@ -226,9 +248,69 @@ class Simulation:
         for a in range(3):
             off_axis = np.sqrt(sq.sum(axis=1) - sq[:, a]) + self.s_rad
             np.maximum.at(arm[:, a], self.s_owner, off_axis)
+        if not (self.hertz_shear_modulus > 0 or self.rolling_friction > 0 or self.viscous_damping > 0):
+            dt_t = np.sqrt(self.c_mass / kmax)
+            dt_r = np.sqrt(self.c_inertia / (kmax[:, None] * arm ** 2))
+            return float(min(dt_t.min(), dt_r.min()))
+        rmax = np.zeros(len(self.c_mass))
+        np.maximum.at(rmax, self.s_owner, self.s_rad)
+        if self.hertz_shear_modulus > 0:
+            # tangent stiffnesses at an overlap of HERTZ_REF_OVERLAP radii with R* = R (a wall)
+            E, G = self.hertz_moduli()
+            a = np.sqrt(HERTZ_REF_OVERLAP) * rmax
+            kmax = np.maximum(2.0 * E * a, 8.0 * G * a)
+        # the rolling spring adds k_r = 2.25 k mu_r^2 R^2 to the rotational stiffness
+        rot = kmax[:, None] * (arm ** 2 + 2.25 * self.rolling_friction ** 2 * rmax[:, None] ** 2)
         dt_t = np.sqrt(self.c_mass / kmax)
-        dt_r = np.sqrt(self.c_inertia / (kmax[:, None] * arm ** 2))
-        return float(min(dt_t.min(), dt_r.min()))
+        dt_r = np.sqrt(self.c_inertia / rot)
+        b = self.viscous_damping  # a dashpot shortens the leapfrog limit by sqrt(1 + b^2) - b
+        return float(min(dt_t.min(), dt_r.min()) * (np.sqrt(1.0 + b * b) - b))
+
+    def hertz_moduli(self):
+        """(E*, G*) [Pa] of two bodies of shear modulus G and Poisson ratio HERTZ_POISSON:
+        E* = E / (2 (1 - nu^2)) with E = 2 G (1 + nu), G* = G / (2 (2 - nu))."""
+        G, nu = self.hertz_shear_modulus, HERTZ_POISSON
+        return 2.0 * G * (1.0 + nu) / (2.0 * (1.0 - nu * nu)), G / (2.0 * (2.0 - nu))
+
+    def set_effects(self, viscous_damping: float = 0.0, rolling_friction: float = 0.0,
+                    hertz_shear_modulus: float = 0.0) -> None:
+        """Switch the optional contact effects (0: off): viscous_damping = critical damping ratio
+        beta of normal and shear dashpots; rolling_friction = mu_r of the rolling spring;
+        hertz_shear_modulus = G [Pa] of Hertz-Mindlin springs instead of kn, ks. The critical time
+        step is recomputed; the time step itself is not changed (set_time_step)."""
+        for name, v, hi in (("viscous_damping", viscous_damping, 1.0),
+                            ("rolling_friction", rolling_friction, np.inf),
+                            ("hertz_shear_modulus", hertz_shear_modulus, np.inf)):
+            if not (np.isfinite(v) and 0 <= v <= hi):
+                raise InputError(f"effect {name} = {v} must be >= 0" + (" and <= 1" if hi == 1 else ""))
+        if viscous_damping >= 1.0:
+            raise InputError("viscous_damping must be below 1 (critical damping)")
+        had_roll = self.rolling_friction > 0
+        self.viscous_damping = float(viscous_damping)
+        self.rolling_friction = float(rolling_friction)
+        self.hertz_shear_modulus = float(hertz_shear_modulus)
+        if had_roll and not self.rolling_friction > 0:
+            self.pp_roll[:] = 0.0
+            self.pw_roll[:] = 0.0
+        self.dt_critical = self.critical_time_step()
+
+    @property
+    def effects_on(self) -> bool:
+        return self.viscous_damping > 0 or self.rolling_friction > 0 or self.hertz_shear_modulus > 0
+
+    def add_material(self, material: Material) -> int:
+        """Append a material; returns its index."""
+        material.check(f"material {len(self.materials)}")
+        self.materials.append(material)
+        self._update_tables()
+        return len(self.materials) - 1
+
+    def set_wall_material(self, wall, index: int) -> None:
+        w = self._wall_index(wall)
+        if not 0 <= index < len(self.materials):
+            raise InputError(f"material index {index} out of range (there are {len(self.materials)})")
+        self.w_mat[w] = int(index)
+        self.dt_critical = self.critical_time_step()
 
     def set_time_step(self, dt: float) -> None:
         if not (np.isfinite(dt) and dt > 0):
@@ -290,7 +372,9 @@ class Simulation:
         """New candidate lists (sphere pairs and sphere-wall) with the shear history carried over."""
         S = len(self.s_rad)
         skin = self.skin
-        old = (self.pp_start, self.pp_j, self.pp_shear, self.pw_start, self.pw_w, self.pw_shear)
+        old = (self.pp_start, self.pp_j, self.pp_shear, self.pw_start, self.pw_w, self.pw_shear,
+               self.pp_roll, self.pw_roll)
+        rolling = self.rolling_friction > 0
         if S == 0:
             self._empty_lists()
         else:
@@ -328,8 +412,14 @@ class Simulation:
             pw_shear = np.zeros((len(pw_w), 3))
             if len(old[3]) == S + 1:
                 NB.carry_shear(pw_start, pw_w, pw_shear, old[3], old[4], old[5])
+            pp_roll = np.zeros((len(pp_j), 3))
+            pw_roll = np.zeros((len(pw_w), 3))
+            if rolling and len(old[0]) == S + 1:
+                NB.carry_shear(pp_start, pp_j, pp_roll, old[0], old[1], old[6])
+                NB.carry_shear(pw_start, pw_w, pw_roll, old[3], old[4], old[7])
             self.pp_start, self.pp_j, self.pp_shear = pp_start, pp_j, pp_shear
             self.pw_start, self.pw_w, self.pw_shear = pw_start, pw_w, pw_shear
+            self.pp_roll, self.pw_roll = pp_roll, pw_roll
         self.pp_force = np.zeros((len(self.pp_j), 3))
         self.pp_point = np.zeros((len(self.pp_j), 3))
         self.pw_force = np.zeros((len(self.pw_w), 3))
@@ -358,7 +448,8 @@ class Simulation:
                 self.pw_start, self.pw_w, self.pw_shear, self.pw_force, self.pw_point,
                 self.w_center, self.w_normal, self.w_u, self.w_v, self.w_half, self.w_vel, self.w_mat,
                 self.w_force, self.w_torque, self.w_force_sum, self.w_disp,
-                self.kn_tab, self.ks_tab, self.mu_tab, self._counters)
+                self.kn_tab, self.ks_tab, self.mu_tab, self._counters, self.pp_roll, self.pw_roll,
+                *self._effect_args())
             done = int(self._counters[0])
             self.steps += done
             self.time += done * self.dt
@@ -369,6 +460,12 @@ class Simulation:
                 raise SimulationError(self._instability_message())
             if status == K.STATUS_REBUILD:
                 self.rebuild()
+
+    def _effect_args(self):
+        if not self.effects_on:
+            return (False, 0.0, 0.0, 0.0, 0.0)
+        E, G = self.hertz_moduli() if self.hertz_shear_modulus > 0 else (0.0, 0.0)
+        return (True, self.viscous_damping, self.rolling_friction, E, G)
 
     def run_time(self, duration: float) -> None:
         self.run(int(np.ceil(duration / self.dt - 1e-9)))
@@ -461,6 +558,7 @@ class Simulation:
         self.pp_start, self.pp_j = np.cumsum(pp_start), new_s[self.pp_j[keep_p]]
         self.pp_shear = self.pp_shear[keep_p]
         self.pw_start, self.pw_w, self.pw_shear = np.cumsum(pw_start), self.pw_w[keep_w], self.pw_shear[keep_w]
+        self.pp_roll, self.pw_roll = self.pp_roll[keep_p], self.pw_roll[keep_w]
         for name in ("c_pos", "c_quat", "c_vel", "c_angmom", "c_angvel", "c_mass", "c_inertia",
                      "c_template", "c_material", "c_fixed", "c_force", "c_torque", "c_disp2", "c_speed2"):
             setattr(self, name, getattr(self, name)[keep_c].copy())
@@ -476,6 +574,8 @@ class Simulation:
               "c_material", "c_fixed", "c_sph_start", "s_local", "s_rad", "s_owner", "s_mat",
               "w_center", "w_normal", "w_u", "w_v", "w_half", "w_vel", "w_mat", "w_force",
               "pp_start", "pp_j", "pp_shear", "pw_start", "pw_w", "pw_shear")
+    # written since the optional effects; older checkpoints load with zeros
+    _STATE_OPTIONAL = ("pp_roll", "pw_roll")
 
     def save(self, path, extra: dict | None = None) -> None:
         """Write the whole state to an .npz checkpoint (atomically; no pickle)."""
@@ -484,10 +584,13 @@ class Simulation:
             "skin": self.skin, "damping": self.damping, "damp_gravity": self.damp_gravity,
             "gravity": self.gravity.tolist(), "speed_limit": self.speed_limit,
             "damp_free_flight": self.damp_free_flight,
+            "effects": {"viscous_damping": self.viscous_damping, "rolling_friction": self.rolling_friction,
+                        "hertz_shear_modulus": self.hertz_shear_modulus},
             "materials": [asdict(m) for m in self.materials], "wall_names": self.wall_names,
+            "friction_pairs": [[a, b, mu] for (a, b), mu in sorted(self.friction_pairs.items())],
             "templates": [t.to_dict() for t in self.templates], "extra": extra or {},
         }
-        arrays = {k: getattr(self, k) for k in self._STATE}
+        arrays = {k: getattr(self, k) for k in self._STATE + self._STATE_OPTIONAL}
         buf = io.BytesIO()
         np.savez(buf, meta=np.array(json.dumps(meta)), **arrays)
         atomic_write(path, buf.getvalue(), "wb")
@@ -499,6 +602,8 @@ class Simulation:
             with np.load(path, allow_pickle=False) as z:
                 meta = json.loads(str(z["meta"]))
                 arrays = {k: z[k] for k in cls._STATE}
+                for k in cls._STATE_OPTIONAL:
+                    arrays[k] = z[k] if k in z.files else np.zeros((len(arrays[k[:2] + "_shear"]), 3))
         except FileNotFoundError:
             raise InputError(f"{path}: checkpoint not found") from None
         except (OSError, KeyError, ValueError) as exc:
@@ -508,6 +613,7 @@ class Simulation:
         sim = cls.__new__(cls)
         sim.templates = [ClumpTemplate.from_dict(t) for t in meta["templates"]]
         sim.materials = [Material(**m) for m in meta["materials"]]
+        sim.friction_pairs = {(int(a), int(b)): float(mu) for a, b, mu in meta.get("friction_pairs", [])}
         for k, v in arrays.items():
             setattr(sim, k, np.array(v))
         walls = [Wall(nm, arrays["w_center"][k], arrays["w_normal"][k], arrays["w_u"][k], arrays["w_v"][k],
@@ -519,6 +625,10 @@ class Simulation:
         sim.damping, sim.damp_gravity = float(meta["damping"]), bool(meta["damp_gravity"])
         sim.damp_free_flight = bool(meta.get("damp_free_flight", True))
         sim.speed_limit, sim.skin = float(meta["speed_limit"]), float(meta["skin"])
+        fx = meta.get("effects", {})
+        sim.viscous_damping = float(fx.get("viscous_damping", 0.0))
+        sim.rolling_friction = float(fx.get("rolling_friction", 0.0))
+        sim.hertz_shear_modulus = float(fx.get("hertz_shear_modulus", 0.0))
         sim._update_tables()
         sim.dt_critical = sim.critical_time_step()
         sim.dt = float(meta["dt"])

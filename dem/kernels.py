@@ -81,6 +81,103 @@ def _contact_law(nx, ny, nz, overlap, vrx, vry, vrz, s, shear, out, kn, ks, mu, 
 
 
 @nb.njit(inline="always", **JIT)
+def _contact_law_fx(nx, ny, nz, overlap, vrx, vry, vrz, wrx, wry, wrz, s, shear, roll, out,
+                    kn, ks, mu, dt, m_eff, r_eff, beta, mu_r, h_E, h_G):
+    """The contact law with the optional effects (docs/engine.md, "Optional effects").
+
+    As _contact_law, plus: wr = omega_sphere - omega_other [rad/s]; m_eff reduced mass [kg]; r_eff
+    R* [m]; beta: viscous damping ratio (0: off); mu_r: rolling friction coefficient (0: off);
+    h_E, h_G: Hertz-Mindlin E*, G* [Pa] (0: the linear springs kn, ks). roll[s]: rolling spring
+    moment on the sphere [N m], updated in place. The Coulomb cap (and the rolling cap) use the
+    elastic normal force; the dashpots act on top of the springs, the shear dashpot only while the
+    spring sticks, and the total shear force is capped at mu Fn_elastic too.
+    """
+    if h_E > 0.0:
+        a = np.sqrt(r_eff * overlap)
+        kn = (4.0 / 3.0) * h_E * a      # secant: Fn = kn overlap = 4/3 E* sqrt(R*) overlap^1.5
+        ks = 8.0 * h_G * a              # Mindlin tangent stiffness
+        kn_tan = 2.0 * h_E * a          # dFn/d overlap
+    else:
+        kn_tan = kn
+    fx, fy, fz = shear[s, 0], shear[s, 1], shear[s, 2]
+    old2 = fx * fx + fy * fy + fz * fz
+    fn_dot = fx * nx + fy * ny + fz * nz
+    fx -= fn_dot * nx
+    fy -= fn_dot * ny
+    fz -= fn_dot * nz
+    new2 = fx * fx + fy * fy + fz * fz
+    if new2 > 0.0:
+        scale = np.sqrt(old2 / new2)
+        fx *= scale
+        fy *= scale
+        fz *= scale
+    vn = vrx * nx + vry * ny + vrz * nz
+    vtx, vty, vtz = vrx - vn * nx, vry - vn * ny, vrz - vn * nz
+    fx += ks * vtx * dt
+    fy += ks * vty * dt
+    fz += ks * vtz * dt
+    fn_el = kn * overlap
+    cap = mu * fn_el
+    mag2 = fx * fx + fy * fy + fz * fz
+    sliding = mag2 > cap * cap
+    if sliding:
+        scale = cap / np.sqrt(mag2)
+        fx *= scale
+        fy *= scale
+        fz *= scale
+    shear[s, 0] = fx
+    shear[s, 1] = fy
+    shear[s, 2] = fz
+    fn = fn_el
+    if beta > 0.0:
+        # linear dashpots c = 2 beta sqrt(m_eff k); the normal one may pull while separating
+        fn -= 2.0 * beta * np.sqrt(m_eff * kn_tan) * vn
+        if not sliding:
+            ct = 2.0 * beta * np.sqrt(m_eff * ks)
+            fx += ct * vtx
+            fy += ct * vty
+            fz += ct * vtz
+            mag2 = fx * fx + fy * fy + fz * fz
+            if mag2 > cap * cap:
+                scale = cap / np.sqrt(mag2)
+                fx *= scale
+                fy *= scale
+                fz *= scale
+    if mu_r > 0.0:
+        # elastic-plastic rolling spring (Ai et al. 2011, type C, no viscous part)
+        mx, my, mz = roll[s, 0], roll[s, 1], roll[s, 2]
+        old2 = mx * mx + my * my + mz * mz
+        m_dot = mx * nx + my * ny + mz * nz
+        mx -= m_dot * nx
+        my -= m_dot * ny
+        mz -= m_dot * nz
+        new2 = mx * mx + my * my + mz * mz
+        if new2 > 0.0:
+            scale = np.sqrt(old2 / new2)
+            mx *= scale
+            my *= scale
+            mz *= scale
+        wn = wrx * nx + wry * ny + wrz * nz
+        kr = 2.25 * kn_tan * mu_r * mu_r * r_eff * r_eff
+        mx -= kr * (wrx - wn * nx) * dt
+        my -= kr * (wry - wn * ny) * dt
+        mz -= kr * (wrz - wn * nz) * dt
+        cap_r = mu_r * r_eff * fn_el
+        m2 = mx * mx + my * my + mz * mz
+        if m2 > cap_r * cap_r:
+            scale = cap_r / np.sqrt(m2)
+            mx *= scale
+            my *= scale
+            mz *= scale
+        roll[s, 0] = mx
+        roll[s, 1] = my
+        roll[s, 2] = mz
+    out[s, 0] = fx - fn * nx
+    out[s, 1] = fy - fn * ny
+    out[s, 2] = fz - fn * nz
+
+
+@nb.njit(inline="always", **JIT)
 def wall_gap(px, py, pz, w, w_center, w_normal, w_u, w_v, w_half):
     """Nearest point of rectangular wall w to point p, one-sided.
 
@@ -174,6 +271,108 @@ def contact_forces(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
             _contact_law(nx, ny, nz, overlap, vrx, vry, vrz, k, pw_shear, pw_force,
                          kn_tab[mi, mw], ks_tab[mi, mw], mu_tab[mi, mw], dt)
     return n_active
+
+
+@nb.njit(parallel=True, **JIT)
+def contact_forces_fx(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
+                   pp_start, pp_j, pp_shear, pp_force, pp_point,
+                   pw_start, pw_w, pw_shear, pw_force, pw_point,
+                   w_center, w_normal, w_u, w_v, w_half, w_vel, w_mat,
+                   kn_tab, ks_tab, mu_tab, dt, c_mass, pp_roll, pw_roll, beta, mu_r, h_E, h_G):
+    """contact_forces with the optional effects (see _contact_law_fx); pp_roll, pw_roll: rolling
+    moments on the (lower) sphere [N m], history and output at once. Returns the active count."""
+    n_active = 0
+    for i in prange(s_pos.shape[0]):
+        xi, yi, zi, ri = s_pos[i, 0], s_pos[i, 1], s_pos[i, 2], s_rad[i]
+        ci = s_owner[i]
+        mi = s_mat[i]
+        for k in range(pp_start[i], pp_start[i + 1]):
+            j = pp_j[k]
+            dx = s_pos[j, 0] - xi
+            dy = s_pos[j, 1] - yi
+            dz = s_pos[j, 2] - zi
+            d = np.sqrt(dx * dx + dy * dy + dz * dz)
+            overlap = ri + s_rad[j] - d
+            if overlap <= 0.0 or d == 0.0:
+                for a in range(3):
+                    pp_shear[k, a] = 0.0
+                    pp_force[k, a] = 0.0
+                    pp_roll[k, a] = 0.0
+                continue
+            n_active += 1
+            nx, ny, nz = dx / d, dy / d, dz / d
+            arm = ri - 0.5 * overlap
+            px, py, pz = xi + arm * nx, yi + arm * ny, zi + arm * nz
+            pp_point[k, 0] = px
+            pp_point[k, 1] = py
+            pp_point[k, 2] = pz
+            cj = s_owner[j]
+            # contact-point velocities of both clumps: v + w x (p - X)
+            ax, ay, az = px - c_pos[ci, 0], py - c_pos[ci, 1], pz - c_pos[ci, 2]
+            bx, by, bz = px - c_pos[cj, 0], py - c_pos[cj, 1], pz - c_pos[cj, 2]
+            wi0, wi1, wi2 = c_angvel[ci, 0], c_angvel[ci, 1], c_angvel[ci, 2]
+            wj0, wj1, wj2 = c_angvel[cj, 0], c_angvel[cj, 1], c_angvel[cj, 2]
+            vrx = (c_vel[cj, 0] + wj1 * bz - wj2 * by) - (c_vel[ci, 0] + wi1 * az - wi2 * ay)
+            vry = (c_vel[cj, 1] + wj2 * bx - wj0 * bz) - (c_vel[ci, 1] + wi2 * ax - wi0 * az)
+            vrz = (c_vel[cj, 2] + wj0 * by - wj1 * bx) - (c_vel[ci, 2] + wi0 * ay - wi1 * ax)
+            mj = s_mat[j]
+            m_eff = c_mass[ci] * c_mass[cj] / (c_mass[ci] + c_mass[cj])
+            r_eff = ri * s_rad[j] / (ri + s_rad[j])
+            _contact_law_fx(nx, ny, nz, overlap, vrx, vry, vrz, wi0 - wj0, wi1 - wj1, wi2 - wj2, k,
+                            pp_shear, pp_roll, pp_force, kn_tab[mi, mj], ks_tab[mi, mj],
+                            mu_tab[mi, mj], dt, m_eff, r_eff, beta, mu_r, h_E, h_G)
+        for k in range(pw_start[i], pw_start[i + 1]):
+            w = pw_w[k]
+            d, nx, ny, nz, valid = wall_gap(xi, yi, zi, w, w_center, w_normal, w_u, w_v, w_half)
+            overlap = ri - d
+            if not valid or overlap <= 0.0 or d <= -ri:
+                for a in range(3):
+                    pw_shear[k, a] = 0.0
+                    pw_force[k, a] = 0.0
+                    pw_roll[k, a] = 0.0
+                continue
+            n_active += 1
+            arm = ri - 0.5 * overlap
+            px, py, pz = xi + arm * nx, yi + arm * ny, zi + arm * nz
+            pw_point[k, 0] = px
+            pw_point[k, 1] = py
+            pw_point[k, 2] = pz
+            ax, ay, az = px - c_pos[ci, 0], py - c_pos[ci, 1], pz - c_pos[ci, 2]
+            wi0, wi1, wi2 = c_angvel[ci, 0], c_angvel[ci, 1], c_angvel[ci, 2]
+            vrx = w_vel[w, 0] - (c_vel[ci, 0] + wi1 * az - wi2 * ay)
+            vry = w_vel[w, 1] - (c_vel[ci, 1] + wi2 * ax - wi0 * az)
+            vrz = w_vel[w, 2] - (c_vel[ci, 2] + wi0 * ay - wi1 * ax)
+            mw = w_mat[w]
+            _contact_law_fx(nx, ny, nz, overlap, vrx, vry, vrz, wi0, wi1, wi2, k,
+                            pw_shear, pw_roll, pw_force, kn_tab[mi, mw], ks_tab[mi, mw],
+                            mu_tab[mi, mw], dt, c_mass[ci], ri, beta, mu_r, h_E, h_G)
+    return n_active
+
+
+@nb.njit(parallel=True, **JIT)
+def gather_rolling_moments(c_sph_start, pp_start, pp_roll, rv_start, rv_pair, pw_start, pw_roll,
+                           c_torque):
+    """Add the rolling moments [N m] (pure couples: +M on the lower sphere, -M on the other) to
+    c_torque, per clump in the fixed order of gather_clump_loads."""
+    for c in prange(c_torque.shape[0]):
+        tx, ty, tz = c_torque[c, 0], c_torque[c, 1], c_torque[c, 2]
+        for i in range(c_sph_start[c], c_sph_start[c + 1]):
+            for k in range(pp_start[i], pp_start[i + 1]):
+                tx += pp_roll[k, 0]
+                ty += pp_roll[k, 1]
+                tz += pp_roll[k, 2]
+            for m in range(rv_start[i], rv_start[i + 1]):
+                k = rv_pair[m]
+                tx -= pp_roll[k, 0]
+                ty -= pp_roll[k, 1]
+                tz -= pp_roll[k, 2]
+            for k in range(pw_start[i], pw_start[i + 1]):
+                tx += pw_roll[k, 0]
+                ty += pw_roll[k, 1]
+                tz += pw_roll[k, 2]
+        c_torque[c, 0] = tx
+        c_torque[c, 1] = ty
+        c_torque[c, 2] = tz
 
 
 @nb.njit(parallel=True, **JIT)
@@ -372,20 +571,34 @@ def advance(n_steps, dt, gravity, alpha, damp_gravity, damp_free_flight, half_sk
             pp_start, pp_j, pp_shear, pp_force, pp_point, rv_start, rv_pair,
             pw_start, pw_w, pw_shear, pw_force, pw_point,
             w_center, w_normal, w_u, w_v, w_half, w_vel, w_mat, w_force, w_torque, w_force_sum,
-            w_disp, kn_tab, ks_tab, mu_tab, counters):
+            w_disp, kn_tab, ks_tab, mu_tab, counters,
+            pp_roll, pw_roll, use_fx=False, beta=0.0, mu_r=0.0, h_E=0.0, h_G=0.0):
     """Run up to n_steps steps in the fixed order: contact forces, clump and wall loads, integration,
     wall motion, sphere positions. Stops early when the neighbour list needs a rebuild or the state
     goes unstable. counters: int64 (2,) = [steps done, active contacts of the last step].
+    use_fx: use contact_forces_fx with the optional effects beta, mu_r, h_E, h_G (see there);
+    False runs the plain linear law exactly as without effects.
     Returns a STATUS_* code."""
     counters[0] = 0
     for step in range(n_steps):
-        counters[1] = contact_forces(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
-                                     pp_start, pp_j, pp_shear, pp_force, pp_point,
-                                     pw_start, pw_w, pw_shear, pw_force, pw_point,
-                                     w_center, w_normal, w_u, w_v, w_half, w_vel, w_mat,
-                                     kn_tab, ks_tab, mu_tab, dt)
+        if use_fx:
+            counters[1] = contact_forces_fx(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
+                                            pp_start, pp_j, pp_shear, pp_force, pp_point,
+                                            pw_start, pw_w, pw_shear, pw_force, pw_point,
+                                            w_center, w_normal, w_u, w_v, w_half, w_vel, w_mat,
+                                            kn_tab, ks_tab, mu_tab, dt, c_mass, pp_roll, pw_roll,
+                                            beta, mu_r, h_E, h_G)
+        else:
+            counters[1] = contact_forces(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
+                                         pp_start, pp_j, pp_shear, pp_force, pp_point,
+                                         pw_start, pw_w, pw_shear, pw_force, pw_point,
+                                         w_center, w_normal, w_u, w_v, w_half, w_vel, w_mat,
+                                         kn_tab, ks_tab, mu_tab, dt)
         gather_clump_loads(c_sph_start, c_pos, pp_start, pp_force, pp_point, rv_start, rv_pair,
                            pw_start, pw_force, pw_point, c_force, c_torque)
+        if use_fx and mu_r > 0.0:
+            gather_rolling_moments(c_sph_start, pp_start, pp_roll, rv_start, rv_pair, pw_start,
+                                   pw_roll, c_torque)
         gather_wall_loads(pw_start, pw_w, pw_force, pw_point, w_center, w_force, w_torque)
         for w in range(w_force.shape[0]):
             for a in range(3):

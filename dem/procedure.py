@@ -20,6 +20,7 @@ import numpy as np
 from shapes.template import ClumpTemplate, load_library
 
 from .config import CompressionConfig
+from .effects import strength
 from .engine import Material, Simulation
 from .errors import InputError
 from .measure import bed_surface, solid_fraction
@@ -66,6 +67,7 @@ class CompressionTest:
         self.porosity: float | None = None
         self.bed_height: float | None = None
         self.record = {"displacement_mm": [], "force_N": [], "contacts": [], "time_s": []}
+        self.effects_applied = False
         self._job_left = 0
         self._settle_start = 0.0
         self._settle_stage = ""
@@ -217,6 +219,7 @@ class CompressionTest:
         c, sim = self.cfg, self.sim
         if self.mass_scale != c.press_mass_scale:
             self._scale_mass(c.press_mass_scale, keep_weight=True)
+        self._apply_effects()
         lx, ly, _ = c.box_size
         cx, cy = lx / 2, ly / 2
         under = (np.abs(sim.s_pos[:, 0] - cx) < c.plate_size[0] / 2 + sim.s_rad) & \
@@ -229,10 +232,60 @@ class CompressionTest:
         sim.set_wall_velocity("plate", (0.0, 0.0, -c.plate_velocity))
         self.plate_start = top
         self.record = {"displacement_mm": [0.0], "force_N": [0.0], "contacts": [0], "time_s": [0.0]}
+        if self.rig_stiffness > 0:
+            self.record["plate_displacement_mm"] = [0.0]
+        self._measured = 0.0
         self._press_t0 = sim.time
         sim.mean_wall_force("plate", reset=True)
         self.phase = "pressing"
         self.progress = 0.0
+
+    SIDE_WALLS = ("x_min", "x_max", "y_min", "y_max")
+
+    def _apply_effects(self) -> None:
+        """Switch on the configured effects for pressing (none: nothing changes). Contact effects
+        go to the engine, with the time step re-derived from the new critical step; wall_friction
+        gives the four side walls their own material (index 2); rig_compliance acts on the record."""
+        sim, fx = self.sim, self.cfg.effects
+        beta, mu_r = strength(fx, "viscous_damping"), strength(fx, "rolling_resistance")
+        shear_modulus = strength(fx, "hertz_contact")
+        if beta > 0 or mu_r > 0 or shear_modulus > 0 or sim.effects_on:
+            sim.set_effects(viscous_damping=beta, rolling_friction=mu_r,
+                            hertz_shear_modulus=shear_modulus)
+            sim.dt = self.cfg.dt_safety * sim.dt_critical
+        self._apply_side_wall_material()
+        self.effects_applied = True
+
+    def _apply_side_wall_material(self) -> None:
+        """Side walls on material 2 with effects.wall_friction when it is set (or was set before)."""
+        sim, c = self.sim, self.cfg
+        mu_side = strength(c.effects, "wall_friction")
+        if mu_side <= 0:
+            if len(sim.materials) > 2:  # switched off again: the side walls are walls like the rest
+                for w in self.SIDE_WALLS:
+                    if w in sim.wall_names:
+                        sim.set_wall_material(w, 1)
+            return
+        side = Material(c.kn, c.ks, mu_side)
+        if len(sim.materials) < 3:
+            sim.add_material(side)
+        else:
+            sim.set_material(2, side)
+        # the pebble-side wall coefficient is the effect's own, not min(pebbles', walls')
+        sim.set_contact_friction(0, 2, side.friction)
+        for w in self.SIDE_WALLS:
+            if w in sim.wall_names:
+                sim.set_wall_material(w, 2)
+
+    @property
+    def rig_stiffness(self) -> float:
+        """k_rig [N/m] of effects.rig_compliance (0: a rigid machine)."""
+        return strength(self.cfg.effects, "rig_compliance")
+
+    def measured_displacement(self, plate_travel: float, force: float) -> float:
+        """What the machine reports [m]: plate travel plus the rig's own deflection F / k_rig."""
+        k = self.rig_stiffness
+        return plate_travel + force / k if k > 0 else plate_travel
 
     @property
     def plate_displacement(self) -> float:
@@ -253,14 +306,23 @@ class CompressionTest:
             sim.run(k)
             done += k
             d = self.plate_displacement
-            if d + 1e-12 >= next_d or d >= c.press_depth:
+            rig = self.rig_stiffness > 0
+            sample = d + 1e-12 >= next_d or (not rig and d >= c.press_depth)
+            if sample:
                 f = sim.mean_wall_force("plate", reset=True)
-                self.record["displacement_mm"].append(d * 1e3)
+                # with rig_compliance the record is what the machine measures; press_depth then
+                # refers to the measured displacement, checked at the samples
+                dm = self.measured_displacement(d, float(f[2]))
+                self.record["displacement_mm"].append(dm * 1e3)
                 self.record["force_N"].append(float(f[2]))
                 self.record["contacts"].append(int(sim.n_contacts))
                 self.record["time_s"].append(sim.time - self._press_t0)
-            self.progress = min(d / c.press_depth, 1.0)
-            if d >= c.press_depth - 1e-12:
+                if rig:
+                    self.record["plate_displacement_mm"].append(d * 1e3)
+                self._measured = dm
+            reached = self._measured if rig else d
+            self.progress = min(reached / c.press_depth, 1.0)
+            if reached >= c.press_depth - 1e-12:
                 sim.set_wall_velocity("plate", (0.0, 0.0, 0.0))
                 self.phase = "done"
                 return False
@@ -297,6 +359,8 @@ class CompressionTest:
             mats = self._materials()
             for k, m in enumerate(mats):
                 self.sim.set_material(k, m)
+            if len(self.sim.materials) > 2:
+                self._apply_side_wall_material()
 
     def set_damping(self, alpha: float) -> None:
         self.cfg = replace(self.cfg, damping=float(alpha)).check()
@@ -365,6 +429,7 @@ class CompressionTest:
         test.bed_height = extra["bed_height"]
         test.mass_scale = extra["mass_scale"]
         test.record = {"displacement_mm": [], "force_N": [], "contacts": [], "time_s": []}
+        test.effects_applied = False
         test.rng = np.random.default_rng(cfg.seed)
         if cfg.friction != saved["friction"] or cfg.wall_friction != saved["wall_friction"] \
                 or cfg.kn != saved["kn"] or cfg.ks != saved["ks"]:
