@@ -6,10 +6,11 @@ import numba as _numba
 # OpenMP launches a parallel region in microseconds (TBB: ~75 us here), which matters at small scenes.
 if "NUMBA_THREADING_LAYER" not in _os.environ:
     _numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
-# Idle OpenMP threads sleep instead of spinning: when the cores are shared (a UI thread, a sweep's
-# other workers, another program) spinning barriers made steps 8-17x slower here; alone it costs
-# little. Set OMP_WAIT_POLICY=ACTIVE to spin.
-_os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+# Idle OpenMP threads spin only briefly, then sleep: long spinning made steps 8-17x slower when the
+# cores are shared (a UI thread, a sweep's other workers, another program), sleeping at once cost
+# ~45 % on a quiet machine. Both are overridable (OMP_WAIT_POLICY, GOMP_SPINCOUNT).
+if "OMP_WAIT_POLICY" not in _os.environ:
+    _os.environ.setdefault("GOMP_SPINCOUNT", "20000")
 
 from .engine import Material, Simulation  # noqa: E402
 from .errors import InputError, SimulationError  # noqa: E402
