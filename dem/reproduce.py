@@ -70,7 +70,8 @@ def reproduce(cfg: CompressionConfig, preset_name: str, out, log=print) -> dict:
              f"Made by `arrester reproduce --preset {preset_name} --out {out}`. Settings: "
              f"box {list(cfg.box_size)} m, plate {list(cfg.plate_size)} m, layer {cfg.layer_thickness} m "
              f"(friction and velocity studies), kn {cfg.kn:g} N/m, ks {cfg.ks:g} N/m, damping {cfg.damping}, "
-             f"seed {cfg.seed}. Forces are the plate's normal force; the paper's are for its full rig "
+             f"seed {cfg.seed}, pressing inertia scale {cfg.press_mass_scale:g} (see docs/compression.md on its "
+             "effect). Forces are the plate's normal force; the paper's are for its full rig "
              "(0.1 x 0.1 m plate, 0.343 x 0.236 m box).", ""]
     fr = ref["dem_calibration"]["friction_sweep"]
     lines += ["## Study 1: friction coefficient (paper Fig. 18)", "",
