@@ -204,6 +204,68 @@ def wall_gap(px, py, pz, w, w_center, w_normal, w_u, w_v, w_half):
     return d, -dx / d, -dy / d, -dz / d, True
 
 
+@nb.njit(inline="always", **JIT)
+def _sphere_pair(s_pos, s_rad, c_pos, c_vel, c_angvel, i, j, ci, cj):
+    """Spheres i < j of clumps ci, cj: (overlap [m], unit normal from i to j, contact point [m],
+    velocity of j's contact point relative to i's [m/s]). overlap <= 0: no contact."""
+    xi, yi, zi, ri = s_pos[i, 0], s_pos[i, 1], s_pos[i, 2], s_rad[i]
+    dx = s_pos[j, 0] - xi
+    dy = s_pos[j, 1] - yi
+    dz = s_pos[j, 2] - zi
+    d = np.sqrt(dx * dx + dy * dy + dz * dz)
+    overlap = ri + s_rad[j] - d
+    if overlap <= 0.0 or d == 0.0:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    nx, ny, nz = dx / d, dy / d, dz / d
+    arm = ri - 0.5 * overlap
+    px, py, pz = xi + arm * nx, yi + arm * ny, zi + arm * nz
+    # contact-point velocities of both clumps: v + w x (p - X)
+    ax, ay, az = px - c_pos[ci, 0], py - c_pos[ci, 1], pz - c_pos[ci, 2]
+    bx, by, bz = px - c_pos[cj, 0], py - c_pos[cj, 1], pz - c_pos[cj, 2]
+    wi0, wi1, wi2 = c_angvel[ci, 0], c_angvel[ci, 1], c_angvel[ci, 2]
+    wj0, wj1, wj2 = c_angvel[cj, 0], c_angvel[cj, 1], c_angvel[cj, 2]
+    vrx = (c_vel[cj, 0] + wj1 * bz - wj2 * by) - (c_vel[ci, 0] + wi1 * az - wi2 * ay)
+    vry = (c_vel[cj, 1] + wj2 * bx - wj0 * bz) - (c_vel[ci, 1] + wi2 * ax - wi0 * az)
+    vrz = (c_vel[cj, 2] + wj0 * by - wj1 * bx) - (c_vel[ci, 2] + wi0 * ay - wi1 * ax)
+    return overlap, nx, ny, nz, px, py, pz, vrx, vry, vrz
+
+
+@nb.njit(inline="always", **JIT)
+def _sphere_wall(s_pos, s_rad, c_pos, c_vel, c_angvel, i, ci, w, w_center, w_normal, w_u, w_v,
+                 w_half, w_vel):
+    """Sphere i of clump ci against wall w: (overlap [m], unit normal from the sphere to the wall,
+    contact point [m], wall velocity relative to the sphere's contact point [m/s]).
+    overlap <= 0: no contact."""
+    xi, yi, zi, ri = s_pos[i, 0], s_pos[i, 1], s_pos[i, 2], s_rad[i]
+    d, nx, ny, nz, valid = wall_gap(xi, yi, zi, w, w_center, w_normal, w_u, w_v, w_half)
+    overlap = ri - d
+    if not valid or overlap <= 0.0 or d <= -ri:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    arm = ri - 0.5 * overlap
+    px, py, pz = xi + arm * nx, yi + arm * ny, zi + arm * nz
+    ax, ay, az = px - c_pos[ci, 0], py - c_pos[ci, 1], pz - c_pos[ci, 2]
+    wi0, wi1, wi2 = c_angvel[ci, 0], c_angvel[ci, 1], c_angvel[ci, 2]
+    vrx = w_vel[w, 0] - (c_vel[ci, 0] + wi1 * az - wi2 * ay)
+    vry = w_vel[w, 1] - (c_vel[ci, 1] + wi2 * ax - wi0 * az)
+    vrz = w_vel[w, 2] - (c_vel[ci, 2] + wi0 * ay - wi1 * ax)
+    return overlap, nx, ny, nz, px, py, pz, vrx, vry, vrz
+
+
+@nb.njit(inline="always", **JIT)
+def _store_point(point, k, px, py, pz):
+    point[k, 0] = px
+    point[k, 1] = py
+    point[k, 2] = pz
+
+
+@nb.njit(inline="always", **JIT)
+def _clear(k, a, b, c):
+    for m in range(3):
+        a[k, m] = 0.0
+        b[k, m] = 0.0
+        c[k, m] = 0.0
+
+
 @nb.njit(parallel=True, **JIT)
 def contact_forces(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
                    pp_start, pp_j, pp_shear, pp_force, pp_point,
@@ -213,139 +275,78 @@ def contact_forces(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
     """Forces of every candidate contact (sphere-sphere and sphere-wall). Returns the active count."""
     n_active = 0
     for i in prange(s_pos.shape[0]):
-        xi, yi, zi, ri = s_pos[i, 0], s_pos[i, 1], s_pos[i, 2], s_rad[i]
         ci = s_owner[i]
         mi = s_mat[i]
         for k in range(pp_start[i], pp_start[i + 1]):
             j = pp_j[k]
-            dx = s_pos[j, 0] - xi
-            dy = s_pos[j, 1] - yi
-            dz = s_pos[j, 2] - zi
-            d = np.sqrt(dx * dx + dy * dy + dz * dz)
-            overlap = ri + s_rad[j] - d
-            if overlap <= 0.0 or d == 0.0:
-                for a in range(3):
-                    pp_shear[k, a] = 0.0
-                    pp_force[k, a] = 0.0
+            ov, nx, ny, nz, px, py, pz, vrx, vry, vrz = _sphere_pair(s_pos, s_rad, c_pos, c_vel, c_angvel,
+                                                                   i, j, ci, s_owner[j])
+            if ov <= 0.0:
+                _clear(k, pp_shear, pp_force, pp_force)
                 continue
             n_active += 1
-            nx, ny, nz = dx / d, dy / d, dz / d
-            arm = ri - 0.5 * overlap
-            px, py, pz = xi + arm * nx, yi + arm * ny, zi + arm * nz
-            pp_point[k, 0] = px
-            pp_point[k, 1] = py
-            pp_point[k, 2] = pz
-            cj = s_owner[j]
-            # contact-point velocities of both clumps: v + w x (p - X)
-            ax, ay, az = px - c_pos[ci, 0], py - c_pos[ci, 1], pz - c_pos[ci, 2]
-            bx, by, bz = px - c_pos[cj, 0], py - c_pos[cj, 1], pz - c_pos[cj, 2]
-            wi0, wi1, wi2 = c_angvel[ci, 0], c_angvel[ci, 1], c_angvel[ci, 2]
-            wj0, wj1, wj2 = c_angvel[cj, 0], c_angvel[cj, 1], c_angvel[cj, 2]
-            vrx = (c_vel[cj, 0] + wj1 * bz - wj2 * by) - (c_vel[ci, 0] + wi1 * az - wi2 * ay)
-            vry = (c_vel[cj, 1] + wj2 * bx - wj0 * bz) - (c_vel[ci, 1] + wi2 * ax - wi0 * az)
-            vrz = (c_vel[cj, 2] + wj0 * by - wj1 * bx) - (c_vel[ci, 2] + wi0 * ay - wi1 * ax)
+            _store_point(pp_point, k, px, py, pz)
             mj = s_mat[j]
-            _contact_law(nx, ny, nz, overlap, vrx, vry, vrz, k, pp_shear, pp_force,
+            _contact_law(nx, ny, nz, ov, vrx, vry, vrz, k, pp_shear, pp_force,
                          kn_tab[mi, mj], ks_tab[mi, mj], mu_tab[mi, mj], dt)
         for k in range(pw_start[i], pw_start[i + 1]):
             w = pw_w[k]
-            d, nx, ny, nz, valid = wall_gap(xi, yi, zi, w, w_center, w_normal, w_u, w_v, w_half)
-            overlap = ri - d
-            if not valid or overlap <= 0.0 or d <= -ri:
-                for a in range(3):
-                    pw_shear[k, a] = 0.0
-                    pw_force[k, a] = 0.0
+            ov, nx, ny, nz, px, py, pz, vrx, vry, vrz = _sphere_wall(
+                s_pos, s_rad, c_pos, c_vel, c_angvel, i, ci, w, w_center, w_normal, w_u, w_v, w_half, w_vel)
+            if ov <= 0.0:
+                _clear(k, pw_shear, pw_force, pw_force)
                 continue
             n_active += 1
-            arm = ri - 0.5 * overlap
-            px, py, pz = xi + arm * nx, yi + arm * ny, zi + arm * nz
-            pw_point[k, 0] = px
-            pw_point[k, 1] = py
-            pw_point[k, 2] = pz
-            ax, ay, az = px - c_pos[ci, 0], py - c_pos[ci, 1], pz - c_pos[ci, 2]
-            wi0, wi1, wi2 = c_angvel[ci, 0], c_angvel[ci, 1], c_angvel[ci, 2]
-            vrx = w_vel[w, 0] - (c_vel[ci, 0] + wi1 * az - wi2 * ay)
-            vry = w_vel[w, 1] - (c_vel[ci, 1] + wi2 * ax - wi0 * az)
-            vrz = w_vel[w, 2] - (c_vel[ci, 2] + wi0 * ay - wi1 * ax)
+            _store_point(pw_point, k, px, py, pz)
             mw = w_mat[w]
-            _contact_law(nx, ny, nz, overlap, vrx, vry, vrz, k, pw_shear, pw_force,
+            _contact_law(nx, ny, nz, ov, vrx, vry, vrz, k, pw_shear, pw_force,
                          kn_tab[mi, mw], ks_tab[mi, mw], mu_tab[mi, mw], dt)
     return n_active
 
 
 @nb.njit(parallel=True, **JIT)
 def contact_forces_fx(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
-                   pp_start, pp_j, pp_shear, pp_force, pp_point,
-                   pw_start, pw_w, pw_shear, pw_force, pw_point,
-                   w_center, w_normal, w_u, w_v, w_half, w_vel, w_mat,
-                   kn_tab, ks_tab, mu_tab, dt, c_mass, pp_roll, pw_roll, beta, mu_r, h_E, h_G):
+                      pp_start, pp_j, pp_shear, pp_force, pp_point,
+                      pw_start, pw_w, pw_shear, pw_force, pw_point,
+                      w_center, w_normal, w_u, w_v, w_half, w_vel, w_mat,
+                      kn_tab, ks_tab, mu_tab, dt, c_mass, pp_roll, pw_roll, beta, mu_r, h_E, h_G):
     """contact_forces with the optional effects (see _contact_law_fx); pp_roll, pw_roll: rolling
     moments on the (lower) sphere [N m], history and output at once. Returns the active count."""
     n_active = 0
     for i in prange(s_pos.shape[0]):
-        xi, yi, zi, ri = s_pos[i, 0], s_pos[i, 1], s_pos[i, 2], s_rad[i]
         ci = s_owner[i]
         mi = s_mat[i]
+        ri = s_rad[i]
         for k in range(pp_start[i], pp_start[i + 1]):
             j = pp_j[k]
-            dx = s_pos[j, 0] - xi
-            dy = s_pos[j, 1] - yi
-            dz = s_pos[j, 2] - zi
-            d = np.sqrt(dx * dx + dy * dy + dz * dz)
-            overlap = ri + s_rad[j] - d
-            if overlap <= 0.0 or d == 0.0:
-                for a in range(3):
-                    pp_shear[k, a] = 0.0
-                    pp_force[k, a] = 0.0
-                    pp_roll[k, a] = 0.0
+            cj = s_owner[j]
+            ov, nx, ny, nz, px, py, pz, vrx, vry, vrz = _sphere_pair(s_pos, s_rad, c_pos, c_vel, c_angvel,
+                                                                   i, j, ci, cj)
+            if ov <= 0.0:
+                _clear(k, pp_shear, pp_force, pp_roll)
                 continue
             n_active += 1
-            nx, ny, nz = dx / d, dy / d, dz / d
-            arm = ri - 0.5 * overlap
-            px, py, pz = xi + arm * nx, yi + arm * ny, zi + arm * nz
-            pp_point[k, 0] = px
-            pp_point[k, 1] = py
-            pp_point[k, 2] = pz
-            cj = s_owner[j]
-            # contact-point velocities of both clumps: v + w x (p - X)
-            ax, ay, az = px - c_pos[ci, 0], py - c_pos[ci, 1], pz - c_pos[ci, 2]
-            bx, by, bz = px - c_pos[cj, 0], py - c_pos[cj, 1], pz - c_pos[cj, 2]
-            wi0, wi1, wi2 = c_angvel[ci, 0], c_angvel[ci, 1], c_angvel[ci, 2]
-            wj0, wj1, wj2 = c_angvel[cj, 0], c_angvel[cj, 1], c_angvel[cj, 2]
-            vrx = (c_vel[cj, 0] + wj1 * bz - wj2 * by) - (c_vel[ci, 0] + wi1 * az - wi2 * ay)
-            vry = (c_vel[cj, 1] + wj2 * bx - wj0 * bz) - (c_vel[ci, 1] + wi2 * ax - wi0 * az)
-            vrz = (c_vel[cj, 2] + wj0 * by - wj1 * bx) - (c_vel[ci, 2] + wi0 * ay - wi1 * ax)
+            _store_point(pp_point, k, px, py, pz)
             mj = s_mat[j]
             m_eff = c_mass[ci] * c_mass[cj] / (c_mass[ci] + c_mass[cj])
             r_eff = ri * s_rad[j] / (ri + s_rad[j])
-            _contact_law_fx(nx, ny, nz, overlap, vrx, vry, vrz, wi0 - wj0, wi1 - wj1, wi2 - wj2, k,
+            _contact_law_fx(nx, ny, nz, ov, vrx, vry, vrz, c_angvel[ci, 0] - c_angvel[cj, 0],
+                            c_angvel[ci, 1] - c_angvel[cj, 1], c_angvel[ci, 2] - c_angvel[cj, 2], k,
                             pp_shear, pp_roll, pp_force, kn_tab[mi, mj], ks_tab[mi, mj],
                             mu_tab[mi, mj], dt, m_eff, r_eff, beta, mu_r, h_E, h_G)
         for k in range(pw_start[i], pw_start[i + 1]):
             w = pw_w[k]
-            d, nx, ny, nz, valid = wall_gap(xi, yi, zi, w, w_center, w_normal, w_u, w_v, w_half)
-            overlap = ri - d
-            if not valid or overlap <= 0.0 or d <= -ri:
-                for a in range(3):
-                    pw_shear[k, a] = 0.0
-                    pw_force[k, a] = 0.0
-                    pw_roll[k, a] = 0.0
+            ov, nx, ny, nz, px, py, pz, vrx, vry, vrz = _sphere_wall(
+                s_pos, s_rad, c_pos, c_vel, c_angvel, i, ci, w, w_center, w_normal, w_u, w_v, w_half, w_vel)
+            if ov <= 0.0:
+                _clear(k, pw_shear, pw_force, pw_roll)
                 continue
             n_active += 1
-            arm = ri - 0.5 * overlap
-            px, py, pz = xi + arm * nx, yi + arm * ny, zi + arm * nz
-            pw_point[k, 0] = px
-            pw_point[k, 1] = py
-            pw_point[k, 2] = pz
-            ax, ay, az = px - c_pos[ci, 0], py - c_pos[ci, 1], pz - c_pos[ci, 2]
-            wi0, wi1, wi2 = c_angvel[ci, 0], c_angvel[ci, 1], c_angvel[ci, 2]
-            vrx = w_vel[w, 0] - (c_vel[ci, 0] + wi1 * az - wi2 * ay)
-            vry = w_vel[w, 1] - (c_vel[ci, 1] + wi2 * ax - wi0 * az)
-            vrz = w_vel[w, 2] - (c_vel[ci, 2] + wi0 * ay - wi1 * ax)
+            _store_point(pw_point, k, px, py, pz)
             mw = w_mat[w]
-            _contact_law_fx(nx, ny, nz, overlap, vrx, vry, vrz, wi0, wi1, wi2, k,
-                            pw_shear, pw_roll, pw_force, kn_tab[mi, mw], ks_tab[mi, mw],
-                            mu_tab[mi, mw], dt, c_mass[ci], ri, beta, mu_r, h_E, h_G)
+            _contact_law_fx(nx, ny, nz, ov, vrx, vry, vrz, c_angvel[ci, 0], c_angvel[ci, 1],
+                            c_angvel[ci, 2], k, pw_shear, pw_roll, pw_force, kn_tab[mi, mw],
+                            ks_tab[mi, mw], mu_tab[mi, mw], dt, c_mass[ci], ri, beta, mu_r, h_E, h_G)
     return n_active
 
 
