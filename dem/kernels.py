@@ -40,6 +40,33 @@ def quat_derivative(q0, q1, q2, q3, wx, wy, wz):
 
 
 @nb.njit(inline="always", **JIT)
+def _into_tangent_plane(x, y, z, nx, ny, nz):
+    """A contact's history vector turned into the plane normal to n, its magnitude kept."""
+    old2 = x * x + y * y + z * z
+    dot = x * nx + y * ny + z * nz
+    x -= dot * nx
+    y -= dot * ny
+    z -= dot * nz
+    new2 = x * x + y * y + z * z
+    if new2 > 0.0:
+        scale = np.sqrt(old2 / new2)
+        x *= scale
+        y *= scale
+        z *= scale
+    return x, y, z
+
+
+@nb.njit(inline="always", **JIT)
+def _capped(x, y, z, cap):
+    """(x, y, z) scaled down to magnitude cap when longer; returns (x, y, z, was_capped)."""
+    mag2 = x * x + y * y + z * z
+    if mag2 > cap * cap:
+        scale = cap / np.sqrt(mag2)
+        return x * scale, y * scale, z * scale, True
+    return x, y, z, False
+
+
+@nb.njit(inline="always", **JIT)
 def _contact_law(nx, ny, nz, overlap, vrx, vry, vrz, s, shear, out, kn, ks, mu, dt):
     """Linear spring + incremental shear spring with Coulomb cap, for one contact.
 
@@ -47,31 +74,14 @@ def _contact_law(nx, ny, nz, overlap, vrx, vry, vrz, s, shear, out, kn, ks, mu, 
     element relative to the sphere at the contact point [m/s]; shear[s]: shear force on the sphere,
     updated in place [N]; out[s]: total force on the sphere [N].
     """
-    # rotate the old shear force into the current tangent plane, keeping its magnitude
-    fx, fy, fz = shear[s, 0], shear[s, 1], shear[s, 2]
-    old2 = fx * fx + fy * fy + fz * fz
-    fn_dot = fx * nx + fy * ny + fz * nz
-    fx -= fn_dot * nx
-    fy -= fn_dot * ny
-    fz -= fn_dot * nz
-    new2 = fx * fx + fy * fy + fz * fz
-    if new2 > 0.0:
-        scale = np.sqrt(old2 / new2)
-        fx *= scale
-        fy *= scale
-        fz *= scale
+    fx, fy, fz = _into_tangent_plane(shear[s, 0], shear[s, 1], shear[s, 2], nx, ny, nz)
     vn = vrx * nx + vry * ny + vrz * nz
     fx += ks * (vrx - vn * nx) * dt
     fy += ks * (vry - vn * ny) * dt
     fz += ks * (vrz - vn * nz) * dt
     fn = kn * overlap
     cap = mu * fn
-    mag2 = fx * fx + fy * fy + fz * fz
-    if mag2 > cap * cap:
-        scale = cap / np.sqrt(mag2)
-        fx *= scale
-        fy *= scale
-        fz *= scale
+    fx, fy, fz, _ = _capped(fx, fy, fz, cap)
     shear[s, 0] = fx
     shear[s, 1] = fy
     shear[s, 2] = fz
@@ -99,18 +109,7 @@ def _contact_law_fx(nx, ny, nz, overlap, vrx, vry, vrz, wrx, wry, wrz, s, shear,
         kn_tan = 2.0 * h_E * a          # dFn/d overlap
     else:
         kn_tan = kn
-    fx, fy, fz = shear[s, 0], shear[s, 1], shear[s, 2]
-    old2 = fx * fx + fy * fy + fz * fz
-    fn_dot = fx * nx + fy * ny + fz * nz
-    fx -= fn_dot * nx
-    fy -= fn_dot * ny
-    fz -= fn_dot * nz
-    new2 = fx * fx + fy * fy + fz * fz
-    if new2 > 0.0:
-        scale = np.sqrt(old2 / new2)
-        fx *= scale
-        fy *= scale
-        fz *= scale
+    fx, fy, fz = _into_tangent_plane(shear[s, 0], shear[s, 1], shear[s, 2], nx, ny, nz)
     vn = vrx * nx + vry * ny + vrz * nz
     vtx, vty, vtz = vrx - vn * nx, vry - vn * ny, vrz - vn * nz
     fx += ks * vtx * dt
@@ -118,13 +117,7 @@ def _contact_law_fx(nx, ny, nz, overlap, vrx, vry, vrz, wrx, wry, wrz, s, shear,
     fz += ks * vtz * dt
     fn_el = kn * overlap
     cap = mu * fn_el
-    mag2 = fx * fx + fy * fy + fz * fz
-    sliding = mag2 > cap * cap
-    if sliding:
-        scale = cap / np.sqrt(mag2)
-        fx *= scale
-        fy *= scale
-        fz *= scale
+    fx, fy, fz, sliding = _capped(fx, fy, fz, cap)
     shear[s, 0] = fx
     shear[s, 1] = fy
     shear[s, 2] = fz
@@ -137,38 +130,17 @@ def _contact_law_fx(nx, ny, nz, overlap, vrx, vry, vrz, wrx, wry, wrz, s, shear,
             fx += ct * vtx
             fy += ct * vty
             fz += ct * vtz
-            mag2 = fx * fx + fy * fy + fz * fz
-            if mag2 > cap * cap:
-                scale = cap / np.sqrt(mag2)
-                fx *= scale
-                fy *= scale
-                fz *= scale
+            fx, fy, fz, _ = _capped(fx, fy, fz, cap)
     if mu_r > 0.0:
         # elastic-plastic rolling spring (Ai et al. 2011, type C, no viscous part)
-        mx, my, mz = roll[s, 0], roll[s, 1], roll[s, 2]
-        old2 = mx * mx + my * my + mz * mz
-        m_dot = mx * nx + my * ny + mz * nz
-        mx -= m_dot * nx
-        my -= m_dot * ny
-        mz -= m_dot * nz
-        new2 = mx * mx + my * my + mz * mz
-        if new2 > 0.0:
-            scale = np.sqrt(old2 / new2)
-            mx *= scale
-            my *= scale
-            mz *= scale
+        mx, my, mz = _into_tangent_plane(roll[s, 0], roll[s, 1], roll[s, 2], nx, ny, nz)
         wn = wrx * nx + wry * ny + wrz * nz
         kr = 2.25 * kn_tan * mu_r * mu_r * r_eff * r_eff
         mx -= kr * (wrx - wn * nx) * dt
         my -= kr * (wry - wn * ny) * dt
         mz -= kr * (wrz - wn * nz) * dt
         cap_r = mu_r * r_eff * fn_el
-        m2 = mx * mx + my * my + mz * mz
-        if m2 > cap_r * cap_r:
-            scale = cap_r / np.sqrt(m2)
-            mx *= scale
-            my *= scale
-            mz *= scale
+        mx, my, mz, _ = _capped(mx, my, mz, cap_r)
         roll[s, 0] = mx
         roll[s, 1] = my
         roll[s, 2] = mz
