@@ -348,6 +348,15 @@ def gather_rolling_moments(c_sph_start, pp_start, pp_roll, rv_start, rv_pair, pw
         c_torque[c, 2] = tz
 
 
+@nb.njit(inline="always", **JIT)
+def _add_load(fx, fy, fz, tx, ty, tz, f0, f1, f2, p0, p1, p2):
+    """Running force and torque sums plus force f [N] acting at lever arm p [m] (zero f: unchanged)."""
+    if f0 == 0.0 and f1 == 0.0 and f2 == 0.0:
+        return fx, fy, fz, tx, ty, tz
+    return (fx + f0, fy + f1, fz + f2,
+            tx + (p1 * f2 - p2 * f1), ty + (p2 * f0 - p0 * f2), tz + (p0 * f1 - p1 * f0))
+
+
 @nb.njit(parallel=True, **JIT)
 def gather_clump_loads(c_sph_start, c_pos, pp_start, pp_force, pp_point, rv_start, rv_pair,
                        pw_start, pw_force, pw_point, c_force, c_torque):
@@ -358,39 +367,18 @@ def gather_clump_loads(c_sph_start, c_pos, pp_start, pp_force, pp_point, rv_star
         X0, X1, X2 = c_pos[c, 0], c_pos[c, 1], c_pos[c, 2]
         for i in range(c_sph_start[c], c_sph_start[c + 1]):
             for k in range(pp_start[i], pp_start[i + 1]):
-                f0, f1, f2 = pp_force[k, 0], pp_force[k, 1], pp_force[k, 2]
-                if f0 == 0.0 and f1 == 0.0 and f2 == 0.0:
-                    continue
-                a0, a1, a2 = pp_point[k, 0] - X0, pp_point[k, 1] - X1, pp_point[k, 2] - X2
-                fx += f0
-                fy += f1
-                fz += f2
-                tx += a1 * f2 - a2 * f1
-                ty += a2 * f0 - a0 * f2
-                tz += a0 * f1 - a1 * f0
+                fx, fy, fz, tx, ty, tz = _add_load(
+                    fx, fy, fz, tx, ty, tz, pp_force[k, 0], pp_force[k, 1], pp_force[k, 2],
+                    pp_point[k, 0] - X0, pp_point[k, 1] - X1, pp_point[k, 2] - X2)
             for m in range(rv_start[i], rv_start[i + 1]):
                 k = rv_pair[m]
-                f0, f1, f2 = -pp_force[k, 0], -pp_force[k, 1], -pp_force[k, 2]
-                if f0 == 0.0 and f1 == 0.0 and f2 == 0.0:
-                    continue
-                a0, a1, a2 = pp_point[k, 0] - X0, pp_point[k, 1] - X1, pp_point[k, 2] - X2
-                fx += f0
-                fy += f1
-                fz += f2
-                tx += a1 * f2 - a2 * f1
-                ty += a2 * f0 - a0 * f2
-                tz += a0 * f1 - a1 * f0
+                fx, fy, fz, tx, ty, tz = _add_load(
+                    fx, fy, fz, tx, ty, tz, -pp_force[k, 0], -pp_force[k, 1], -pp_force[k, 2],
+                    pp_point[k, 0] - X0, pp_point[k, 1] - X1, pp_point[k, 2] - X2)
             for k in range(pw_start[i], pw_start[i + 1]):
-                f0, f1, f2 = pw_force[k, 0], pw_force[k, 1], pw_force[k, 2]
-                if f0 == 0.0 and f1 == 0.0 and f2 == 0.0:
-                    continue
-                a0, a1, a2 = pw_point[k, 0] - X0, pw_point[k, 1] - X1, pw_point[k, 2] - X2
-                fx += f0
-                fy += f1
-                fz += f2
-                tx += a1 * f2 - a2 * f1
-                ty += a2 * f0 - a0 * f2
-                tz += a0 * f1 - a1 * f0
+                fx, fy, fz, tx, ty, tz = _add_load(
+                    fx, fy, fz, tx, ty, tz, pw_force[k, 0], pw_force[k, 1], pw_force[k, 2],
+                    pw_point[k, 0] - X0, pw_point[k, 1] - X1, pw_point[k, 2] - X2)
         c_force[c, 0] = fx
         c_force[c, 1] = fy
         c_force[c, 2] = fz
