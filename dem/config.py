@@ -58,6 +58,7 @@ class CompressionConfig:
     settle_speed: float = 0.02         # ... and no clump moves faster [m/s]
     settle_max_time: float = 0.5       # [s] simulated, per settling stage
     sample_interval: float = 2e-5      # plate travel between force samples [m]
+    seating_force: float = 0.0         # displacement zero where the plate first carries this force [N]; 0: at first touch
     porosity_voxel: float = 5e-4       # [m]
     effects: dict = field(default_factory=dict)
 
@@ -95,6 +96,7 @@ class CompressionConfig:
                      "sample_interval", "porosity_voxel"):
             positive(name)
         positive("friction", allow_zero=True)
+        positive("seating_force", allow_zero=True)
         if len(self.box_size) != 3 or len(self.plate_size) != 2:
             raise InputError("setting box_size needs 3 values [m] and plate_size 2 values [m]")
         if not (math.isfinite(self.plate_velocity) and self.plate_velocity > 0):

@@ -235,6 +235,9 @@ class CompressionTest:
         if self.rig_stiffness > 0:
             self.record["plate_displacement_mm"] = [0.0]
         self._measured = 0.0
+        self._samples = 1
+        self._seated = c.seating_force <= 0
+        self._seat_at = 0.0
         self._press_t0 = sim.time
         sim.mean_wall_force("plate", reset=True)
         self.phase = "pressing"
@@ -300,29 +303,41 @@ class CompressionTest:
         done = 0
         while done < max_steps:
             # steps to the next sample point (the plate speed may change between chunks)
-            next_d = (len(self.record["force_N"])) * c.sample_interval
+            next_d = self._samples * c.sample_interval
             k = max(1, int(math.ceil((next_d - self.plate_displacement) / (v * sim.dt) - 1e-9)))
             k = min(k, max_steps - done)
             sim.run(k)
             done += k
             d = self.plate_displacement
             rig = self.rig_stiffness > 0
-            sample = d + 1e-12 >= next_d or (not rig and d >= c.press_depth)
+            sample = d + 1e-12 >= next_d or (not rig and self._seated and d - self._seat_at >= c.press_depth)
             if sample:
-                f = sim.mean_wall_force("plate", reset=True)
+                self._samples += 1
+                f = float(sim.mean_wall_force("plate", reset=True)[2])
+                if not self._seated:
+                    if f < c.seating_force:
+                        if d > c.layer_thickness / 2:
+                            raise InputError(f"setting seating_force = {c.seating_force} N was not reached "
+                                             f"within half the layer ({d * 1e3:.1f} mm of plate travel)")
+                        continue
+                    # the displacement origin: where the plate first carries the seating load
+                    self._seated, self._seat_at = True, d
+                    self.record["force_N"][0] = f
+                    self.record["time_s"][0] = sim.time - self._press_t0
+                    continue
                 # with rig_compliance the record is what the machine measures; press_depth then
                 # refers to the measured displacement, checked at the samples
-                dm = self.measured_displacement(d, float(f[2]))
+                dm = self.measured_displacement(d - self._seat_at, f)
                 self.record["displacement_mm"].append(dm * 1e3)
-                self.record["force_N"].append(float(f[2]))
+                self.record["force_N"].append(f)
                 self.record["contacts"].append(int(sim.n_contacts))
                 self.record["time_s"].append(sim.time - self._press_t0)
                 if rig:
-                    self.record["plate_displacement_mm"].append(d * 1e3)
+                    self.record["plate_displacement_mm"].append((d - self._seat_at) * 1e3)
                 self._measured = dm
-            reached = self._measured if rig else d
-            self.progress = min(reached / c.press_depth, 1.0)
-            if reached >= c.press_depth - 1e-12:
+            reached = self._measured if rig else d - self._seat_at
+            self.progress = min(reached / c.press_depth, 1.0) if self._seated else 0.0
+            if self._seated and reached >= c.press_depth - 1e-12:
                 sim.set_wall_velocity("plate", (0.0, 0.0, 0.0))
                 self.phase = "done"
                 return False

@@ -100,14 +100,16 @@ def plot_curves(path, curves, title: str, measured=None, paper_points=None) -> N
     atomic_write(path, buf.getvalue(), mode="wb")
 
 
-def write_run(folder, cfg: CompressionConfig, record: dict, summary: dict, title: str = "") -> None:
+def write_run(folder, cfg: CompressionConfig, record: dict, summary: dict, title: str = "",
+              plot: bool = True) -> None:
     """A run's outputs; summary.json last, so its presence marks a finished run."""
     folder = Path(folder)
     atomic_write(folder / "force_displacement.csv", record_csv(record))
     atomic_write(folder / "config.toml", cfg.to_toml())
-    plot_curves(folder / "force_displacement.png",
-                [(title or "simulation", record["displacement_mm"], record["force_N"])],
-                title or "compression test")
+    if plot:
+        plot_curves(folder / "force_displacement.png",
+                    [(title or "simulation", record["displacement_mm"], record["force_N"])],
+                    title or "compression test")
     atomic_write(folder / "summary.json", json.dumps(summary, indent=1))
 
 
@@ -139,7 +141,7 @@ def sweep_runs(cfg: CompressionConfig, vary: dict[str, list[str]]):
     return runs
 
 
-def _press_job(cfg_dict: dict, bed_path: str, folder: str, threads: int) -> dict:
+def _press_job(cfg_dict: dict, bed_path: str, folder: str, threads: int, plot: bool = True) -> dict:
     """Worker entry (process pool or Dask): press and write one run; returns its summary."""
     import numba
     if threads:
@@ -147,8 +149,62 @@ def _press_job(cfg_dict: dict, bed_path: str, folder: str, threads: int) -> dict
     from .config import from_mapping
     cfg = from_mapping(cfg_dict)
     record, summary = press_from_bed(cfg, bed_path)
-    write_run(folder, cfg, record, summary, title=Path(folder).name)
+    write_run(folder, cfg, record, summary, title=Path(folder).name, plot=plot)
     return summary
+
+
+def run_presses(runs, out, settle_with: CompressionConfig, scheduler=None, workers: int | None = None,
+                log=print, beds_dir=None, progress=None, plot: bool = True) -> list[dict]:
+    """Press every (name, config) in runs that has no out/name/summary.json yet; returns every run's
+    summary in order. Beds live in beds_dir (default out/beds), one per distinct set of bed settings,
+    settled with settle_with's friction and damping. progress(done, total) after each press."""
+    out = Path(out)
+    beds_dir = Path(beds_dir) if beds_dir is not None else out / "beds"
+    beds = {}
+    for name, c in runs:
+        bc = bed_config(c, settle_with=settle_with)
+        beds.setdefault(bed_key(bc), bc)
+    for key, bc in beds.items():
+        p = beds_dir / f"bed_{key}.npz"
+        if not p.exists():
+            log(f"building bed {key} (layer {bc.layer_thickness} m, seed {bc.seed})")
+        ensure_bed(bc, p)
+    todo = [(n, c) for n, c in runs if not (out / n / "summary.json").exists()]
+    log(f"{len(runs)} runs, {len(runs) - len(todo)} already done, {len(todo)} to run")
+    jobs = [(c.to_dict(), str(beds_dir / f"bed_{bed_key(bed_config(c, settle_with))}.npz"), str(out / n))
+            for n, c in todo]
+    done = 0
+    if jobs:
+        if scheduler:
+            from dask.distributed import Client, as_completed
+            client = Client(scheduler) if isinstance(scheduler, str) else scheduler
+            try:
+                futures = [client.submit(_press_job, *j, 1, plot, pure=False) for j in jobs]
+                for f in as_completed(futures):
+                    f.result()
+                    done += 1
+                    if progress:
+                        progress(done, len(jobs))
+            finally:
+                if isinstance(scheduler, str):
+                    client.close()
+        elif workers == 1 or len(jobs) == 1:  # in this process, on every core: no start-up cost
+            for j in jobs:
+                _press_job(*j, 0, plot)
+                done += 1
+                if progress:
+                    progress(done, len(jobs))
+        else:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
+            n = workers or min(len(jobs), os.cpu_count() or 1)
+            threads = max(1, (os.cpu_count() or 1) // n)
+            with ProcessPoolExecutor(n, mp_context=mp.get_context("spawn")) as pool:
+                for _ in pool.map(_press_job, *zip(*jobs), [threads] * len(jobs), [plot] * len(jobs)):
+                    done += 1
+                    if progress:
+                        progress(done, len(jobs))
+    return [json.loads((out / name / "summary.json").read_text()) for name, _ in runs]
 
 
 def run_sweep(cfg: CompressionConfig, vary: dict, out, scheduler: str | None = None,
@@ -156,43 +212,10 @@ def run_sweep(cfg: CompressionConfig, vary: dict, out, scheduler: str | None = N
     """Run every combination (only the missing ones), write sweep.csv and an overlay plot.
     Beds live in beds_dir (default out/beds), one per distinct set of bed settings."""
     out = Path(out)
-    beds_dir = Path(beds_dir) if beds_dir is not None else out / "beds"
     runs = sweep_runs(cfg, vary)
-    beds = {}
-    for name, values, c in runs:
-        bc = bed_config(c, settle_with=cfg)
-        beds.setdefault(bed_key(bc), bc)
-    for key, bc in beds.items():
-        p = beds_dir / f"bed_{key}.npz"
-        if not p.exists():
-            log(f"building bed {key} (layer {bc.layer_thickness} m, seed {bc.seed})")
-        ensure_bed(bc, p)
-    todo = [(n, v, c) for n, v, c in runs if not (out / n / "summary.json").exists()]
-    log(f"{len(runs)} runs, {len(runs) - len(todo)} already done, {len(todo)} to run")
-    jobs = [(c.to_dict(), str(beds_dir / f"bed_{bed_key(bed_config(c, cfg))}.npz"), str(out / n))
-            for n, v, c in todo]
-    if jobs:
-        if scheduler:
-            from dask.distributed import Client
-            client = Client(scheduler) if isinstance(scheduler, str) else scheduler
-            try:
-                futures = [client.submit(_press_job, *j, 1, pure=False) for j in jobs]
-                for f in futures:
-                    f.result()
-            finally:
-                if isinstance(scheduler, str):
-                    client.close()
-        else:
-            import multiprocessing as mp
-            from concurrent.futures import ProcessPoolExecutor
-            n = workers or min(len(jobs), os.cpu_count() or 1)
-            threads = max(1, (os.cpu_count() or 1) // n)
-            with ProcessPoolExecutor(n, mp_context=mp.get_context("spawn")) as pool:
-                for _ in pool.map(_press_job, *zip(*jobs), [threads] * len(jobs)):
-                    pass
+    summaries = run_presses([(n, c) for n, _, c in runs], out, cfg, scheduler, workers, log, beds_dir)
     rows, curves = [], []
-    for name, values, c in runs:
-        s = json.loads((out / name / "summary.json").read_text())
+    for (name, values, c), s in zip(runs, summaries):
         rows.append({**values, **{k: v for k, v in s.items() if not isinstance(v, dict)}, "run": name})
         d, f = read_record(out / name / "force_displacement.csv")
         curves.append((name, d, f))

@@ -113,3 +113,21 @@ def test_calibrate_recovers_the_friction_of_a_known_curve(bed, small_cfg, tmp_pa
     assert rep["rmse_N"] < 0.1 * np.sqrt(np.mean(measured["synthetic"]["force_N"] ** 2))
     assert json.loads((tmp_path / "calibration.json").read_text())["value"] == rep["value"]
     assert (tmp_path / "calibration.png").stat().st_size > 1000
+
+
+def test_seating_load_moves_the_displacement_origin_along_the_same_trajectory(bed, small_cfg):
+    """With seating_force the record starts where the plate first carries that force; the press
+    is the same trajectory, so the seated curve is the unseated one shifted by the seating travel."""
+    _, path = bed
+    plain, _ = press_from_bed(small_cfg, path)
+    fp, dp = np.asarray(plain["force_N"]), np.asarray(plain["displacement_mm"])
+    seat = 0.5 * float(np.max(fp))
+    seated, _ = press_from_bed(apply_overrides(small_cfg, [f"seating_force={seat}"]), path)
+    fs, ds = np.asarray(seated["force_N"]), np.asarray(seated["displacement_mm"])
+    k = int(np.argmax(fp >= seat))  # first sample of the plain record at the seating load
+    assert k > 0 and ds[0] == 0.0 and fs[0] == fp[k]
+    n = min(len(fs), len(fp) - k)
+    assert n > 5
+    assert np.array_equal(fs[:n], fp[k:k + n])
+    assert np.allclose(ds[:n], dp[k:k + n] - dp[k], atol=1e-9)
+    assert ds[-1] == pytest.approx(small_cfg.press_depth * 1e3, abs=1e-6)

@@ -22,11 +22,11 @@ def build_parser() -> argparse.ArgumentParser:
     shape_commands.register(sub)
     from . import dem_commands
     dem_commands.register(sub)
+    from . import discover_commands
+    discover_commands.register(sub)
     from . import ui_commands
     ui_commands.register(sub)
     return parser
-
-
 
 
 def main(argv=None) -> int:

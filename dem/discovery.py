@@ -1,0 +1,726 @@
+"""Discovery: find where simulated and measured compression curves disagree, name the missing
+physical effect, add it and show the gap shrink.
+
+The workflow (``discover``), for a long-form measured file of several tests (plate velocities,
+layer thicknesses):
+
+1. A simulation design, fixed before the data are looked at: every test's condition pressed at a
+   friction lattice (``friction_levels`` values over ``friction_range``) with the baseline model and
+   with every candidate effect at its strength levels. Runs are cached by their full settings, so
+   several discoveries on one runs folder share them.
+2. A surrogate per model: the design's curves interpolated over (friction, strength), in an
+   asinh-transformed force. rig_compliance needs no runs of its own: it maps a rigid curve exactly
+   (measured displacement = plate travel + F / k_rig).
+3. The baseline friction is fitted to all tests; the residuals are binned over displacement and
+   weighed against a noise level made of the simulation's scatter across packing seeds (baseline
+   pressed on ``noise_seeds`` more beds) and the measurement's own scatter (second differences,
+   repeated conditions).
+4. Every candidate is fitted jointly with friction; its chi-square, AIC, Akaike weight and
+   leave-one-condition-out error are compared. ``none`` when the baseline fits within the noise
+   (chi-square p-value above ``alpha``) or no candidate beats it by ``aic_margin`` and on held-out
+   conditions; otherwise the best candidate is added, verified by real runs at its fitted
+   strength, and the gap before and after is reported.
+"""
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from shapes.template import atomic_write
+
+from .config import CompressionConfig
+from .effects import EFFECTS
+from .errors import InputError
+from .studies import read_measured, read_record, run_presses
+
+# Strength levels of each candidate's design (its "off" point is added where it has one).
+DEFAULT_LEVELS: dict[str, tuple[float, ...]] = {
+    "viscous_damping": (0.15, 0.4, 0.8),
+    "rolling_resistance": (0.05, 0.15, 0.4),
+    "wall_friction": (0.05, 0.8, 1.5),
+    "hertz_contact": (1e9, 5e9, 2.5e10),
+}
+RIG = "rig_compliance"
+
+# The hidden-effect test scene (CI and benchmarks/discovery_confusion.py), on the quick preset: a
+# small box with a near-confining plate, contacts 48x softer than the paper's (a smooth, cheap
+# response: presses take about a second) and frictionless rainfall (a dense bed, porosity ~0.41).
+# It tests the method, not the paper's material.
+TINY_SCENE = ("box_size=0.08,0.07,0.08", "plate_size=0.06,0.05", "layer_thickness=0.03", "kn=1e5", "ks=5e4",
+              "rain_friction=0", "seating_force=1", "plate_velocity=0.005", "press_depth=0.002",
+              "settle_max_time=0.3")
+TINY_CONDITIONS = ((0.005, 0.03, 0.002), (0.02, 0.03, 0.002), (0.005, 0.04, 0.002))
+TINY_LEVELS = {"viscous_damping": (0.3, 0.8), "rolling_resistance": (0.1, 0.4), "wall_friction": (0.05, 1.2),
+               "hertz_contact": (2e7, 2e8)}
+ANALYTIC = (RIG,)
+
+
+@dataclass(frozen=True)
+class DiscoverySettings:
+    """How hard the workflow looks. friction_range: (lo, hi) of the baseline friction; levels:
+    effect -> strengths of its design (rig_compliance needs none); noise_seeds: extra packing seeds
+    for the simulation's scatter; bins: residual bins per test over displacement."""
+
+    friction_range: tuple = (0.2, 0.6)
+    friction_levels: int = 5
+    effects: tuple = tuple(EFFECTS)
+    levels: dict = field(default_factory=lambda: dict(DEFAULT_LEVELS))
+    noise_seeds: int = 2
+    design_seeds: int = 1        # packing seeds averaged in every design point (1: the config's seed)
+    bins: int = 6
+    alpha: float = 0.01          # chi-square p-value above which the baseline fits within the noise
+    aic_margin: float = 10.0     # AIC drop a candidate needs over the baseline
+    grid_points: int = 160       # displacement points per test of the surrogate
+
+    def check(self) -> "DiscoverySettings":
+        lo, hi = self.friction_range
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo < hi):
+            raise InputError(f"friction range {lo}:{hi}: need 0 <= LO < HI")
+        if self.friction_levels < 2:
+            raise InputError("friction levels: need at least 2")
+        for name in self.effects:
+            if name not in EFFECTS:
+                raise InputError(f"effect {name!r}: unknown; known effects: {', '.join(EFFECTS)}")
+            if name not in ANALYTIC:
+                lv = self.levels.get(name)
+                if not lv:
+                    raise InputError(f"effect {name}: no strength levels; give --levels {name}=v1,v2,...")
+                lo_e, hi_e = EFFECTS[name][2]
+                bad = [v for v in lv if not (lo_e < v <= hi_e)]
+                if bad:
+                    raise InputError(f"effect {name}: level {bad[0]} outside ({lo_e}, {hi_e}]")
+        if self.noise_seeds < 1:
+            raise InputError("noise seeds: need at least 1 extra packing seed to estimate the scatter")
+        if not 1 <= self.design_seeds <= self.noise_seeds + 1:
+            raise InputError(f"design seeds = {self.design_seeds}: need 1 to noise seeds + 1 "
+                             f"({self.noise_seeds + 1})")
+        if self.bins < 1:
+            raise InputError("bins: need at least 1")
+        return self
+
+    @property
+    def frictions(self) -> np.ndarray:
+        return np.round(np.linspace(*self.friction_range, self.friction_levels), 6)
+
+
+# ----- measured tests -------------------------------------------------------------------------
+@dataclass
+class MeasuredTest:
+    """One measured test: its condition and its curve (displacement_mm, force_N)."""
+
+    name: str
+    plate_velocity: float
+    layer_thickness: float
+    d: np.ndarray
+    f: np.ndarray
+    porosity: float | None = None
+
+    @property
+    def condition(self) -> tuple:
+        return (round(self.plate_velocity, 9), round(self.layer_thickness, 9))
+
+
+def load_tests(path) -> list[MeasuredTest]:
+    """The tests of a long-form measured CSV (see studies.read_measured)."""
+    raw = read_measured(path, long_form=True)
+    return [MeasuredTest(n, t["plate_velocity_m_s"], t["layer_thickness_m"], t["displacement_mm"], t["force_N"],
+                 t.get("porosity")) for n, t in raw.items()]
+
+
+def condition_config(cfg: CompressionConfig, test: MeasuredTest, seed: int | None = None, friction=None,
+                effects: dict | None = None) -> CompressionConfig:
+    """The pressing settings of a test: its velocity, thickness and depth (past its last point)."""
+    step = cfg.sample_interval
+    depth = math.ceil((float(test.d[-1]) * 1e-3 + step) / step - 1e-9) * step
+    c = replace(cfg, plate_velocity=float(test.plate_velocity), layer_thickness=float(test.layer_thickness),
+                press_depth=round(depth, 9), seed=cfg.seed if seed is None else int(seed),
+                friction=cfg.friction if friction is None else float(friction),
+                effects={**cfg.effects, **(effects or {})})
+    try:
+        return c.check()
+    except InputError as exc:
+        raise InputError(f"measured test {test.name!r}: {exc}") from None
+
+
+def run_name(c: CompressionConfig) -> str:
+    """A run folder name from every setting (cache key)."""
+    return "run_" + hashlib.sha1(json.dumps(c.to_dict(), sort_keys=True).encode()).hexdigest()[:14]
+
+
+# ----- noise and residuals --------------------------------------------------------------------
+def bin_index(test: MeasuredTest, bins: int) -> np.ndarray:
+    """Bin of every measured point: equal displacement intervals over (0, last point]."""
+    edges = np.linspace(0.0, float(test.d[-1]), bins + 1)
+    return np.clip(np.searchsorted(edges, test.d, side="left") - 1, 0, bins - 1)
+
+
+def bin_means(values: np.ndarray, idx: np.ndarray, bins: int) -> np.ndarray:
+    s = np.bincount(idx, weights=values, minlength=bins)
+    n = np.bincount(idx, minlength=bins)
+    return np.where(n > 0, s / np.maximum(n, 1), np.nan)
+
+
+def point_noise(test: MeasuredTest) -> float:
+    """Measurement noise [N] of one sample: robust scatter of the curve's second differences."""
+    if len(test.f) < 4:
+        return 0.0
+    dd = np.diff(test.f, 2)
+    return float(1.4826 * np.median(np.abs(dd - np.median(dd))) / math.sqrt(6.0))
+
+
+# ----- surrogate ------------------------------------------------------------------------------
+class Surrogate:
+    """Predicted curves of every model at any (friction, strength), from the design's runs.
+
+    rows[model]: list over friction of sorted [(strength, Y)], Y: per test (grid_points,)
+    asinh(F / scale). The baseline is model None with one point per friction row."""
+
+    def __init__(self, tests: list[MeasuredTest], frictions: np.ndarray, grid_points: int, force_scale: float):
+        self.tests = tests
+        self.frictions = np.asarray(frictions, float)
+        self.grids = [np.linspace(0.0, float(t.d[-1]), grid_points) for t in tests]
+        self.scale = force_scale
+        self.rows: dict = {}
+
+    def add(self, model, row: int, strength: float, curves) -> None:
+        """curves: per test (d_mm, F_N) of one run each."""
+        y = [np.arcsinh(np.interp(g, d, f) / self.scale) for g, (d, f) in zip(self.grids, curves)]
+        self.rows.setdefault(model, [[] for _ in self.frictions])[row].append((float(strength), y))
+        self.rows[model][row].sort(key=lambda e: e[0])
+
+    def bounds(self, model) -> tuple[float, float]:
+        pts = [p for row in self.rows[model] for p, _ in row]
+        return min(pts), max(pts)
+
+    def _row_value(self, model, row: int, strength: float, log: bool):
+        pts = self.rows[model][row]
+        xs = np.array([p for p, _ in pts])
+        if len(xs) == 1:
+            return pts[0][1]
+        u = np.log(xs) if log else xs
+        x = math.log(strength) if log else strength
+        x = min(max(x, u[0]), u[-1])
+        k = int(np.clip(np.searchsorted(u, x) - 1, 0, len(u) - 2))
+        w = (x - u[k]) / (u[k + 1] - u[k]) if u[k + 1] > u[k] else 0.0
+        return [(1 - w) * a + w * b for a, b in zip(pts[k][1], pts[k + 1][1])]
+
+    def predict(self, model, friction: float, strength: float = 0.0) -> list[np.ndarray]:
+        """Force [N] per test at its measured displacements."""
+        key = None if model == RIG else model
+        fr = self.frictions
+        x = min(max(friction, fr[0]), fr[-1])
+        k = int(np.clip(np.searchsorted(fr, x) - 1, 0, len(fr) - 2))
+        w = (x - fr[k]) / (fr[k + 1] - fr[k])
+        log = model == "hertz_contact"
+        a = self._row_value(key, k, strength, log)
+        b = self._row_value(key, k + 1, strength, log)
+        out = []
+        for t, g, ya, yb in zip(self.tests, self.grids, a, b):
+            f = np.sinh((1 - w) * ya + w * yb) * self.scale
+            if model == RIG and strength > 0:
+                dm = np.maximum.accumulate(g + strength * f * 1e3)  # compliance [m/N] -> mm
+                out.append(np.interp(t.d, dm, f))
+            else:
+                out.append(np.interp(t.d, g, f))
+        return out
+
+
+# ----- the workflow ---------------------------------------------------------------------------
+class Discovery:
+    """One discovery run: Discovery(cfg, tests, settings, out).run() -> report dict."""
+
+    def __init__(self, cfg: CompressionConfig, tests: list[MeasuredTest], settings: DiscoverySettings, out,
+                 runs_dir=None, beds_dir=None, workers=None, scheduler=None, log=print, progress=None):
+        self.cfg, self.tests, self.s = cfg.check(), tests, settings.check()
+        self.out = Path(out)
+        self.runs_dir = Path(runs_dir) if runs_dir else self.out / "runs"
+        self.beds_dir = Path(beds_dir) if beds_dir else self.out / "beds"
+        self.workers, self.scheduler, self.log = workers, scheduler, log
+        self.progress = progress
+        self.used: set[str] = set()
+        self.candidates = [e for e in self.s.effects if e not in cfg.effects or cfg.effects[e] == 0]
+        self.idx = [bin_index(t, self.s.bins) for t in tests]
+        self.meas_bins = [bin_means(t.f, i, self.s.bins) for t, i in zip(tests, self.idx)]
+        fmax = max(float(np.max(np.abs(t.f))) for t in tests)
+        self.force_scale = max(1e-3 * fmax, 1e-9)
+        if fmax <= 0:
+            raise InputError("measured forces are all zero")
+        self.conditions = sorted({t.condition for t in tests})
+        self.seeds = [cfg.seed] + [cfg.seed + 1000 * (k + 1) for k in range(self.s.noise_seeds)]
+
+    # -- simulations
+    def _press(self, stage: str, configs: list[CompressionConfig]) -> list[tuple]:
+        """Run (or reuse) configs; returns their (d_mm, F_N) curves."""
+        names = [run_name(c) for c in configs]
+        self.used.update(names)
+        unique = list(dict.fromkeys(names))
+        byname = dict(zip(names, configs))
+
+        def prog(done, total):
+            if self.progress:
+                self.progress(stage, done, total)
+        run_presses([(n, byname[n]) for n in unique], self.runs_dir, self.cfg, self.scheduler, self.workers,
+                    log=lambda m: self.log(f"{stage}: {m}"), beds_dir=self.beds_dir, progress=prog, plot=False)
+        curves = {n: read_record(self.runs_dir / n / "force_displacement.csv") for n in unique}
+        return [curves[n] for n in names]
+
+    def _design(self) -> Surrogate:
+        s, tests = self.s, self.tests
+        sur = Surrogate(tests, s.frictions, s.grid_points, self.force_scale)
+        plan = []  # (model, row, strength, effects)
+        for row, mu in enumerate(s.frictions):
+            plan.append((None, row, 0.0, {}))
+        for e in self.candidates:
+            if e in ANALYTIC:
+                continue
+            for row, mu in enumerate(s.frictions):
+                for lv in s.levels[e]:
+                    plan.append((e, row, lv, {e: float(lv)}))
+        seeds = self.seeds[:s.design_seeds]
+        configs = [condition_config(self.cfg, t, seed=sd, friction=s.frictions[row], effects=fx)
+                   for model, row, lv, fx in plan for sd in seeds for t in tests]
+        self.log(f"design: {len(plan)} models x {len(seeds)} seeds x {len(tests)} tests = {len(configs)} presses")
+        curves = self._press("design", configs)
+        n, m = len(tests), len(seeds) * len(tests)
+        for k, (model, row, lv, fx) in enumerate(plan):
+            chunk = curves[k * m:(k + 1) * m]
+            sur.add(model, row, lv, [self._mean_curve(t, chunk[j::n]) for j, t in enumerate(tests)])
+        for e in self.candidates:  # the off point of each effect: the baseline run of that row
+            if e in ANALYTIC or e == "hertz_contact":
+                continue
+            for row, mu in enumerate(s.frictions):
+                off = float(mu) if e == "wall_friction" else 0.0
+                sur.rows[e][row].append((off, sur.rows[None][row][0][1]))
+                sur.rows[e][row].sort(key=lambda p: p[0])
+        return sur
+
+    @staticmethod
+    def _mean_curve(test: MeasuredTest, curves) -> tuple:
+        """The mean of several runs' curves on the first one's displacements."""
+        d0 = curves[0][0]
+        return d0, np.mean([np.interp(d0, d, f) for d, f in curves], axis=0)
+
+    # -- statistics
+    def chi2(self, preds, which=None) -> float:
+        """Generalised chi-square of binned residuals, bins of one test correlated (self.weights)."""
+        total = 0.0
+        for k, (t, p) in enumerate(zip(self.tests, preds)):
+            if which is not None and k not in which:
+                continue
+            r = bin_means(p - t.f, self.idx[k], self.s.bins)[self.ok[k]]
+            total += float(r @ self.weights[k] @ r)
+        return total
+
+    def _set_weights(self, sigma_corr, sigma_free) -> None:
+        """weights[k] = inverse covariance of test k's bins: correlated part sigma_corr (rho across
+        bins) plus independent part sigma_free."""
+        self.ok = [np.isfinite(b) for b in self.meas_bins]
+        self.weights, self.sigma = [], []
+        for k in range(len(self.tests)):
+            a, b = sigma_corr[k][self.ok[k]], sigma_free[k][self.ok[k]]
+            rho = self.rho
+            cov = rho * np.outer(a, a) + np.diag((1 - rho) * a ** 2 + b ** 2)
+            self.weights.append(np.linalg.inv(cov))
+            sig = np.full(self.s.bins, np.nan)
+            sig[self.ok[k]] = np.sqrt(np.diag(cov))
+            self.sigma.append(sig)
+
+    def rmse(self, preds) -> float:
+        r = np.concatenate([p - t.f for t, p in zip(self.tests, preds)])
+        return float(np.sqrt(np.mean(r ** 2)))
+
+    def _noise(self, seed_curves: list[list[tuple]]) -> dict:
+        """The noise model from the baseline pressed on every packing seed: relative scatter of a
+        bin's force across seeds (pooled over tests and bins), the correlation of that scatter
+        between bins of one curve, the measurement's own scatter; residual bins of the
+        measurement (one packing) against the model (mean of design_seeds packings)."""
+        s = self.s
+        per_seed = [[bin_means(np.interp(t.d, d, f), i, s.bins)
+                     for t, i, (d, f) in zip(self.tests, self.idx, curves)] for curves in seed_curves]
+        num = den = 0.0
+        rel_dev, means = [], []
+        for k in range(len(self.tests)):
+            m = np.array([ps[k] for ps in per_seed])
+            mean = np.nanmean(m, axis=0)
+            means.append(mean)
+            num += float(np.nansum(np.nanvar(m, axis=0, ddof=1)))
+            den += float(np.nansum(mean ** 2))
+            ok = np.isfinite(mean) & (np.abs(mean) > 0)
+            if ok.sum() >= 2:
+                rel_dev.append((m[:, ok] - mean[ok]) / np.abs(mean[ok]))
+        rel_seed = math.sqrt(num / den) if den > 0 else 0.0
+        self.rho = _pooled_correlation(rel_dev)
+        rn = rd = 0.0
+        groups = {}
+        for k, t in enumerate(self.tests):
+            groups.setdefault(t.condition, []).append(k)
+        for ks in groups.values():
+            if len(ks) > 1:
+                m = np.array([self.meas_bins[k] for k in ks])
+                rn += float(np.nansum(np.nanvar(m, axis=0, ddof=1)))
+                rd += float(np.nansum(np.nanmean(m, axis=0) ** 2))
+        rel_rep = math.sqrt(rn / rd) if rd > 0 else None
+        rel = max(rel_seed, rel_rep or 0.0)
+        factor = math.sqrt(1.0 + 1.0 / s.design_seeds)
+        corr, free, point = [], [], []
+        for k, t in enumerate(self.tests):
+            n_in = np.bincount(self.idx[k], minlength=s.bins)
+            sp = point_noise(t)
+            point.append(sp)
+            corr.append(factor * rel * np.abs(means[k]))
+            free.append(np.sqrt(sp ** 2 / np.maximum(n_in, 1) + (1e-3 * self.force_scale) ** 2))
+        self._set_weights(corr, free)
+        return {"seed_relative_scatter": rel_seed, "repeat_relative_scatter": rel_rep,
+                "relative_scatter_used": rel, "bin_correlation": self.rho,
+                "measurement_sigma_N": float(np.median(point)),
+                "noise_rmse_N": float(np.sqrt(np.nanmean(np.concatenate(self.sigma) ** 2))),
+                "packing_seeds": len(seed_curves), "design_seeds": s.design_seeds}
+
+    def _fit(self, sur: Surrogate, model, which=None) -> tuple[float, float, float]:
+        """Least chi-square (friction, strength, chi2) of a model on the tests in which."""
+        from scipy.optimize import minimize, minimize_scalar
+        lo, hi = self.s.friction_range
+        if model is None:
+            grid = np.linspace(lo, hi, 81)
+            vals = [self.chi2(sur.predict(None, m), which) for m in grid]
+            m0 = grid[int(np.argmin(vals))]
+            step = grid[1] - grid[0]
+            r = minimize_scalar(lambda m: self.chi2(sur.predict(None, m), which), method="bounded",
+                                bounds=(max(lo, m0 - step), min(hi, m0 + step)), options={"xatol": 1e-4})
+            best = (float(r.x), 0.0, float(r.fun)) if r.fun <= min(vals) else (float(m0), 0.0, float(min(vals)))
+            return best
+        if model == RIG:
+            dmax = max(float(t.d[-1]) for t in self.tests) * 1e-3
+            fmax = max(float(np.max(t.f)) for t in self.tests)
+            plo, phi, log = 0.0, dmax / max(fmax, 1e-9), False
+        else:
+            plo, phi = sur.bounds(model)
+            log = model == "hertz_contact"
+        to_p = (lambda u: math.exp(u)) if log else (lambda u: u)
+        ulo, uhi = (math.log(plo), math.log(phi)) if log else (plo, phi)
+        mus = np.linspace(lo, hi, 21)
+        us = np.linspace(ulo, uhi, 21)
+        vals = np.array([[self.chi2(sur.predict(model, m, to_p(u)), which) for u in us] for m in mus])
+        i, j = np.unravel_index(int(np.argmin(vals)), vals.shape)
+
+        def obj(x):
+            m = min(max(x[0], lo), hi)
+            u = min(max(x[1], ulo), uhi)
+            return self.chi2(sur.predict(model, m, to_p(u)), which)
+        x0 = np.array([mus[i], us[j]])
+        r = minimize(obj, x0, method="Nelder-Mead",
+                     options={"xatol": 1e-4, "fatol": 1e-6, "maxiter": 400,
+                              "initial_simplex": [x0, x0 + [mus[1] - mus[0], 0], x0 + [0, us[1] - us[0]]]})
+        if r.fun <= vals[i, j]:
+            m, u = min(max(r.x[0], lo), hi), min(max(r.x[1], ulo), uhi)
+            return float(m), float(to_p(u)), float(r.fun)
+        return float(mus[i]), float(to_p(us[j])), float(vals[i, j])
+
+    def _loo(self, sur: Surrogate, model) -> float | None:
+        """Sum over conditions of the chi-square of the condition's tests when it was left out of
+        the fit."""
+        if len(self.conditions) < 2:
+            return None
+        total = 0.0
+        for cond in self.conditions:
+            held = {k for k, t in enumerate(self.tests) if t.condition == cond}
+            train = set(range(len(self.tests))) - held
+            m, p, _ = self._fit(sur, model, train)
+            total += self.chi2(sur.predict(model, m, p), held)
+        return total
+
+    def _signature(self, sur: Surrogate, model, friction: float) -> dict:
+        """Relative change of each test's mean force when the effect is at the middle of its range."""
+        base = sur.predict(None, friction)
+        if model == RIG:
+            mid = 0.5 * self._fit_bounds_rig()
+        elif model == "hertz_contact":
+            lo, hi = sur.bounds(model)
+            mid = math.sqrt(lo * hi)
+        else:
+            lo, hi = sur.bounds(model)
+            mid = 0.5 * (lo + hi)
+        eff = sur.predict(model, friction, mid)
+        return {"strength": mid, "relative_change": {t.name: float(np.mean(e - b) / max(np.mean(np.abs(b)), 1e-9))
+                                                     for t, b, e in zip(self.tests, base, eff)}}
+
+    def _fit_bounds_rig(self) -> float:
+        dmax = max(float(t.d[-1]) for t in self.tests) * 1e-3
+        return dmax / max(max(float(np.max(t.f)) for t in self.tests), 1e-9)
+
+    @staticmethod
+    def _aic(chi2: float, k: int, n: int) -> float:
+        """AIC with the small-sample correction (AICc), Gaussian errors of known sigma."""
+        corr = 2 * k * (k + 1) / (n - k - 1) if n - k - 1 > 0 else 0.0
+        return chi2 + 2 * k + corr
+
+    def run(self) -> dict:
+        from scipy.stats import chi2 as chi2_dist
+        s, tests, cfg = self.s, self.tests, self.cfg
+        sur = self._design()
+        n_bins = int(sum(np.isfinite(b).sum() for b in self.meas_bins))
+        # provisional weights (10 % of the measured level, independent bins), to place the noise runs
+        self.rho = 0.0
+        self._set_weights([0.1 * np.abs(b) for b in self.meas_bins],
+                          [np.full(s.bins, point_noise(t) + 1e-3 * self.force_scale) for t in tests])
+        mu0 = round(self._fit(sur, None)[0], 3)
+        seeds = self.seeds
+        configs = [condition_config(cfg, t, seed=sd, friction=mu0) for sd in seeds for t in tests]
+        flat = self._press("noise", configs)
+        n = len(tests)
+        noise = self._noise([flat[k * n:(k + 1) * n] for k in range(len(seeds))])
+        self.log(f"noise: seed scatter {noise['seed_relative_scatter']:.1%}, measurement "
+                 f"{noise['measurement_sigma_N']:.3g} N per sample")
+        # baseline
+        mu_b, _, chi_b = self._fit(sur, None)
+        dof_b = max(n_bins - 1, 1)
+        p_b = float(chi2_dist.sf(chi_b, dof_b))
+        aic_b = self._aic(chi_b, 1, n_bins)
+        loo_b = self._loo(sur, None)
+        baseline = {"friction": mu_b, "chi2": chi_b, "dof": dof_b, "p_value": p_b, "aic": aic_b,
+                    "loo_chi2": loo_b, "rmse_surrogate_N": self.rmse(sur.predict(None, mu_b))}
+        self.log(f"baseline: friction {mu_b:.3f}, chi2 {chi_b:.1f} on {dof_b} dof (p = {p_b:.2g})")
+        cands = []
+        for e in self.candidates:
+            m, p, c2 = self._fit(sur, e)
+            aic = self._aic(c2, 2, n_bins)
+            loo = self._loo(sur, e)
+            strength = (1.0 / p if p > 0 else math.inf) if e == RIG else p
+            cands.append({"effect": e, "strength": strength, "strength_unit": EFFECTS[e][1], "friction": m,
+                          "chi2": c2, "dof": max(n_bins - 2, 1), "aic": aic, "delta_aic": aic_b - aic,
+                          "loo_chi2": loo, "rmse_surrogate_N": self.rmse(sur.predict(e, m, p)),
+                          "signature": self._signature(sur, e, mu_b), "_param": p})
+            self.log(f"  {e}: strength {strength:.4g}, friction {m:.3f}, chi2 {c2:.1f}, "
+                     f"dAIC {aic_b - aic:.1f}, LOO {loo if loo is None else round(loo, 1)}")
+        aics = np.array([aic_b] + [c["aic"] for c in cands])
+        w = np.exp(-(aics - aics.min()) / 2)
+        w /= w.sum()
+        baseline["akaike_weight"] = float(w[0])
+        for c, wk in zip(cands, w[1:]):
+            c["akaike_weight"] = float(wk)
+        within_noise = p_b >= s.alpha
+        qualified = [c for c in cands if c["delta_aic"] >= s.aic_margin
+                     and (c["loo_chi2"] is None or loo_b is None or c["loo_chi2"] < loo_b)]
+        for c in cands:
+            c["qualifies"] = (not within_noise) and c in qualified
+        winner = None if within_noise or not qualified else min(qualified, key=lambda c: c["aic"])
+        # verification: real runs of the baseline and of the improved model
+        base_curves = self._verify("baseline", round(mu_b, 4), {})
+        base_pred = [np.interp(t.d, d, f) for t, (d, f) in zip(tests, base_curves)]
+        gap_before = self.rmse(base_pred)
+        if winner:
+            e, p = winner["effect"], winner["_param"]
+            fx_strength = (1.0 / p) if e == RIG else p
+            imp_curves = self._verify("improved", round(winner["friction"], 4), {e: float(f"{fx_strength:.6g}")})
+            imp_pred = [np.interp(t.d, d, f) for t, (d, f) in zip(tests, imp_curves)]
+            gap_after = self.rmse(imp_pred)
+        else:
+            imp_curves, gap_after = None, gap_before
+        for c in cands:
+            c.pop("_param")
+        reason = ("the baseline fits within the noise" if within_noise else
+                  "no candidate beats the baseline by the AIC margin and on held-out conditions"
+                  if winner is None else f"{winner['effect']} has the lowest AIC of the candidates that "
+                  "beat the baseline")
+        report = {
+            "missing_effect": winner["effect"] if winner else "none",
+            "strength": winner["strength"] if winner else None,
+            "strength_unit": winner["strength_unit"] if winner else None,
+            "friction_baseline": mu_b, "friction_with_effect": winner["friction"] if winner else mu_b,
+            "gap_before": gap_before, "gap_after": gap_after,
+            "confidence": winner["akaike_weight"] if winner else baseline["akaike_weight"],
+            "reason": reason, "noise": noise, "baseline": baseline,
+            "candidates": sorted(cands, key=lambda c: c["aic"]),
+            "residuals": self._residual_table(base_pred),
+            "tests": [{"test": t.name, "plate_velocity_m_s": t.plate_velocity,
+                       "layer_thickness_m": t.layer_thickness, "points": len(t.d),
+                       "max_displacement_mm": float(t.d[-1]), "porosity_measured": t.porosity}
+                      for t in tests],
+            "runs": len(self.used),
+            "settings": {"friction_range": list(s.friction_range), "friction_levels": s.friction_levels,
+                         "effects": list(self.candidates), "levels": {k: list(v) for k, v in s.levels.items()
+                                                                    if k in self.candidates},
+                         "noise_seeds": s.noise_seeds, "bins": s.bins, "alpha": s.alpha,
+                         "aic_margin": s.aic_margin},
+            "config": cfg.to_dict(),
+        }
+        self._write(report, base_curves, imp_curves)
+        return report
+
+    def _verify(self, stage: str, friction: float, effects: dict) -> list[tuple]:
+        """Real runs of a model at its fitted settings: per test, the mean over the design seeds."""
+        seeds = self.seeds[:self.s.design_seeds]
+        n = len(self.tests)
+        curves = self._press(stage, [condition_config(self.cfg, t, seed=sd, friction=friction, effects=effects)
+                                     for sd in seeds for t in self.tests])
+        return [self._mean_curve(t, curves[j::n]) for j, t in enumerate(self.tests)]
+
+    def _residual_table(self, preds) -> list[dict]:
+        rows = []
+        for k, (t, p) in enumerate(zip(self.tests, preds)):
+            r = bin_means(p - t.f, self.idx[k], self.s.bins)
+            dc = bin_means(t.d, self.idx[k], self.s.bins)
+            for b in range(self.s.bins):
+                if np.isfinite(r[b]):
+                    rows.append({"test": t.name, "displacement_mm": float(dc[b]), "residual_N": float(r[b]),
+                                 "sigma_N": float(self.sigma[k][b]), "z": float(r[b] / self.sigma[k][b])})
+        return rows
+
+    def _write(self, report, base_curves, imp_curves) -> None:
+        atomic_write(self.out / "report.json", json.dumps(report, indent=1, default=_json_default))
+        plot_discovery(self.out / "discovery.png", self.tests, base_curves, imp_curves, report)
+        atomic_write(self.out / "report.md", report_markdown(report))
+
+
+def _pooled_correlation(rel_dev) -> float:
+    """Mean correlation between the bins of one curve, from per-test (seeds, bins) relative
+    deviations of equal variance: rho = (var of the bin sum - sum of bin variances) /
+    ((bins - 1) x sum of bin variances), variances pooled over tests."""
+    num = den = 0.0
+    for dev in rel_dev:
+        if dev.shape[0] < 2 or dev.shape[1] < 2:
+            continue
+        var = float(np.var(dev, axis=0, ddof=1).sum())
+        num += float(np.var(dev.sum(axis=1), ddof=1)) - var
+        den += (dev.shape[1] - 1) * var
+    if den <= 0:
+        return 0.0
+    return float(np.clip(num / den, 0.0, 0.95))
+
+
+def _json_default(x):
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    raise TypeError(f"not JSON serialisable: {type(x)}")
+
+
+def plot_discovery(path, tests, base_curves, imp_curves, report) -> None:
+    """Measured, baseline and improved curves, one panel per test, and the binned residuals."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    n = len(tests)
+    cols = min(n, 3)
+    rows = int(math.ceil(n / cols)) + 1
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.2 * rows), dpi=100, squeeze=False)
+    name = report["missing_effect"]
+    for k, t in enumerate(tests):
+        ax = axes[k // cols][k % cols]
+        ax.plot(t.d, t.f, "k.", ms=3, label="measured")
+        d, f = base_curves[k]
+        ax.plot(d, f, "C0-", lw=1.3, label=f"baseline (friction {report['friction_baseline']:.3f})")
+        if imp_curves is not None:
+            d, f = imp_curves[k]
+            ax.plot(d, f, "C3-", lw=1.3, label=f"+ {name}")
+        ax.set_title(f"{t.name}: {t.plate_velocity * 1e3:.3g} mm/s, {t.layer_thickness * 1e3:.3g} mm", fontsize=9)
+        ax.set_xlabel("displacement [mm]")
+        ax.set_ylabel("force [N]")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    for k in range(n, (rows - 1) * cols):
+        axes[k // cols][k % cols].axis("off")
+    gs = axes[-1][0].get_gridspec()
+    for ax in axes[-1]:
+        ax.remove()
+    ax = fig.add_subplot(gs[-1, :])
+    for k, t in enumerate(tests):
+        rs = [r for r in report["residuals"] if r["test"] == t.name]
+        ax.plot([r["displacement_mm"] for r in rs], [r["z"] for r in rs], "o-", ms=4, label=t.name)
+    ax.axhspan(-2, 2, color="0.85", zorder=0, label="±2 sigma (noise)")
+    ax.axhline(0, color="k", lw=0.6)
+    ax.set_xlabel("displacement [mm]")
+    ax.set_ylabel("baseline residual / noise")
+    ax.legend(fontsize=7, ncol=min(n + 1, 6))
+    ax.set_title(f"missing effect: {name} (gap {report['gap_before']:.3g} N -> {report['gap_after']:.3g} N)",
+                 fontsize=10)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    atomic_write(path, buf.getvalue(), mode="wb")
+
+
+def report_markdown(rep: dict) -> str:
+    b = rep["baseline"]
+    lines = ["# Discovery report", "",
+             f"**Missing effect: `{rep['missing_effect']}`**"
+             + (f", strength {rep['strength']:.4g} ({rep['strength_unit']})" if rep["strength"] is not None else "")
+             + f". {rep['reason'][0].upper() + rep['reason'][1:]}.", "",
+             f"- Gap (RMSE over all tests, real runs): {rep['gap_before']:.4g} N before, "
+             f"{rep['gap_after']:.4g} N after.",
+             f"- Baseline: friction {b['friction']:.3f}, chi-square {b['chi2']:.1f} on {b['dof']} bins "
+             f"(p = {b['p_value']:.3g}).",
+             f"- Noise: simulation scatter across {rep['noise']['packing_seeds']} packing seeds "
+             f"{rep['noise']['seed_relative_scatter']:.1%} of the force, measurement "
+             f"{rep['noise']['measurement_sigma_N']:.3g} N per sample; RMS noise per bin "
+             f"{rep['noise']['noise_rmse_N']:.3g} N.",
+             f"- Confidence (Akaike weight of the answer): {rep['confidence']:.2f}. Simulations used: {rep['runs']}.",
+             "", "## Candidates", "",
+             "| effect | strength | friction | chi-square | ΔAIC vs baseline | Akaike weight | held-out chi-square | qualifies |",
+             "|---|---|---|---|---|---|---|---|",
+             f"| baseline | - | {b['friction']:.3f} | {b['chi2']:.1f} | 0 | {b['akaike_weight']:.3f} | "
+             f"{_num(b['loo_chi2'])} | - |"]
+    for c in rep["candidates"]:
+        lines.append(f"| {c['effect']} | {c['strength']:.4g} | {c['friction']:.3f} | {c['chi2']:.1f} | "
+                     f"{c['delta_aic']:.1f} | {c['akaike_weight']:.3f} | {_num(c['loo_chi2'])} | "
+                     f"{'yes' if c['qualifies'] else 'no'} |")
+    lines += ["", "## Signatures", "",
+              "Relative change of each test's mean force with the effect at mid-range, at the baseline friction.", "",
+              "| effect | " + " | ".join(t["test"] for t in rep["tests"]) + " |",
+              "|---|" + "---|" * len(rep["tests"])]
+    for c in rep["candidates"]:
+        sig = c["signature"]["relative_change"]
+        lines.append(f"| {c['effect']} ({c['signature']['strength']:.3g}) | "
+                     + " | ".join(f"{sig[t['test']]:+.1%}" for t in rep["tests"]) + " |")
+    lines += ["", "## Tests", "", "| test | velocity [mm/s] | thickness [mm] | points | max displacement [mm] |",
+              "|---|---|---|---|---|"]
+    for t in rep["tests"]:
+        lines.append(f"| {t['test']} | {t['plate_velocity_m_s'] * 1e3:.3g} | {t['layer_thickness_m'] * 1e3:.3g} | "
+                     f"{t['points']} | {t['max_displacement_mm']:.3g} |")
+    lines += ["", "![measured, baseline and improved curves](discovery.png)", ""]
+    return "\n".join(lines)
+
+
+def _num(x):
+    return "-" if x is None else f"{x:.1f}"
+
+
+def discover(cfg: CompressionConfig, measured, out, settings: DiscoverySettings | None = None, **kw) -> dict:
+    """Run the workflow on a long-form measured CSV; writes out/report.json, report.md, discovery.png."""
+    tests = load_tests(measured) if not isinstance(measured, list) else measured
+    return Discovery(cfg, tests, settings or DiscoverySettings(), out, **kw).run()
+
+
+# ----- synthetic measurements -----------------------------------------------------------------
+def synthesize(cfg: CompressionConfig, conditions, out_csv, effects: dict | None = None, seed: int = 77,
+               noise: float = 0.02, points: int = 40, runs_dir=None, beds_dir=None, workers=None,
+               rng_seed: int = 0, log=print) -> Path:
+    """Long-form 'measured' curves made by the engine with effects switched on, on packing seed
+    seed, plus Gaussian noise of noise x the test's largest force. conditions: list of
+    (plate_velocity [m/s], layer_thickness [m], depth [m]). The file names no effect."""
+    work = Path(runs_dir or Path(out_csv).parent / "synth_runs")
+    configs = []
+    for v, h, depth in conditions:
+        c = replace(cfg, plate_velocity=float(v), layer_thickness=float(h), press_depth=float(depth),
+                    seed=int(seed), effects={**cfg.effects, **(effects or {})}).check()
+        configs.append(c)
+    names = [run_name(c) for c in configs]
+    run_presses(list(zip(names, configs)), work, cfg, workers=workers, log=log,
+                beds_dir=beds_dir or work / "beds", plot=False)
+    rng = np.random.default_rng(rng_seed)
+    buf = io.StringIO()
+    buf.write("test,plate_velocity_m_s,layer_thickness_m,displacement_mm,force_N\n")
+    for k, (name, c) in enumerate(zip(names, configs)):
+        d, f = read_record(work / name / "force_displacement.csv")
+        keep = np.unique(np.linspace(1, len(d) - 1, min(points, len(d) - 1)).round().astype(int))
+        fn = f[keep] + rng.normal(0.0, noise * max(float(np.max(np.abs(f))), 1e-9), len(keep))
+        for dd, ff in zip(d[keep], fn):
+            buf.write(f"T{k + 1},{c.plate_velocity:.6g},{c.layer_thickness:.6g},{dd:.5f},{ff:.5f}\n")
+    atomic_write(out_csv, buf.getvalue())
+    return Path(out_csv)

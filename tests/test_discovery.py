@@ -1,0 +1,153 @@
+"""The discovery workflow: bad measured files, its statistics, and hidden-effect tests on the tiny scene.
+
+The hidden-effect tests share one folder of runs and beds (the simulation design is fixed before
+the data are seen, so every case reuses it); each case hides one effect in synthetic measurements
+made on another packing seed with 2 % noise, and the workflow must name it.
+"""
+import json
+
+import numpy as np
+import pytest
+
+from dem.config import apply_overrides, preset
+from dem.discovery import (TINY_CONDITIONS, TINY_LEVELS, TINY_SCENE, DiscoverySettings, Surrogate,
+                           _pooled_correlation, condition_config, discover, load_tests, run_name, synthesize)
+from dem.errors import InputError
+from dem.studies import read_record
+from workbench.cli import main
+
+HEADER = "test,plate_velocity_m_s,layer_thickness_m,displacement_mm,force_N\n"
+
+
+def _write(tmp_path, rows, header=HEADER, name="m.csv"):
+    p = tmp_path / name
+    p.write_text(header + "".join(r + "\n" for r in rows))
+    return p
+
+
+def _good_rows(test="A", v=0.005, h=0.03, n=6, scale=1.0):
+    return [f"{test},{v},{h},{0.2 * (k + 1) * scale},{10.0 * (k + 1)}" for k in range(n)]
+
+
+@pytest.mark.parametrize("rows,header,needle", [
+    (_good_rows(), "test,plate_velocity_m_s,displacement_mm,force_N\n", "missing column(s) layer_thickness_m"),
+    (_good_rows()[:3] + ["A,0.005,0.03,0.8,abc"] + _good_rows()[4:], HEADER, "row 5: force_N = 'abc' is not a number"),
+    (_good_rows(n=4), HEADER, "4 points; a test needs at least 5"),
+    (_good_rows()[:2] + ["A,0.005,0.03,0.3,5"] + _good_rows()[3:], HEADER, "does not increase at row 4"),
+    (_good_rows(scale=1e-3), HEADER, "the column is in millimetres"),
+    (_good_rows(v=3.33), HEADER, "plate_velocity_m_s = 3.33 is not a plate speed in m/s"),
+])
+def test_bad_measured_files_name_the_file_row_and_problem(tmp_path, capsys, rows, header, needle):
+    p = _write(tmp_path, rows, header)
+    with pytest.raises(InputError, match=None) as exc:
+        load_tests(p)
+    assert needle in str(exc.value) and str(p) in str(exc.value)
+    out = tmp_path / "out"
+    rc = main(["discover", "--measured", str(p), "--preset", "quick", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and needle in err and "Traceback" not in err
+    assert not (out / "report.json").exists()
+
+
+def test_bad_discovery_settings_are_refused(tmp_path, capsys):
+    p = _write(tmp_path, _good_rows())
+    for extra, needle in ((["--effects", "magic"], "effect 'magic': unknown"),
+                          (["--friction-range", "0.6:0.2"], "need LO < HI"),
+                          (["--levels", "rolling_resistance=abc"], "must be numbers"),
+                          (["--levels", "viscous_damping=2"], "level 2.0 outside")):
+        rc = main(["discover", "--measured", str(p), "--preset", "quick", "--out", str(tmp_path / "o")] + extra)
+        err = capsys.readouterr().err
+        assert rc == 2 and needle in err, (extra, err)
+
+
+def test_pooled_correlation_recovers_an_equicorrelated_scatter():
+    rng = np.random.default_rng(3)
+    for rho in (0.0, 0.5, 0.8):
+        cov = rho * np.ones((6, 6)) + (1 - rho) * np.eye(6)
+        devs = [rng.multivariate_normal(np.zeros(6), 0.04 * cov, size=3) for _ in range(400)]
+        assert _pooled_correlation(devs) == pytest.approx(rho, abs=0.06)
+
+
+def test_surrogate_interpolates_between_design_points_and_maps_rig_compliance_exactly():
+    from dem.discovery import MeasuredTest
+    d = np.linspace(0.02, 2.0, 100)
+    t = MeasuredTest("A", 0.005, 0.03, d, 20 * d)
+    sur = Surrogate([t], np.array([0.2, 0.6]), 400, force_scale=0.05)
+    grid = np.linspace(0, 2.2, 221)
+    sur.add(None, 0, 0.0, [(grid, 10 * grid)])
+    sur.add(None, 1, 0.0, [(grid, 30 * grid)])
+    # friction midway: asinh-interpolated, between the two and close to the mean at large force
+    mid = sur.predict(None, 0.4)[0]
+    assert np.all(mid > 10 * d - 1e-9) and np.all(mid < 30 * d + 1e-9)
+    assert mid[-1] == pytest.approx(np.sqrt(10 * 30) * d[-1], rel=0.02)
+    # rig compliance c [m/N]: measured displacement = plate travel + c F, for F = 10 x travel [N/mm]
+    c = 2e-5  # 0.02 mm per N: measured = travel (1 + 0.2) -> F = 10 d / 1.2
+    rig = sur.predict("rig_compliance", 0.2, c)[0]
+    assert np.allclose(rig, 10 * d / 1.2, rtol=2e-3)
+
+
+# ----- hidden effects on the tiny scene ---------------------------------------------------------
+SETTINGS = DiscoverySettings(friction_levels=4, levels=TINY_LEVELS, design_seeds=3, noise_seeds=2)
+HIDDEN = {  # effect: strength hidden in the data
+    "rig_compliance": 5e4,
+    "hertz_contact": 6e7,
+    "rolling_resistance": 0.3,
+    "wall_friction": 1.0,
+    "viscous_damping": 0.6,
+}
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    return apply_overrides(preset("quick"), list(TINY_SCENE)).check(), tmp_path_factory.mktemp("discovery")
+
+
+def _discover(scene, effects, tag):
+    cfg, root = scene
+    csv = synthesize(cfg, TINY_CONDITIONS, root / f"measured_{tag}.csv", effects=effects, seed=77, noise=0.02,
+                     runs_dir=root / "runs", beds_dir=root / "beds", log=lambda m: None)
+    text = csv.read_text()
+    for name in HIDDEN:
+        assert name not in text
+    rep = discover(cfg, csv, root / f"out_{tag}", SETTINGS, runs_dir=root / "runs", beds_dir=root / "beds",
+                   log=lambda m: None)
+    saved = json.loads((root / f"out_{tag}" / "report.json").read_text())
+    assert saved["missing_effect"] == rep["missing_effect"]
+    for key in ("strength", "gap_before", "gap_after", "candidates", "runs"):
+        assert key in saved
+    assert (root / f"out_{tag}" / "report.md").exists() and (root / f"out_{tag}" / "discovery.png").exists()
+    return rep
+
+
+def test_negative_control_answers_none(scene):
+    rep = _discover(scene, {}, "none")
+    assert rep["missing_effect"] == "none", json.dumps(rep["candidates"], indent=1)[:2000]
+    assert rep["gap_after"] == rep["gap_before"]
+    assert {c["effect"] for c in rep["candidates"]} == set(HIDDEN)
+
+
+@pytest.mark.parametrize("effect", list(HIDDEN))
+def test_hidden_effect_is_named_recovered_and_closes_the_gap(scene, effect):
+    rep = _discover(scene, {effect: HIDDEN[effect]}, effect)
+    assert rep["missing_effect"] == effect, json.dumps(rep["candidates"], indent=1)[:2000]
+    assert rep["strength"] == pytest.approx(HIDDEN[effect], rel=0.3)
+    assert rep["gap_after"] <= 0.5 * rep["gap_before"]
+
+
+def test_rig_compliance_of_the_engine_equals_the_mapped_rigid_curve(scene):
+    """The engine's rig_compliance record and the surrogate's exact mapping of a rigid run agree."""
+    cfg, root = scene
+    t = load_tests(root / "measured_none.csv")[0] if (root / "measured_none.csv").exists() else None
+    if t is None:
+        pytest.skip("needs the negative control's files")
+    rigid = condition_config(cfg, t, friction=0.4)
+    soft = condition_config(cfg, t, friction=0.4, effects={"rig_compliance": 5e4})
+    from dem.studies import run_presses
+    run_presses([(run_name(c), c) for c in (rigid, soft)], root / "runs", cfg, beds_dir=root / "beds",
+                log=lambda m: None, plot=False)
+    d0, f0 = read_record(root / "runs" / run_name(rigid) / "force_displacement.csv")
+    d1, f1 = read_record(root / "runs" / run_name(soft) / "force_displacement.csv")
+    mapped = d0 + f0 / 5e4 * 1e3
+    n = len(d1)
+    assert np.allclose(f1, f0[:n], rtol=0, atol=1e-9)
+    assert np.allclose(d1, mapped[:n], rtol=0, atol=1e-9)
