@@ -50,14 +50,15 @@ RIG = "rig_compliance"
 
 # The hidden-effect test scene (CI and benchmarks/discovery_confusion.py), on the quick preset: a
 # small box with a near-confining plate, contacts 48x softer than the paper's (a smooth, cheap
-# response: presses take about a second) and frictionless rainfall (a dense bed, porosity ~0.41).
-# It tests the method, not the paper's material.
+# response: presses take about a second), frictionless rainfall (a dense bed, porosity ~0.41) and a
+# 10 N seating load (the displacement origin; it cuts the scatter across packings from 42 % to
+# 13 %). It tests the method, not the paper's material.
 TINY_SCENE = ("box_size=0.08,0.07,0.08", "plate_size=0.06,0.05", "layer_thickness=0.03", "kn=1e5", "ks=5e4",
-              "rain_friction=0", "seating_force=1", "plate_velocity=0.005", "press_depth=0.002",
+              "rain_friction=0", "seating_force=10", "plate_velocity=0.005", "press_depth=0.002",
               "settle_max_time=0.3")
 TINY_CONDITIONS = ((0.005, 0.03, 0.002), (0.02, 0.03, 0.002), (0.005, 0.04, 0.002))
-TINY_LEVELS = {"viscous_damping": (0.3, 0.8), "rolling_resistance": (0.1, 0.4), "wall_friction": (0.05, 1.2),
-               "hertz_contact": (2e7, 2e8)}
+TINY_LEVELS = {"viscous_damping": (0.3, 0.9), "rolling_resistance": (0.3, 1.0), "wall_friction": (0.02, 1.5),
+               "hertz_contact": (2e7, 5e7, 1.2e8)}
 ANALYTIC = (RIG,)
 
 
@@ -72,7 +73,7 @@ class DiscoverySettings:
     effects: tuple = tuple(EFFECTS)
     levels: dict = field(default_factory=lambda: dict(DEFAULT_LEVELS))
     noise_seeds: int = 2
-    design_seeds: int = 1        # packing seeds averaged in every design point (1: the config's seed)
+    design_seeds: int = 1        # packings averaged in the baseline's design (1: the config's seed)
     bins: int = 6
     alpha: float = 0.01          # chi-square p-value above which the baseline fits within the noise
     aic_margin: float = 10.0     # AIC drop a candidate needs over the baseline
@@ -188,10 +189,16 @@ class Surrogate:
         self.scale = force_scale
         self.rows: dict = {}
 
+    def transform(self, curves) -> list[np.ndarray]:
+        """asinh(F / scale) on each test's grid; curves: per test (d_mm, F_N)."""
+        return [np.arcsinh(np.interp(g, d, f) / self.scale) for g, (d, f) in zip(self.grids, curves)]
+
     def add(self, model, row: int, strength: float, curves) -> None:
         """curves: per test (d_mm, F_N) of one run each."""
-        y = [np.arcsinh(np.interp(g, d, f) / self.scale) for g, (d, f) in zip(self.grids, curves)]
-        self.rows.setdefault(model, [[] for _ in self.frictions])[row].append((float(strength), y))
+        self.add_transformed(model, row, strength, self.transform(curves))
+
+    def add_transformed(self, model, row: int, strength: float, y) -> None:
+        self.rows.setdefault(model, [[] for _ in self.frictions])[row].append((float(strength), list(y)))
         self.rows[model][row].sort(key=lambda e: e[0])
 
     def bounds(self, model) -> tuple[float, float]:
@@ -224,7 +231,8 @@ class Surrogate:
         for t, g, ya, yb in zip(self.tests, self.grids, a, b):
             f = np.sinh((1 - w) * ya + w * yb) * self.scale
             if model == RIG and strength > 0:
-                dm = np.maximum.accumulate(g + strength * f * 1e3)  # compliance [m/N] -> mm
+                # compliance [m/N] -> mm; the machine is zeroed at the first sample (seating load)
+                dm = np.maximum.accumulate(g + strength * (f - f[0]) * 1e3)
                 out.append(np.interp(t.d, dm, f))
             else:
                 out.append(np.interp(t.d, g, f))
@@ -271,33 +279,40 @@ class Discovery:
         return [curves[n] for n in names]
 
     def _design(self) -> Surrogate:
+        """The design's runs and their surrogate. The baseline is pressed on design_seeds packings
+        and averaged; every effect level is pressed on the first packing only and enters as its
+        change against the baseline on that same packing (common random numbers: the packing's
+        own high or low level cancels)."""
         s, tests = self.s, self.tests
         sur = Surrogate(tests, s.frictions, s.grid_points, self.force_scale)
-        plan = []  # (model, row, strength, effects)
-        for row, mu in enumerate(s.frictions):
-            plan.append((None, row, 0.0, {}))
-        for e in self.candidates:
-            if e in ANALYTIC:
-                continue
-            for row, mu in enumerate(s.frictions):
-                for lv in s.levels[e]:
-                    plan.append((e, row, lv, {e: float(lv)}))
         seeds = self.seeds[:s.design_seeds]
-        configs = [condition_config(self.cfg, t, seed=sd, friction=s.frictions[row], effects=fx)
-                   for model, row, lv, fx in plan for sd in seeds for t in tests]
-        self.log(f"design: {len(plan)} models x {len(seeds)} seeds x {len(tests)} tests = {len(configs)} presses")
-        curves = self._press("design", configs)
-        n, m = len(tests), len(seeds) * len(tests)
-        for k, (model, row, lv, fx) in enumerate(plan):
-            chunk = curves[k * m:(k + 1) * m]
-            sur.add(model, row, lv, [self._mean_curve(t, chunk[j::n]) for j, t in enumerate(tests)])
-        for e in self.candidates:  # the off point of each effect: the baseline run of that row
+        n = len(tests)
+        base_cfgs = [condition_config(self.cfg, t, seed=sd, friction=mu)
+                     for mu in s.frictions for sd in seeds for t in tests]
+        plan = [(e, row, lv) for e in self.candidates if e not in ANALYTIC
+                for row in range(len(s.frictions)) for lv in s.levels[e]]
+        fx_cfgs = [condition_config(self.cfg, t, seed=seeds[0], friction=s.frictions[row], effects={e: float(lv)})
+                   for e, row, lv in plan for t in tests]
+        self.log(f"design: baseline {len(s.frictions)} frictions x {len(seeds)} packings x {n} tests, effects "
+                 f"{len(plan)} points x {n} tests: {len(base_cfgs) + len(fx_cfgs)} presses")
+        curves = self._press("design", base_cfgs + fx_cfgs)
+        m = len(seeds) * n
+        first = []  # per row: the first packing's baseline, transformed
+        for row in range(len(s.frictions)):
+            chunk = curves[row * m:(row + 1) * m]
+            sur.add(None, row, 0.0, [self._mean_curve(t, chunk[j::n]) for j, t in enumerate(tests)])
+            first.append(sur.transform(chunk[:n]))
+        fx_curves = curves[len(base_cfgs):]
+        for k, (e, row, lv) in enumerate(plan):
+            y = sur.transform(fx_curves[k * n:(k + 1) * n])
+            mean = sur.rows[None][row][0][1]
+            sur.add_transformed(e, row, lv, [b + (a - f) for b, a, f in zip(mean, y, first[row])])
+        for e in self.candidates:  # the off point of each effect: the baseline of that row
             if e in ANALYTIC or e == "hertz_contact":
                 continue
             for row, mu in enumerate(s.frictions):
                 off = float(mu) if e == "wall_friction" else 0.0
-                sur.rows[e][row].append((off, sur.rows[None][row][0][1]))
-                sur.rows[e][row].sort(key=lambda p: p[0])
+                sur.add_transformed(e, row, off, sur.rows[None][row][0][1])
         return sur
 
     @staticmethod

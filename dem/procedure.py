@@ -238,6 +238,7 @@ class CompressionTest:
         self._samples = 1
         self._seated = c.seating_force <= 0
         self._seat_at = 0.0
+        self._seat_force = 0.0
         self._press_t0 = sim.time
         sim.mean_wall_force("plate", reset=True)
         self.phase = "pressing"
@@ -286,7 +287,8 @@ class CompressionTest:
         return strength(self.cfg.effects, "rig_compliance")
 
     def measured_displacement(self, plate_travel: float, force: float) -> float:
-        """What the machine reports [m]: plate travel plus the rig's own deflection F / k_rig."""
+        """What the machine reports [m]: plate travel plus the rig's own deflection F / k_rig
+        (both counted from the displacement origin: first touch, or the seating load)."""
         k = self.rig_stiffness
         return plate_travel + force / k if k > 0 else plate_travel
 
@@ -321,13 +323,13 @@ class CompressionTest:
                                              f"within half the layer ({d * 1e3:.1f} mm of plate travel)")
                         continue
                     # the displacement origin: where the plate first carries the seating load
-                    self._seated, self._seat_at = True, d
+                    self._seated, self._seat_at, self._seat_force = True, d, f
                     self.record["force_N"][0] = f
                     self.record["time_s"][0] = sim.time - self._press_t0
                     continue
                 # with rig_compliance the record is what the machine measures; press_depth then
                 # refers to the measured displacement, checked at the samples
-                dm = self.measured_displacement(d - self._seat_at, f)
+                dm = self.measured_displacement(d - self._seat_at, f - self._seat_force)
                 self.record["displacement_mm"].append(dm * 1e3)
                 self.record["force_N"].append(f)
                 self.record["contacts"].append(int(sim.n_contacts))

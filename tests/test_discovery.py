@@ -147,7 +147,7 @@ def test_rig_compliance_of_the_engine_equals_the_mapped_rigid_curve(scene):
                 log=lambda m: None, plot=False)
     d0, f0 = read_record(root / "runs" / run_name(rigid) / "force_displacement.csv")
     d1, f1 = read_record(root / "runs" / run_name(soft) / "force_displacement.csv")
-    mapped = d0 + f0 / 5e4 * 1e3
+    mapped = d0 + (f0 - f0[0]) / 5e4 * 1e3  # the machine is zeroed at the seating load
     n = len(d1)
     assert np.allclose(f1, f0[:n], rtol=0, atol=1e-9)
     assert np.allclose(d1, mapped[:n], rtol=0, atol=1e-9)

@@ -124,6 +124,9 @@ class WorkbenchApp:
         with tabs.add_tab("Import"):
             from .import_panel import ImportPanel
             self.import_panel = ImportPanel(self.server, self.controller)
+        with tabs.add_tab("Discover"):
+            from .discover_panel import DiscoverPanel
+            self.discover_panel = DiscoverPanel(self.server, self.controller.work_dir)
         self._wire()
 
     def _make_plot(self):

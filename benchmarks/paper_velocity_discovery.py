@@ -1,0 +1,64 @@
+"""The discovery workflow on the paper's own velocity study (assets/paper_results.json): plate force
+at 4 mm for plate velocities 3-7 mm/s at the laying thickness 0.0885 m.
+
+The paper prints one force per velocity and says the curves are linear ("the contacting forces of
+the pressing plate are linearly shaped"), so each test is rebuilt as the straight line from 0 to
+its printed F(4 mm), 10 points; forces are scaled by the plate-area ratio of the bed used here (a
+0.05 m plate instead of 0.1 m, in a 0.10 x 0.08 m box deep enough for the 0.0885 m layer). The
+question is the velocity trend, which a rate-independent contact model cannot show unless inertia
+makes it.
+
+    python benchmarks/paper_velocity_discovery.py [--work DIR] [--effects viscous_damping,rig_compliance]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from dem.config import apply_overrides, preset  # noqa: E402
+from dem.discovery import DiscoverySettings, discover  # noqa: E402
+from dem.reproduce import paper_results  # noqa: E402
+from shapes.template import atomic_write  # noqa: E402
+
+BED = ("box_size=0.10,0.08,0.10", "plate_size=0.05,0.05", "seating_force=5")
+
+
+def paper_velocity_csv(path, plate_area_ratio: float) -> Path:
+    ref = paper_results()["velocity_sweep"]
+    rows = ["test,plate_velocity_m_s,layer_thickness_m,displacement_mm,force_N"]
+    for k, (v, f4) in enumerate(zip(ref["plate_velocity_m_s"], ref["force_at_4mm_N"])):
+        for d in np.linspace(0.4, 4.0, 10):
+            rows.append(f"v{v * 1e3:g}mm_s,{v},{ref['layer_thickness_m']},{d:.3f},{f4 * d / 4.0 * plate_area_ratio:.3f}")
+    return atomic_write(path, "\n".join(rows) + "\n") or Path(path)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--work", default="paper_velocity_discovery")
+    ap.add_argument("--effects", default="viscous_damping,rig_compliance")
+    ap.add_argument("--friction-levels", type=int, default=3)
+    ap.add_argument("--noise-seeds", type=int, default=1)
+    args = ap.parse_args()
+    work = Path(args.work)
+    cfg = apply_overrides(preset("quick"), list(BED)).check()
+    ratio = cfg.plate_size[0] * cfg.plate_size[1] / (0.1 * 0.1)
+    csv = paper_velocity_csv(work / "paper_velocity.csv", ratio)
+    settings = DiscoverySettings(friction_range=(0.2, 0.6), friction_levels=args.friction_levels,
+                                 effects=tuple(args.effects.split(",")), noise_seeds=args.noise_seeds,
+                                 levels={"viscous_damping": (0.3, 0.9)})
+    t0 = time.perf_counter()
+    rep = discover(cfg, csv, work / "report", settings, log=lambda m: print(m, file=sys.stderr, flush=True))
+    print(json.dumps({k: rep[k] for k in ("missing_effect", "strength", "gap_before", "gap_after", "confidence",
+                                          "runs")}, indent=1))
+    print(f"plate-area ratio {ratio:.3g}; {time.perf_counter() - t0:.0f} s; report in {work / 'report'}")
+
+
+if __name__ == "__main__":
+    main()

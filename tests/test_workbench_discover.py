@@ -1,0 +1,204 @@
+"""The Discover tab on a real viser server, without a browser: uploads are checked and parsed (bad ones
+show their problem in the page), a run goes to the panel's own worker thread, progress reaches the
+handles, and the answer, report and plot are shown; errors in a run show and the tab stays usable."""
+from __future__ import annotations
+
+import json
+import socket
+import threading
+
+import numpy as np
+import pytest
+
+from dem.errors import InputError
+from workbench.discover_panel import (MAX_UPLOAD_BYTES, DiscoverPanel, check_csv_upload, report_for_page,
+                                      scene_config)
+
+HEADER = "test,plate_velocity_m_s,layer_thickness_m,displacement_mm,force_N\n"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def measured_csv(tests=(("A", 0.005, 0.03), ("B", 0.02, 0.03)), header=HEADER) -> bytes:
+    rows = [f"{n},{v},{h},{0.2 * (k + 1):.3f},{10.0 * (k + 1) ** 1.5:.3f}\n"
+            for n, v, h in tests for k in range(8)]
+    return (header + "".join(rows)).encode()
+
+
+def fake_report(out, tests) -> dict:
+    """What dem.discovery.discover writes: report.json, report.md (linking discovery.png), discovery.png."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rep = {"missing_effect": "rolling_resistance", "strength": 0.123, "strength_unit": "-",
+           "friction_baseline": 0.41, "friction_with_effect": 0.37, "gap_before": 12.5, "gap_after": 3.25,
+           "confidence": 0.97, "reason": "rolling_resistance has the lowest AIC", "runs": 42}
+    (out / "report.json").write_text(json.dumps(rep))
+    (out / "report.md").write_text("# Discovery report\n\n**Missing effect: `rolling_resistance`**\n\n"
+                                   "| test | points |\n|---|---|\n"
+                                   + "".join(f"| {t.name} | {len(t.d)} |\n" for t in tests)
+                                   + "\n![measured, baseline and improved curves](discovery.png)\n")
+    fig, ax = plt.subplots(figsize=(4, 3), dpi=50)
+    for t in tests:
+        ax.plot(t.d, t.f, ".")
+    fig.savefig(out / "discovery.png")
+    plt.close(fig)
+    return rep
+
+
+@pytest.fixture()
+def server():
+    import viser
+    s = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    yield s
+    s.stop()
+
+
+def test_upload_checks_and_errors_shown_in_page(server, tmp_path):
+    panel = DiscoverPanel(server, tmp_path / "work", discover_fn=lambda *a, **k: pytest.fail("must not run"))
+    try:
+        # binary: refused before anything parses it, nothing stored
+        assert panel.receive("photo.png", b"\x89PNG\r\n\x1a\n\xff\xfe\x00\x01") is None
+        assert panel.error_box.visible and "not UTF-8 text" in panel.error_box.content
+        assert "photo.png" in panel.error_box.content and panel.run_button.disabled
+        assert not (tmp_path / "work" / "discover" / "measured.csv").exists()
+        with pytest.raises(InputError, match="upload is empty"):
+            check_csv_upload("x.csv", b"")
+        with pytest.raises(InputError, match="limit"):
+            check_csv_upload("x.csv", b"a" * (MAX_UPLOAD_BYTES + 1))
+        with pytest.raises(InputError, match="NUL"):
+            check_csv_upload("x.csv", b"a,b\x00\n")
+        # wrong columns: the parser's message, naming the user's file and not our storage path
+        bad = measured_csv(header="test,plate_velocity_m_s,displacement_mm,force_N\n")
+        assert panel.receive("lab.csv", bad) is None
+        msg = panel.error_box.content
+        assert "missing column(s) layer_thickness_m" in msg and "lab.csv" in msg
+        assert str(tmp_path) not in msg and panel.run_button.disabled and not panel.tests_box.visible
+        # run without tests: said in the page, nothing queued
+        assert panel.run() is False and "upload a measured CSV first" in panel.error_box.content
+        # a good file (with a byte-order mark): stored under the fixed name, tests listed, Run enabled
+        tests = panel.receive("../../evil name.csv", b"\xef\xbb\xbf" + measured_csv())
+        assert tests is not None and [t.name for t in tests] == ["A", "B"]
+        stored = tmp_path / "work" / "discover" / "measured.csv"
+        assert stored.read_bytes() == measured_csv()
+        assert sorted(p.name for p in stored.parent.iterdir()) == ["measured.csv"]
+        assert not panel.error_box.visible and not panel.run_button.disabled
+        assert panel.tests_box.visible and "| A | 5 | 30 | 8 |" in panel.tests_box.content
+        # bad settings: shown, nothing queued
+        panel.friction_range.value = "0.6:0.2"
+        assert panel.run() is False and "need 0 &lt;= LO &lt; HI" in panel.error_box.content
+        panel.friction_range.value = "abc"
+        assert panel.run() is False and "expected LO:HI" in panel.error_box.content
+    finally:
+        panel.stop()
+
+
+def test_run_on_worker_thread_shows_progress_answer_report_and_plot(server, tmp_path):
+    seen, started, release = [], threading.Event(), threading.Event()
+
+    def fake_discover(cfg, tests, out, settings, runs_dir=None, beds_dir=None, log=print, progress=None, **kw):
+        seen.append({"thread": threading.current_thread().name, "cfg": cfg, "settings": settings, "out": out,
+                     "runs": runs_dir, "beds": beds_dir, "tests": [t.name for t in tests], "kw": kw})
+        started.set()
+        assert release.wait(10)
+        log("design: 12 runs, 0 already done, 12 to run")
+        for done in (0, 3, 6):
+            progress("design", done, 12)
+            seen.append((panel.progress.value, panel.status.content, panel.run_button.disabled))
+        progress("noise", 1, 3)
+        seen.append((panel.progress.value, panel.status.content, panel.run_button.disabled))
+        return fake_report(out, tests)
+
+    panel = DiscoverPanel(server, tmp_path / "work", discover_fn=fake_discover)
+    try:
+        assert panel.receive("m.csv", measured_csv()) is not None
+        panel.scene.value = "tiny test scene"
+        panel.friction_range.value = "0.25:0.55"
+        panel.noise_seeds.value = 3
+        panel.design_seeds.value = 2
+        assert panel.run() is True
+        assert started.wait(10)
+        assert panel.run_button.disabled and panel.run() is False  # one run at a time
+        release.set()
+        assert panel.wait_idle(15), "the discovery did not finish"
+        assert panel.last_error is None, panel.last_error
+        call = seen[0]
+        assert call["thread"] == "arrester-discover"
+        work = tmp_path / "work" / "discover"
+        assert call["out"] == work / "run_1" and call["runs"] == work / "runs" and call["beds"] == work / "beds"
+        assert call["tests"] == ["A", "B"] and (work / "run_1" / "measured.csv").exists()
+        s = call["settings"]
+        assert s.friction_range == (0.25, 0.55) and s.noise_seeds == 3 and s.design_seeds == 2
+        from dem.discovery import TINY_LEVELS
+        assert s.levels == TINY_LEVELS and call["cfg"] == scene_config("tiny test scene")[0]
+        assert call["cfg"].kn == pytest.approx(1e5)
+        # progress reached the handles while running
+        assert [v for v, _, _ in seen[1:]] == pytest.approx([0.0, 25.0, 50.0, 100 / 3])
+        assert "**design** · 6 / 12 presses" in seen[3][1] and "**noise** · 1 / 3" in seen[4][1]
+        assert all(disabled for _, _, disabled in seen[1:])
+        assert "12 to run" in panel.log_box.content
+        # the answer, the report without its image link, the plot, Run back on
+        assert "**done**" in panel.status.content and not panel.progress.visible
+        ans = panel.answer.content
+        assert panel.answer.visible and "rolling_resistance" in ans and "0.123" in ans
+        assert "12.5 N → 3.25 N" in ans and "42 simulations" in ans
+        assert panel.report.visible and "Discovery report" in panel.report.content
+        assert "discovery.png" not in panel.report.content and "| A | 8 |" in panel.report.content
+        assert panel.figure.visible and panel.figure.image.shape == (150, 200, 3)
+        assert not panel.run_button.disabled
+        assert panel.last_report["missing_effect"] == "rolling_resistance"
+        # a second run gets its own folder
+        release.set()
+        assert panel.run() is True and panel.wait_idle(15)
+        assert seen[5]["out"] == work / "run_2" and (work / "run_2" / "report.md").exists()
+    finally:
+        panel.stop()
+
+
+def test_run_error_is_shown_and_tab_stays_usable(server, tmp_path):
+    calls = []
+
+    def failing(cfg, tests, out, settings, progress=None, **kw):
+        calls.append(out)
+        progress("design", 1, 4)
+        if len(calls) == 1:
+            raise RuntimeError("press <b>blew</b> up")
+        raise InputError("measured test 'A': layer thickness too large")
+
+    panel = DiscoverPanel(server, tmp_path / "work", discover_fn=failing)
+    try:
+        panel.receive("m.csv", measured_csv())
+        assert panel.run() and panel.wait_idle(10)
+        assert panel.error_box.visible and "RuntimeError: press &lt;b&gt;blew&lt;/b&gt; up" in panel.error_box.content
+        assert "**failed**" in panel.status.content and not panel.progress.visible
+        assert not panel.run_button.disabled and panel._thread.is_alive()
+        assert panel.run() and panel.wait_idle(10)
+        assert "layer thickness too large" in panel.error_box.content and len(calls) == 2
+    finally:
+        panel.stop()
+
+
+def test_report_for_page_strips_image_and_escapes_html():
+    md = "# Discovery report\n\n| <img src=x onerror=alert(1)> | 1 |\n\n![curves](discovery.png)\n"
+    out = report_for_page(md)
+    assert out.startswith("### Discovery report") and "discovery.png" not in out
+    assert "<img" not in out and "&lt;img" in out
+
+
+def test_workbench_has_discover_tab(tmp_path):
+    from dem.config import preset
+    from workbench.app import WorkbenchApp
+    from workbench.controller import Controller
+
+    app = WorkbenchApp(Controller(preset("quick"), work_dir=tmp_path / "work"), port=free_port())
+    try:
+        assert isinstance(app.discover_panel, DiscoverPanel)
+        assert app.discover_panel.folder == tmp_path / "work" / "discover"
+    finally:
+        app.discover_panel.stop()
+        app.server.stop()

@@ -1,0 +1,377 @@
+"""The Discover tab: upload a measured CSV, run the discovery (dem/discovery.py), watch its progress,
+read the answer, the report and the plot.
+
+Threads: viser's callbacks (upload, Run) only check input and put a command on the panel's queue;
+the panel's own worker thread takes commands one at a time and owns the running discovery. It never
+touches the Controller or its simulation (the live test on the Test tab keeps running); it pushes
+progress, status, answer, report and plot to GUI handles that were made when the tab was built,
+several at once inside ``server.atomic()``.
+
+Files: the upload is checked (size, UTF-8 text) and written only as ``<work_dir>/discover/measured.csv``
+(temporary file, then rename; the user's file name is never used as a path). Each run writes into
+``<work_dir>/discover/run_<n>/`` (report.json, report.md, discovery.png and a copy of the measured file);
+simulations and beds are cached in ``<work_dir>/discover/runs`` and ``.../beds``, so a repeated run,
+or one with a wider design, reuses every press it has already made.
+"""
+from __future__ import annotations
+
+import queue
+import re
+import shutil
+import threading
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+from dem.errors import InputError
+
+MAX_UPLOAD_BYTES = 20 * 1024 * 1024
+SCENE_CHOICES = ("tiny test scene", "quick preset", "paper preset")
+DEFAULT_SCENE = "quick preset"
+LOG_LINES = 6
+
+
+def check_csv_upload(name: str, content: bytes) -> str:
+    """The text of an uploaded measured file after checking size and encoding; raises InputError."""
+    if len(content) == 0:
+        raise InputError(f"{name}: the upload is empty")
+    if len(content) > MAX_UPLOAD_BYTES:
+        raise InputError(f"{name}: {len(content) / 2**20:.1f} MB is over the {MAX_UPLOAD_BYTES // 2**20} MB limit")
+    try:
+        text = content.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{name}: not UTF-8 text (byte {exc.start} cannot be decoded); "
+                         "upload a CSV file") from None
+    if "\x00" in text:
+        raise InputError(f"{name}: not a text file (it contains NUL bytes); upload a CSV file")
+    return text
+
+
+def save_csv_upload(folder: Path, name: str, content: bytes) -> Path:
+    """Write a checked upload as <folder>/measured.csv (UTF-8, no byte-order mark) via a temporary file."""
+    text = check_csv_upload(name, content)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "measured.csv"
+    tmp = folder / ".measured.part"
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)
+    return path
+
+
+def parse_friction_range(text: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(x) for x in text.replace(",", ":").split(":"))
+    except ValueError:
+        raise InputError(f"friction range {text!r}: expected LO:HI, e.g. 0.2:0.6") from None
+    return lo, hi
+
+
+def scene_config(scene: str):
+    """(config, strength levels) of a scene choice."""
+    from dem.config import apply_overrides, preset
+    from dem.discovery import DEFAULT_LEVELS, TINY_LEVELS, TINY_SCENE
+
+    if scene == "tiny test scene":
+        return apply_overrides(preset("quick"), list(TINY_SCENE)).check(), dict(TINY_LEVELS)
+    if scene == "quick preset":
+        return preset("quick").check(), dict(DEFAULT_LEVELS)
+    if scene == "paper preset":
+        return preset("paper").check(), dict(DEFAULT_LEVELS)
+    raise InputError(f"unknown scene {scene!r}; choose one of {', '.join(SCENE_CHOICES)}")
+
+
+def shown_name(name: str) -> str:
+    """A user's file name, safe to put in markdown."""
+    clean = "".join(ch for ch in Path(str(name)).name if ch.isprintable() and ch not in "`<>&")[:80]
+    return f"`{clean or 'upload'}`"
+
+
+def tests_markdown(tests) -> str:
+    lines = [f"**{len(tests)} test{'s' if len(tests) != 1 else ''}** in the file:", "",
+             "| test | velocity [mm/s] | layer [mm] | points | to [mm] | peak [N] |", "|---|---|---|---|---|---|"]
+    for t in tests:
+        name = _escape(t.name).replace("|", "/")
+        lines.append(f"| {name} | {t.plate_velocity * 1e3:.3g} | {t.layer_thickness * 1e3:.3g} | {len(t.d)} | "
+                     f"{float(t.d[-1]):.3g} | {float(np.max(t.f)):.4g} |")
+    return "\n".join(lines)
+
+
+def answer_markdown(rep: dict, out: Path) -> str:
+    gap = f"gap (RMSE, real runs) **{rep['gap_before']:.4g} N → {rep['gap_after']:.4g} N**"
+    if rep.get("missing_effect", "none") != "none":
+        unit = f" {rep['strength_unit']}" if rep.get("strength_unit") else ""
+        head = (f"### Missing effect: `{rep['missing_effect']}`\n\nstrength **{rep['strength']:.4g}{unit}** · "
+                f"friction {rep['friction_with_effect']:.3f} (baseline {rep['friction_baseline']:.3f})  \n")
+    else:
+        head = (f"### No missing effect\n\n{rep.get('reason', '')} · friction {rep['friction_baseline']:.3f}  \n")
+    conf = rep.get("confidence")
+    tail = f" · confidence {conf:.2f}" if conf is not None else ""
+    return head + gap + tail + f" · {rep.get('runs', '?')} simulations  \nfiles in `{out}`"
+
+
+_IMAGE = re.compile(r"!\[[^\]]*\]\([^)]*\)")
+
+
+def report_for_page(md: str) -> str:
+    """The report markdown without its image link (the plot is shown below it), headings two levels
+    down, HTML escaped (test names come from the user's file)."""
+    out = []
+    for line in _escape(_IMAGE.sub("", md)).splitlines():
+        if line.startswith("#"):
+            line = "##" + line
+        out.append(line)
+    return "\n".join(out).strip()
+
+
+def read_png_rgb(path: Path) -> np.ndarray:
+    import cv2
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise InputError(f"{path.name}: cannot read the plot")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+class DiscoverPanel:
+    """The Discover tab (build it inside the tab's context). Handles are attributes, so tests can
+    read them; ``receive`` and ``run`` are what the upload and Run callbacks call."""
+
+    def __init__(self, server, work_dir, discover_fn=None, workers: int | None = None, scheduler=None):
+        if discover_fn is None:
+            from dem.discovery import discover as discover_fn
+        self.server = server
+        self.folder = Path(work_dir) / "discover"
+        self.discover_fn = discover_fn
+        self.workers, self.scheduler = workers, scheduler
+        self.tests = None
+        self.measured_path: Path | None = None
+        self.last_report: dict | None = None
+        self.last_out: Path | None = None
+        self.last_error: str | None = None
+        self._lock = threading.Lock()
+        self._running = False
+        self.idle = threading.Event()
+        self.idle.set()
+        self._log: list[str] = []
+        self._commands: queue.Queue = queue.Queue()
+        gui = server.gui
+        gui.add_markdown("Find what the model misses: a **long-form CSV** of measured tests, columns `test`, "
+                         "`plate_velocity_m_s`, `layer_thickness_m`, `displacement_mm`, `force_N` (and `porosity`) "
+                         f"(UTF-8 text, at most {MAX_UPLOAD_BYTES // 2**20} MB). The run presses every test's "
+                         "condition over a friction lattice with and without each candidate effect — minutes on "
+                         "the tiny scene, hours on the presets; the Test tab stays usable meanwhile.")
+        self.upload = gui.add_upload_button("Upload measured CSV", icon=None, mime_type="text/csv,text/plain,.csv")
+        self.upload_note = gui.add_markdown("_no measured file yet_")
+        self.tests_box = gui.add_markdown("", visible=False)
+        self.scene = gui.add_dropdown("Scene", SCENE_CHOICES, initial_value=DEFAULT_SCENE,
+                                      hint="tiny test scene: quick preset + dem.discovery.TINY_SCENE (tests the "
+                                           "method, not the paper's material)")
+        self.friction_range = gui.add_text("Friction range", "0.2:0.6", hint="LO:HI of the baseline friction")
+        self.noise_seeds = gui.add_number("Noise seeds", 2, min=1, max=10, step=1,
+                                          hint="extra packing seeds for the simulation's scatter")
+        self.design_seeds = gui.add_number("Design seeds", 1, min=1, max=11, step=1,
+                                           hint="packings averaged in the design (1 to noise seeds + 1)")
+        self.run_button = gui.add_button("Run discovery", color="green", disabled=True,
+                                         hint="the uploaded tests with these settings; one run at a time")
+        self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
+        self.status = gui.add_markdown("_idle_")
+        self.log_box = gui.add_markdown("", visible=False)
+        self.error_box = gui.add_markdown("", visible=False)
+        self.answer = gui.add_markdown("", visible=False)
+        self.figure = gui.add_image(np.full((8, 8, 3), 255, np.uint8), label="measured, baseline and improved curves",
+                                    visible=False)
+        self.report = gui.add_markdown("", visible=False)
+        self.upload.on_upload(self._on_upload)
+        self.run_button.on_click(lambda _: self.run())
+        self._thread = threading.Thread(target=self._worker, name="arrester-discover", daemon=True)
+        self._thread.start()
+
+    # ----- callbacks (viser's thread pool): check, store, queue ---------------------------------
+    def _on_upload(self, _event) -> None:
+        f = self.upload.value
+        self.receive(f.name, f.content)
+
+    def receive(self, name: str, content: bytes):
+        """Check, store and parse one measured file; returns its tests, or None (problem shown)."""
+        shown = shown_name(name)
+        try:
+            path = save_csv_upload(self.folder, name, content)
+            from dem.discovery import load_tests
+            try:
+                tests = load_tests(path)
+            except InputError as exc:  # name the user's file, not our storage path
+                raise InputError(str(exc).replace(str(path), shown)) from None
+        except InputError as exc:
+            with self._lock:
+                self.tests = None
+                running = self._running
+            with self.server.atomic():
+                self.upload_note.content = f"{shown}: _refused_"
+                self.tests_box.visible = False
+                self._error(str(exc))
+                if not running:
+                    self.run_button.disabled = True
+            return None
+        with self._lock:
+            self.tests, self.measured_path = tests, path
+            running = self._running
+        with self.server.atomic():
+            self.upload_note.content = f"{shown} ({len(content) / 1024:.1f} kB)"
+            self.tests_box.content = tests_markdown(tests)
+            self.tests_box.visible = True
+            self._error(None)
+            if not running:
+                self.run_button.disabled = False
+        return tests
+
+    def settings(self):
+        """(config, DiscoverySettings) from the controls; raises InputError."""
+        from dem.discovery import DiscoverySettings
+        cfg, levels = scene_config(self.scene.value)
+        try:
+            noise, design = int(self.noise_seeds.value), int(self.design_seeds.value)
+        except (TypeError, ValueError):
+            raise InputError("noise seeds and design seeds must be whole numbers") from None
+        s = DiscoverySettings(friction_range=parse_friction_range(self.friction_range.value),
+                              levels=levels, noise_seeds=noise, design_seeds=design)
+        return cfg, s.check()
+
+    def run(self) -> bool:
+        """Queue a discovery on the stored tests with the current settings; False (problem shown) when
+        nothing was queued."""
+        try:
+            cfg, settings = self.settings()
+        except InputError as exc:
+            self._error(str(exc))
+            return False
+        with self._lock:
+            if self._running:
+                return False
+            if not self.tests:
+                tests = None
+            else:
+                tests, measured = list(self.tests), self.measured_path
+                self._running = True
+                self.idle.clear()
+        if tests is None:
+            self._error("upload a measured CSV first")
+            return False
+        with self.server.atomic():
+            self.run_button.disabled = True
+            self._error(None)
+            self.progress.value = 0.0
+            self.progress.visible = True
+            self.status.content = f"**queued** · {len(tests)} tests, scene {self.scene.value}"
+        self._commands.put(("run", (cfg, settings, tests, measured)))
+        return True
+
+    def wait_idle(self, timeout: float) -> bool:
+        return self.idle.wait(timeout)
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """End the worker after the current command (a running discovery is not interrupted)."""
+        self._commands.put(("stop", None))
+        self._thread.join(timeout)
+
+    # ----- the worker thread: owns the discovery -----------------------------------------------
+    def _worker(self) -> None:
+        while True:
+            kind, arg = self._commands.get()
+            if kind == "stop":
+                return
+            if kind == "run":
+                try:
+                    self._run(*arg)
+                except Exception as exc:  # never let the worker die
+                    self._finish_error(f"{type(exc).__name__}: {exc}")
+
+    def _next_out(self) -> Path:
+        self.folder.mkdir(parents=True, exist_ok=True)
+        nums = [int(p.name[4:]) for p in self.folder.glob("run_*") if p.name[4:].isdigit()]
+        n = max(nums, default=0) + 1
+        while True:
+            out = self.folder / f"run_{n}"
+            try:
+                out.mkdir()
+                return out
+            except FileExistsError:
+                n += 1
+
+    def _run(self, cfg, settings, tests, measured) -> None:
+        out = self._next_out()
+        if measured is not None and Path(measured).exists():
+            shutil.copyfile(measured, out / "measured.csv")
+        self._log = []
+        t0 = time.monotonic()
+        with self.server.atomic():
+            self.status.content = f"**running** · output `{out}`"
+            self.answer.visible = False
+            self.report.visible = False
+            self.figure.visible = False
+            self.log_box.visible = False
+        try:
+            rep = self.discover_fn(cfg, tests, out, settings, runs_dir=self.folder / "runs",
+                                   beds_dir=self.folder / "beds", workers=self.workers, scheduler=self.scheduler,
+                                   log=self._on_log, progress=self._on_progress)
+            md = (out / "report.md").read_text(encoding="utf-8") if (out / "report.md").exists() else ""
+            png = out / "discovery.png"
+            img = read_png_rgb(png) if png.exists() else None
+        except InputError as exc:
+            self._finish_error(str(exc))
+            return
+        except Exception as exc:  # a failed simulation or a bug: show it, keep the server up
+            traceback.print_exc()
+            self._finish_error(f"{type(exc).__name__}: {exc}")
+            return
+        minutes = (time.monotonic() - t0) / 60.0
+        with self.server.atomic():
+            self.progress.value = 100.0
+            self.progress.visible = False
+            self.status.content = f"**done** in {minutes:.1f} min · output `{out}`"
+            self.log_box.visible = False  # the answer replaces the log; a failed run keeps it
+            self.answer.content = answer_markdown(rep, out)
+            self.answer.visible = True
+            if img is not None:
+                self.figure.image = img
+                self.figure.visible = True
+            self.report.content = report_for_page(md)
+            self.report.visible = bool(md)
+        self.last_report, self.last_out, self.last_error = rep, out, None
+        self._set_idle()
+
+    def _on_progress(self, stage: str, done: int, total: int) -> None:
+        frac = done / total if total else 0.0
+        with self.server.atomic():
+            self.progress.value = float(np.clip(frac * 100.0, 0.0, 100.0))
+            self.progress.visible = True
+            self.status.content = f"**{stage}** · {done} / {total} presses"
+
+    def _on_log(self, message: str) -> None:
+        self._log = (self._log + [str(message)])[-LOG_LINES:]
+        self.log_box.content = "  \n".join(f"<small>{_escape(m)}</small>" for m in self._log)
+        self.log_box.visible = True
+
+    def _finish_error(self, text: str) -> None:
+        with self.server.atomic():
+            self.progress.visible = False
+            self.status.content = "**failed**"
+            self._error(text)
+        self.last_error = text
+        self._set_idle()
+
+    def _set_idle(self) -> None:
+        with self._lock:
+            self._running = False
+            has_tests = bool(self.tests)
+        self.run_button.disabled = not has_tests
+        self.idle.set()
+
+    def _error(self, text: str | None) -> None:
+        self.error_box.content = f"**discover error:** {_escape(text)}" if text else ""
+        self.error_box.visible = bool(text)
+
+
+def _escape(text: str) -> str:
+    """Text for viser's markdown, which renders raw HTML unsanitised: no tags from the user's file."""
+    return str(text).replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
