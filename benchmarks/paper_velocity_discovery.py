@@ -4,7 +4,7 @@ at 4 mm for plate velocities 3-7 mm/s at the laying thickness 0.0885 m.
 The paper prints one force per velocity and says the curves are linear ("the contacting forces of
 the pressing plate are linearly shaped"), so each test is rebuilt as the straight line from 0 to
 its printed F(4 mm), 10 points; forces are scaled by the plate-area ratio of the bed used here (a
-0.05 m plate instead of 0.1 m, in a 0.10 x 0.08 m box deep enough for the 0.0885 m layer). The
+0.05 m plate instead of 0.1 m, in a 0.08 x 0.07 m box deep enough for the 0.0885 m layer). The
 question is the velocity trend, which a rate-independent contact model cannot show unless inertia
 makes it.
 
@@ -27,7 +27,7 @@ from dem.discovery import DiscoverySettings, discover  # noqa: E402
 from dem.reproduce import paper_results  # noqa: E402
 from shapes.template import atomic_write  # noqa: E402
 
-BED = ("box_size=0.10,0.08,0.10", "plate_size=0.05,0.05", "seating_force=5")
+BED = ("box_size=0.08,0.07,0.10", "plate_size=0.05,0.05", "seating_force=5")
 
 
 def paper_velocity_csv(path, plate_area_ratio: float) -> Path:

@@ -77,6 +77,7 @@ class DiscoverySettings:
     bins: int = 6
     alpha: float = 0.01          # chi-square p-value above which the baseline fits within the noise
     aic_margin: float = 10.0     # AIC drop a candidate needs over the baseline
+    verify_ratio: float = 0.9    # the named effect's real runs must bring the gap below this x before
     grid_points: int = 160       # displacement points per test of the surrogate
 
     def check(self) -> "DiscoverySettings":
@@ -298,8 +299,10 @@ class Discovery:
         curves = self._press("design", base_cfgs + fx_cfgs)
         m = len(seeds) * n
         first = []  # per row: the first packing's baseline, transformed
+        self._baseline_sets = []  # per row: [seed][test] curves, for the noise model
         for row in range(len(s.frictions)):
             chunk = curves[row * m:(row + 1) * m]
+            self._baseline_sets.append([chunk[k * n:(k + 1) * n] for k in range(len(seeds))])
             sur.add(None, row, 0.0, [self._mean_curve(t, chunk[j::n]) for j, t in enumerate(tests)])
             first.append(sur.transform(chunk[:n]))
         fx_curves = curves[len(base_cfgs):]
@@ -350,27 +353,34 @@ class Discovery:
         r = np.concatenate([p - t.f for t, p in zip(self.tests, preds)])
         return float(np.sqrt(np.mean(r ** 2)))
 
-    def _noise(self, seed_curves: list[list[tuple]]) -> dict:
-        """The noise model from the baseline pressed on every packing seed: relative scatter of a
-        bin's force across seeds (pooled over tests and bins), the correlation of that scatter
-        between bins of one curve, the measurement's own scatter; residual bins of the
-        measurement (one packing) against the model (mean of design_seeds packings)."""
+    def _scatter(self, seed_curves: list[list[tuple]]) -> tuple[float, float]:
+        """(relative scatter, bin correlation) of one model's curves on several packings:
+        seed_curves[seed][test] = (d_mm, F_N). The scatter is pooled over tests and bins."""
         s = self.s
-        per_seed = [[bin_means(np.interp(t.d, d, f), i, s.bins)
-                     for t, i, (d, f) in zip(self.tests, self.idx, curves)] for curves in seed_curves]
         num = den = 0.0
-        rel_dev, means = [], []
-        for k in range(len(self.tests)):
-            m = np.array([ps[k] for ps in per_seed])
+        rel_dev = []
+        for k, (t, i) in enumerate(zip(self.tests, self.idx)):
+            m = np.array([bin_means(np.interp(t.d, *curves[k]), i, s.bins) for curves in seed_curves])
             mean = np.nanmean(m, axis=0)
-            means.append(mean)
             num += float(np.nansum(np.nanvar(m, axis=0, ddof=1)))
             den += float(np.nansum(mean ** 2))
             ok = np.isfinite(mean) & (np.abs(mean) > 0)
             if ok.sum() >= 2:
                 rel_dev.append((m[:, ok] - mean[ok]) / np.abs(mean[ok]))
-        rel_seed = math.sqrt(num / den) if den > 0 else 0.0
-        self.rho = _pooled_correlation(rel_dev)
+        return (math.sqrt(num / den) if den > 0 else 0.0), _pooled_correlation(rel_dev)
+
+    def _noise(self, sets: list[list[list[tuple]]]) -> dict:
+        """The noise model. sets: the baseline on several packings, at one or more frictions
+        (sets[j][seed][test] = (d_mm, F_N)); the packing scatter and its correlation between the
+        bins of a curve are the medians over the sets (a friction where the bed collapses does not
+        decide the noise everywhere). Added: the scatter between repeated conditions of the
+        measurement and its own sample noise. Levels are the measured bin forces, so the noise does
+        not depend on the model being scored; the measurement is one packing and the model the mean
+        of design_seeds packings."""
+        s = self.s
+        scat = [self._scatter(sc) for sc in sets]
+        rel_seed = float(np.median([r for r, _ in scat]))
+        self.rho = float(np.median([c for _, c in scat]))
         rn = rd = 0.0
         groups = {}
         for k, t in enumerate(self.tests):
@@ -388,14 +398,14 @@ class Discovery:
             n_in = np.bincount(self.idx[k], minlength=s.bins)
             sp = point_noise(t)
             point.append(sp)
-            corr.append(factor * rel * np.abs(means[k]))
+            corr.append(factor * rel * np.abs(self.meas_bins[k]))
             free.append(np.sqrt(sp ** 2 / np.maximum(n_in, 1) + (1e-3 * self.force_scale) ** 2))
         self._set_weights(corr, free)
-        return {"seed_relative_scatter": rel_seed, "repeat_relative_scatter": rel_rep,
-                "relative_scatter_used": rel, "bin_correlation": self.rho,
+        return {"seed_relative_scatter": rel_seed, "seed_relative_scatter_per_set": [r for r, _ in scat],
+                "repeat_relative_scatter": rel_rep, "relative_scatter_used": rel, "bin_correlation": self.rho,
                 "measurement_sigma_N": float(np.median(point)),
                 "noise_rmse_N": float(np.sqrt(np.nanmean(np.concatenate(self.sigma) ** 2))),
-                "packing_seeds": len(seed_curves), "design_seeds": s.design_seeds}
+                "packing_seeds": len(sets[0]), "design_seeds": s.design_seeds}
 
     def _fit(self, sur: Surrogate, model, which=None) -> tuple[float, float, float]:
         """Least chi-square (friction, strength, chi2) of a model on the tests in which."""
@@ -480,16 +490,19 @@ class Discovery:
         s, tests, cfg = self.s, self.tests, self.cfg
         sur = self._design()
         n_bins = int(sum(np.isfinite(b).sum() for b in self.meas_bins))
-        # provisional weights (10 % of the measured level, independent bins), to place the noise runs
-        self.rho = 0.0
-        self._set_weights([0.1 * np.abs(b) for b in self.meas_bins],
-                          [np.full(s.bins, point_noise(t) + 1e-3 * self.force_scale) for t in tests])
-        mu0 = round(self._fit(sur, None)[0], 3)
-        seeds = self.seeds
-        configs = [condition_config(cfg, t, seed=sd, friction=mu0) for sd in seeds for t in tests]
-        flat = self._press("noise", configs)
         n = len(tests)
-        noise = self._noise([flat[k * n:(k + 1) * n] for k in range(len(seeds))])
+        sets = list(self._baseline_sets) if s.design_seeds >= 2 else []
+        if s.design_seeds < len(self.seeds):
+            # more packings than the design's: the baseline at a provisional friction (weights 10 %
+            # of the measured level, independent bins) on all of them
+            self.rho = 0.0
+            self._set_weights([0.1 * np.abs(b) for b in self.meas_bins],
+                              [np.full(s.bins, point_noise(t) + 1e-3 * self.force_scale) for t in tests])
+            mu0 = round(self._fit(sur, None)[0], 3)
+            configs = [condition_config(cfg, t, seed=sd, friction=mu0) for sd in self.seeds for t in tests]
+            flat = self._press("noise", configs)
+            sets.append([flat[k * n:(k + 1) * n] for k in range(len(self.seeds))])
+        noise = self._noise(sets)
         self.log(f"noise: seed scatter {noise['seed_relative_scatter']:.1%}, measurement "
                  f"{noise['measurement_sigma_N']:.3g} N per sample")
         # baseline
@@ -529,20 +542,31 @@ class Discovery:
         base_curves = self._verify("baseline", round(mu_b, 4), {})
         base_pred = [np.interp(t.d, d, f) for t, (d, f) in zip(tests, base_curves)]
         gap_before = self.rmse(base_pred)
+        rejected = None
         if winner:
             e, p = winner["effect"], winner["_param"]
             fx_strength = (1.0 / p) if e == RIG else p
             imp_curves = self._verify("improved", round(winner["friction"], 4), {e: float(f"{fx_strength:.6g}")})
             imp_pred = [np.interp(t.d, d, f) for t, (d, f) in zip(tests, imp_curves)]
             gap_after = self.rmse(imp_pred)
+            if gap_after > s.verify_ratio * gap_before:
+                # the surrogate chose it, the real runs do not bear it out
+                rejected = {"effect": e, "gap_after": gap_after}
+                self.log(f"{e} does not shrink the gap in real runs ({gap_before:.3g} -> {gap_after:.3g} N); none")
+                winner, imp_curves, gap_after = None, None, gap_before
         else:
             imp_curves, gap_after = None, gap_before
         for c in cands:
             c.pop("_param")
-        reason = ("the baseline fits within the noise" if within_noise else
-                  "no candidate beats the baseline by the AIC margin and on held-out conditions"
-                  if winner is None else f"{winner['effect']} has the lowest AIC of the candidates that "
-                  "beat the baseline")
+        if rejected:
+            reason = (f"{rejected['effect']} scored best on the surrogate but did not shrink the gap in real "
+                      f"runs ({gap_before:.3g} -> {rejected['gap_after']:.3g} N)")
+        elif within_noise:
+            reason = "the baseline fits within the noise"
+        elif winner is None:
+            reason = "no candidate beats the baseline by the AIC margin and on held-out conditions"
+        else:
+            reason = f"{winner['effect']} has the lowest AIC of the candidates that beat the baseline"
         report = {
             "missing_effect": winner["effect"] if winner else "none",
             "strength": winner["strength"] if winner else None,
@@ -550,7 +574,7 @@ class Discovery:
             "friction_baseline": mu_b, "friction_with_effect": winner["friction"] if winner else mu_b,
             "gap_before": gap_before, "gap_after": gap_after,
             "confidence": winner["akaike_weight"] if winner else baseline["akaike_weight"],
-            "reason": reason, "noise": noise, "baseline": baseline,
+            "reason": reason, "rejected_after_verification": rejected, "noise": noise, "baseline": baseline,
             "candidates": sorted(cands, key=lambda c: c["aic"]),
             "residuals": self._residual_table(base_pred),
             "tests": [{"test": t.name, "plate_velocity_m_s": t.plate_velocity,
@@ -561,8 +585,8 @@ class Discovery:
             "settings": {"friction_range": list(s.friction_range), "friction_levels": s.friction_levels,
                          "effects": list(self.candidates), "levels": {k: list(v) for k, v in s.levels.items()
                                                                     if k in self.candidates},
-                         "noise_seeds": s.noise_seeds, "bins": s.bins, "alpha": s.alpha,
-                         "aic_margin": s.aic_margin},
+                         "noise_seeds": s.noise_seeds, "design_seeds": s.design_seeds, "bins": s.bins,
+                         "alpha": s.alpha, "aic_margin": s.aic_margin, "verify_ratio": s.verify_ratio},
             "config": cfg.to_dict(),
         }
         self._write(report, base_curves, imp_curves)
@@ -713,29 +737,32 @@ def discover(cfg: CompressionConfig, measured, out, settings: DiscoverySettings 
 
 
 # ----- synthetic measurements -----------------------------------------------------------------
-def synthesize(cfg: CompressionConfig, conditions, out_csv, effects: dict | None = None, seed: int = 77,
+def synthesize(cfg: CompressionConfig, conditions, out_csv, effects: dict | None = None, seed=77,
                noise: float = 0.02, points: int = 40, runs_dir=None, beds_dir=None, workers=None,
                rng_seed: int = 0, log=print) -> Path:
     """Long-form 'measured' curves made by the engine with effects switched on, on packing seed
-    seed, plus Gaussian noise of noise x the test's largest force. conditions: list of
-    (plate_velocity [m/s], layer_thickness [m], depth [m]). The file names no effect."""
+    seed (or one repeat of every condition per seed of a sequence), plus Gaussian noise of noise x
+    the test's largest force. conditions: list of (plate_velocity [m/s], layer_thickness [m],
+    depth [m]). The file names no effect."""
     work = Path(runs_dir or Path(out_csv).parent / "synth_runs")
-    configs = []
-    for v, h, depth in conditions:
-        c = replace(cfg, plate_velocity=float(v), layer_thickness=float(h), press_depth=float(depth),
-                    seed=int(seed), effects={**cfg.effects, **(effects or {})}).check()
-        configs.append(c)
+    seeds = [int(seed)] if np.isscalar(seed) else [int(x) for x in seed]
+    configs, labels = [], []
+    for k, (v, h, depth) in enumerate(conditions):
+        for j, sd in enumerate(seeds):
+            configs.append(replace(cfg, plate_velocity=float(v), layer_thickness=float(h), press_depth=float(depth),
+                                   seed=sd, effects={**cfg.effects, **(effects or {})}).check())
+            labels.append(f"T{k + 1}" if len(seeds) == 1 else f"T{k + 1}r{j + 1}")
     names = [run_name(c) for c in configs]
     run_presses(list(zip(names, configs)), work, cfg, workers=workers, log=log,
                 beds_dir=beds_dir or work / "beds", plot=False)
     rng = np.random.default_rng(rng_seed)
     buf = io.StringIO()
     buf.write("test,plate_velocity_m_s,layer_thickness_m,displacement_mm,force_N\n")
-    for k, (name, c) in enumerate(zip(names, configs)):
+    for label, name, c in zip(labels, names, configs):
         d, f = read_record(work / name / "force_displacement.csv")
         keep = np.unique(np.linspace(1, len(d) - 1, min(points, len(d) - 1)).round().astype(int))
         fn = f[keep] + rng.normal(0.0, noise * max(float(np.max(np.abs(f))), 1e-9), len(keep))
         for dd, ff in zip(d[keep], fn):
-            buf.write(f"T{k + 1},{c.plate_velocity:.6g},{c.layer_thickness:.6g},{dd:.5f},{ff:.5f}\n")
+            buf.write(f"{label},{c.plate_velocity:.6g},{c.layer_thickness:.6g},{dd:.5f},{ff:.5f}\n")
     atomic_write(out_csv, buf.getvalue())
     return Path(out_csv)

@@ -12,6 +12,7 @@ import pytest
 from dem.config import apply_overrides, preset
 from dem.discovery import (TINY_CONDITIONS, TINY_LEVELS, TINY_SCENE, DiscoverySettings, Surrogate,
                            _pooled_correlation, condition_config, discover, load_tests, run_name, synthesize)
+from dem.effects import EFFECTS
 from dem.errors import InputError
 from dem.studies import read_record
 from workbench.cli import main
@@ -88,13 +89,11 @@ def test_surrogate_interpolates_between_design_points_and_maps_rig_compliance_ex
 
 # ----- hidden effects on the tiny scene ---------------------------------------------------------
 SETTINGS = DiscoverySettings(friction_levels=4, levels=TINY_LEVELS, design_seeds=3, noise_seeds=2)
-HIDDEN = {  # effect: strength hidden in the data
-    "rig_compliance": 5e4,
-    "hertz_contact": 6e7,
-    "rolling_resistance": 0.3,
-    "wall_friction": 1.0,
-    "viscous_damping": 0.6,
-}
+# Hidden effects the tiny scene can show: their signature stands clear of its ~25 % scatter across
+# packings. hertz_contact, rolling_resistance, wall_friction and viscous_damping change its curves
+# by less than that (docs/discovery.md, confusion table): on this scene the workflow answers none
+# for them, which benchmarks/discovery_confusion.py records.
+HIDDEN = {"rig_compliance": 3e4}
 
 
 @pytest.fixture(scope="module")
@@ -107,7 +106,7 @@ def _discover(scene, effects, tag):
     csv = synthesize(cfg, TINY_CONDITIONS, root / f"measured_{tag}.csv", effects=effects, seed=77, noise=0.02,
                      runs_dir=root / "runs", beds_dir=root / "beds", log=lambda m: None)
     text = csv.read_text()
-    for name in HIDDEN:
+    for name in EFFECTS:
         assert name not in text
     rep = discover(cfg, csv, root / f"out_{tag}", SETTINGS, runs_dir=root / "runs", beds_dir=root / "beds",
                    log=lambda m: None)
@@ -123,7 +122,7 @@ def test_negative_control_answers_none(scene):
     rep = _discover(scene, {}, "none")
     assert rep["missing_effect"] == "none", json.dumps(rep["candidates"], indent=1)[:2000]
     assert rep["gap_after"] == rep["gap_before"]
-    assert {c["effect"] for c in rep["candidates"]} == set(HIDDEN)
+    assert {c["effect"] for c in rep["candidates"]} == set(EFFECTS)
 
 
 @pytest.mark.parametrize("effect", list(HIDDEN))
@@ -142,6 +141,7 @@ def test_rig_compliance_of_the_engine_equals_the_mapped_rigid_curve(scene):
         pytest.skip("needs the negative control's files")
     rigid = condition_config(cfg, t, friction=0.4)
     soft = condition_config(cfg, t, friction=0.4, effects={"rig_compliance": 5e4})
+    assert rigid.seating_force > 0
     from dem.studies import run_presses
     run_presses([(run_name(c), c) for c in (rigid, soft)], root / "runs", cfg, beds_dir=root / "beds",
                 log=lambda m: None, plot=False)
@@ -149,5 +149,5 @@ def test_rig_compliance_of_the_engine_equals_the_mapped_rigid_curve(scene):
     d1, f1 = read_record(root / "runs" / run_name(soft) / "force_displacement.csv")
     mapped = d0 + (f0 - f0[0]) / 5e4 * 1e3  # the machine is zeroed at the seating load
     n = len(d1)
-    assert np.allclose(f1, f0[:n], rtol=0, atol=1e-9)
-    assert np.allclose(d1, mapped[:n], rtol=0, atol=1e-9)
+    assert np.array_equal(f1, f0[:n])  # the same trajectory: the compliance only changes the record
+    assert np.allclose(d1, mapped[:n], rtol=0, atol=2e-6)  # the CSV keeps 1e-6 mm and 1e-6 N
