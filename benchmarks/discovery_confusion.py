@@ -70,7 +70,7 @@ def main() -> None:
         ts = "-" if r["true_strength"] is None else f"{r['true_strength']:.3g}"
         fs = "-" if r["strength"] is None else f"{r['strength']:.3g}"
         print(f"| {r['hidden']} | {ts} | {r['seed']} | {r['named']} | {fs} | {err} | {r['gap_before']:.3g} | "
-              f"{r['gap_after']:.3g} | {r['confidence']:.2f} |")
+              f"{r['gap_after']:.3g} | {'-' if r['confidence'] is None else format(r['confidence'], '.2f')} |")
     print(f"\n{len(results)} discoveries in {time.perf_counter() - t_start:.0f} s")
 
 

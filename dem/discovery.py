@@ -77,7 +77,7 @@ class DiscoverySettings:
     bins: int = 6
     alpha: float = 0.01          # chi-square p-value above which the baseline fits within the noise
     aic_margin: float = 10.0     # AIC drop a candidate needs over the baseline
-    verify_ratio: float = 0.9    # the named effect's real runs must bring the gap below this x before
+    verify_ratio: float = 0.7    # the named effect's real runs must bring the gap below this x before
     grid_points: int = 160       # displacement points per test of the surrogate
 
     def check(self) -> "DiscoverySettings":
@@ -511,7 +511,11 @@ class Discovery:
         p_b = float(chi2_dist.sf(chi_b, dof_b))
         aic_b = self._aic(chi_b, 1, n_bins)
         loo_b = self._loo(sur, None)
-        baseline = {"friction": mu_b, "chi2": chi_b, "dof": dof_b, "p_value": p_b, "aic": aic_b,
+        lo, hi = s.friction_range
+        at_bound = min(mu_b - lo, hi - mu_b) < 1e-3 * (hi - lo)
+        if at_bound:
+            self.log(f"baseline friction {mu_b:.3f} is at the end of the range {lo}:{hi}; widen --friction-range")
+        baseline = {"friction": mu_b, "friction_at_range_end": at_bound, "chi2": chi_b, "dof": dof_b, "p_value": p_b, "aic": aic_b,
                     "loo_chi2": loo_b, "rmse_surrogate_N": self.rmse(sur.predict(None, mu_b))}
         self.log(f"baseline: friction {mu_b:.3f}, chi2 {chi_b:.1f} on {dof_b} dof (p = {p_b:.2g})")
         cands = []
@@ -573,7 +577,7 @@ class Discovery:
             "strength_unit": winner["strength_unit"] if winner else None,
             "friction_baseline": mu_b, "friction_with_effect": winner["friction"] if winner else mu_b,
             "gap_before": gap_before, "gap_after": gap_after,
-            "confidence": winner["akaike_weight"] if winner else baseline["akaike_weight"],
+            "confidence": (winner["akaike_weight"] if winner else None if rejected else baseline["akaike_weight"]),
             "reason": reason, "rejected_after_verification": rejected, "noise": noise, "baseline": baseline,
             "candidates": sorted(cands, key=lambda c: c["aic"]),
             "residuals": self._residual_table(base_pred),
@@ -694,12 +698,15 @@ def report_markdown(rep: dict) -> str:
              f"- Gap (RMSE over all tests, real runs): {rep['gap_before']:.4g} N before, "
              f"{rep['gap_after']:.4g} N after.",
              f"- Baseline: friction {b['friction']:.3f}, chi-square {b['chi2']:.1f} on {b['dof']} bins "
-             f"(p = {b['p_value']:.3g}).",
+             f"(p = {b['p_value']:.3g})."
+             + (" **It is at the end of the friction range: widen `--friction-range`, or an effect that only "
+                "adds strength may win for the wrong reason.**" if b.get("friction_at_range_end") else ""),
              f"- Noise: simulation scatter across {rep['noise']['packing_seeds']} packing seeds "
              f"{rep['noise']['seed_relative_scatter']:.1%} of the force, measurement "
              f"{rep['noise']['measurement_sigma_N']:.3g} N per sample; RMS noise per bin "
              f"{rep['noise']['noise_rmse_N']:.3g} N.",
-             f"- Confidence (Akaike weight of the answer): {rep['confidence']:.2f}. Simulations used: {rep['runs']}.",
+             f"- Confidence (Akaike weight of the answer): "
+             f"{'-' if rep['confidence'] is None else format(rep['confidence'], '.2f')}. Simulations used: {rep['runs']}.",
              "", "## Candidates", "",
              "| effect | strength | friction | chi-square | ΔAIC vs baseline | Akaike weight | held-out chi-square | qualifies |",
              "|---|---|---|---|---|---|---|---|",
