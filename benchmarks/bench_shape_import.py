@@ -1,6 +1,10 @@
 """Time to import three 12-megapixel photos (synthetic, rendered into a temp folder first).
 
-python benchmarks/bench_shape_import.py   (target: under 2 s on a 2-core machine)
+python benchmarks/bench_shape_import.py   (target: under 2 s on a 2-core machine, default settings)
+
+Prints best and median of 3 runs for the default import (fitted mode, n_main 5, budget "high" =
+20 x n_main = 100 spheres) and for the library's compact budget ("paper", n_main x n_left), then where
+the time of one default import goes.
 """
 from __future__ import annotations
 
@@ -15,7 +19,37 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from shapes import synthetic  # noqa: E402
-from shapes.pipeline import high_budget, import_pebble  # noqa: E402
+from shapes.filling import fitted_fill, project_spheres, projection_iou, reconstruct_solid  # noqa: E402
+from shapes.pipeline import (VIEWS, Scale, fitted_budget, geometry, import_pebble, load_views,  # noqa: E402
+                             three_view_volume, view_scales)
+from shapes.template import ClumpTemplate  # noqa: E402
+
+
+def stages(paths) -> dict:
+    """Seconds per stage of one default import (the same calls as shapes.pipeline.import_views)."""
+    out = {}
+    t = time.perf_counter()
+    views = load_views(*paths)
+    out["decode + silhouette (3 photos, 3 threads)"] = time.perf_counter() - t
+    t = time.perf_counter()
+    mmpp = view_scales(views, Scale(marker_mm=5.0))
+    geoms = {k: geometry(views[k].outline_px * mmpp[k])[0] for k in VIEWS}
+    out["edge curves + Eq. 1 fits"] = time.perf_counter() - t
+    t = time.perf_counter()
+    grid = reconstruct_solid(geoms["main"], geoms["left"], geoms["top"])
+    out["solid reconstruction"] = time.perf_counter() - t
+    t = time.perf_counter()
+    c, r = fitted_fill(grid, fitted_budget(5, geoms["main"].size[0], geoms["top"].size[1]))
+    out["ball filling + radius refinement"] = time.perf_counter() - t
+    t = time.perf_counter()
+    for k in VIEWS:
+        projection_iou(geoms[k].outline, project_spheres(c, r, k))
+    three_view_volume(geoms)
+    out["accuracy (IoU, three-view volume)"] = time.perf_counter() - t
+    t = time.perf_counter()
+    ClumpTemplate.from_spheres(c * 1e-3, r * 1e-3)
+    out["mass properties"] = time.perf_counter() - t
+    return out
 
 
 def main() -> None:
@@ -33,15 +67,22 @@ def main() -> None:
             cv2.imwrite(str(p), img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
             paths.append(p)
         import_pebble(*paths, marker_mm=5.0, n_main=3)  # warm-up: numba compile / cache load
-        for label, ms in (("paper budget n_main x n_left", None), ("high budget 20 x n_main", high_budget(5))):
+        import_pebble(*paths, marker_mm=5.0, n_main=3, budget="paper")
+        for label, budget in (("default (budget high, 20 x n_main)", "high"),
+                              ("budget paper (n_main x n_left)", "paper")):
             times = []
             for _ in range(3):
                 t0 = time.perf_counter()
-                _, rep = import_pebble(*paths, marker_mm=5.0, max_spheres=ms)
+                _, rep = import_pebble(*paths, marker_mm=5.0, budget=budget)
                 times.append(time.perf_counter() - t0)
             print(f"import of three {size[0]}x{size[1]} photos (12 MP), mode fitted, n_main 5, {label}: "
                   f"best {min(times):.2f} s, median {np.median(times):.2f} s; {rep['n_spheres']} spheres, "
-                  f"L x W x H = {rep['length_mm']:.2f} x {rep['width_mm']:.2f} x {rep['height_mm']:.2f} mm")
+                  f"L x W x H = {rep['length_mm']:.2f} x {rep['width_mm']:.2f} x {rep['height_mm']:.2f} mm, "
+                  f"min IoU {min(rep['iou'].values()):.3f}")
+        runs = [stages(paths) for _ in range(3)]
+        print("default import by stage (median of 3):")
+        for k in runs[0]:
+            print(f"  {k:45s} {np.median([s[k] for s in runs]):.3f} s")
 
 
 if __name__ == "__main__":

@@ -5,12 +5,14 @@ view centred on its bounding box (main = (x, z), left = (y, z), top = (x, y)).
 """
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 from scipy import ndimage
 
+from . import voxels
 from .curves import circles_between, n_left_rule
 
 
@@ -163,36 +165,44 @@ def fitted_fill(grid: SolidGrid, max_spheres: int, coverage: float = 0.995, refi
     return fitted_fill_cover(grid, max_spheres, coverage=coverage, refine=refine)
 
 
-def _ball_box(grid: SolidGrid, c, r):
-    """Slice of the cells within r of c and their distances to c [mm]."""
-    h = grid.h
-    i0 = np.maximum(np.floor((c - r - grid.lo) / h - 0.5).astype(int), 0)
-    i1 = np.minimum(np.ceil((c + r - grid.lo) / h - 0.5).astype(int) + 1, grid.solid.shape)
-    sl = tuple(slice(a, b) for a, b in zip(i0, i1))
-    gx = grid.lo[0] + (np.arange(i0[0], i1[0]) + 0.5) * h - c[0]
-    gy = grid.lo[1] + (np.arange(i0[1], i1[1]) + 0.5) * h - c[1]
-    gz = grid.lo[2] + (np.arange(i0[2], i1[2]) + 0.5) * h - c[2]
-    return sl, np.sqrt(gx[:, None, None] ** 2 + gy[None, :, None] ** 2 + gz[None, None, :] ** 2)
+def _solid_box(grid: SolidGrid):
+    """Bounding box (lo (3,), hi (3,)) [mm] of the solid's cells."""
+    lo, hi = np.empty(3), np.empty(3)
+    for ax in range(3):
+        occ = np.flatnonzero(grid.solid.any(axis=tuple(a for a in range(3) if a != ax)))
+        lo[ax] = grid.lo[ax] + occ[0] * grid.h
+        hi[ax] = grid.lo[ax] + (occ[-1] + 1) * grid.h
+    return lo, hi
+
+
+def _inscribed(grid: SolidGrid):
+    """Distance to the outside (Euclidean distance transform) and inscribed radius of every cell
+    (EDT - h/2, at least h/2, 0 outside), both (nx, ny, nz) float64 [mm]."""
+    solid = grid.solid
+    if not solid.any():
+        raise ValueError("empty reconstruction")
+    if solid[:, :, 0].any() or solid[:, :, -1].any():  # no empty margin: every z-row must hold an empty cell
+        edt = ndimage.distance_transform_edt(solid) * grid.h
+    else:
+        edt = voxels.edt(solid) * grid.h
+    return edt, np.where(solid, np.maximum(edt - 0.5 * grid.h, 0.5 * grid.h), 0.0)
 
 
 def score_union(grid: SolidGrid, centres: np.ndarray, radii: np.ndarray) -> float:
     """Voxel accuracy of a sphere union against the solid: mean IoU of the three axis projections
     minus 2 |volume error| minus half the summed |L/W/H error| (higher is better)."""
-    union = np.zeros(grid.solid.shape, bool)
-    for c, r in zip(centres, radii):
-        sl, d = _ball_box(grid, c, r)
-        union[sl] |= d <= r
     solid = grid.solid
+    union = voxels.union_mask(np.array(solid.shape), grid.lo, grid.h, np.ascontiguousarray(centres, float),
+                              np.ascontiguousarray(radii, float))
     ious = []
     for ax in range(3):
         a, b = solid.any(axis=ax), union.any(axis=ax)
         ious.append(np.count_nonzero(a & b) / max(np.count_nonzero(a | b), 1))
     vs = max(np.count_nonzero(solid), 1)
-    verr = abs(np.count_nonzero(union & solid) + np.count_nonzero(union & ~solid) * 1.0 - vs) / vs
-    occ = np.argwhere(solid)
-    ext_s = (occ.max(axis=0) - occ.min(axis=0) + 1) * grid.h
+    verr = abs(np.count_nonzero(union) - vs) / vs
+    box_lo, box_hi = _solid_box(grid)
     ext_u = (centres + radii[:, None]).max(axis=0) - (centres - radii[:, None]).min(axis=0)
-    return float(np.mean(ious) - 2.0 * verr - 0.5 * np.sum(np.abs(ext_u / ext_s - 1)))
+    return float(np.mean(ious) - 2.0 * verr - 0.5 * np.sum(np.abs(ext_u / (box_hi - box_lo) - 1)))
 
 
 def fitted_fill_small(grid: SolidGrid, max_spheres: int, refine: bool = True, n_probe: int = 40):
@@ -201,44 +211,43 @@ def fitted_fill_small(grid: SolidGrid, max_spheres: int, refine: bool = True, n_
     With ~10 spheres inscribed spheres leave a third of the volume empty, so every sphere here may poke
     out of the solid: greedily, the candidate (centre on the medial surface of the uncovered solid, radius
     from 0.5 to 1.6 x its inscribed radius; candidates are the n_probe/2 deepest and n_probe drawn with
-    weight r^3 from a fixed-seed generator, so the result is deterministic, within the solid's bounding box) that adds most
-    (uncovered solid cells - new cells outside) is placed; then refine_radii. Tried with 0, 2 (+-x) and
-    6 (+-x, +-y, +-z) tip spheres placed first; the variant with the best score_union is kept, and
-    finally all radii are scaled by the factor in [1, 1.2] with the best score_union (the scallops
-    between few spheres otherwise leave the volume 5-15 % short).
-    Returns centres (S, 3) [mm], radii (S,) [mm], S = max_spheres.
+    weight r^3 from a fixed-seed generator, so the result is deterministic, within the solid's bounding
+    box) that adds most (uncovered solid cells - new cells outside) is placed; then refine_radii. Tried
+    with 0, 2 (+-x) and 6 (+-x, +-y, +-z) tip spheres placed first (the variants run on threads);
+    the variant with the best score_union is kept, and finally all radii are scaled by the factor in
+    [1, 1.2] with the best score_union (the scallops between few spheres otherwise leave the volume
+    5-15 % short). Returns centres (S, 3) [mm], radii (S,) [mm], S = max_spheres.
     """
     solid = grid.solid
     h = grid.h
-    edt = ndimage.distance_transform_edt(solid) * h
-    radius = np.where(solid, np.maximum(edt - 0.5 * h, 0.5 * h), 0.0)
+    edt, radius = _inscribed(grid)
     medial = np.zeros(solid.shape, bool)  # ridge cells: a local maximum of the EDT along some axis
     for ax in range(3):
         fwd, back = np.roll(edt, 1, axis=ax), np.roll(edt, -1, axis=ax)
         medial |= (edt >= fwd) & (edt >= back)
     medial &= solid
     inside = np.flatnonzero(solid.ravel())
-    if len(inside) == 0:
-        raise ValueError("empty reconstruction")
     pts_all = grid.centres(inside)
     rr_all = radius.ravel()[inside]
     med_idx = np.flatnonzero(medial.ravel())
     med_pts = grid.centres(med_idx)
     med_r = radius.ravel()[med_idx]
-    occ = np.argwhere(solid)
-    box_lo = grid.lo + occ.min(axis=0) * h
-    box_hi = grid.lo + (occ.max(axis=0) + 1) * h
-    sign = np.where(solid, 1.0, -1.0)
+    med_w = med_r ** 3
+    med_order = np.argsort(-med_r, kind="stable")  # deepest first, ties by index
+    box_lo, box_hi = _solid_box(grid)
     step = 0.25 * h
+    lo = np.ascontiguousarray(grid.lo, float)
 
     def run(n_tips):
         rng = np.random.default_rng(0)
-        covered = np.zeros(solid.shape, bool)
+        count = np.zeros(solid.shape, np.int16)
         centres, radii = [], []
+        memo = np.full((len(med_idx), 3), -1.0)  # per medial cell: best gain, radius, balls placed then
+        placed_c, placed_r = np.zeros((max_spheres, 3)), np.zeros(max_spheres)
 
         def place(c, r):
-            sl, d = _ball_box(grid, c, r)
-            covered[sl] |= d <= r
+            voxels.paint(count, lo, h, c, r, 1)
+            placed_c[len(radii)], placed_r[len(radii)] = c, r
             centres.append(c)
             radii.append(r)
 
@@ -248,46 +257,31 @@ def fitted_fill_small(grid: SolidGrid, max_spheres: int, refine: bool = True, n_
                 break
             k = int(np.argmax(sgn * pts_all[:, axis] + rr_all))
             place(pts_all[k], rr_all[k])
+        flat = count.reshape(-1)
         while len(radii) < max_spheres:
-            free = ~covered.ravel()[med_idx]
+            free = flat[med_idx] == 0
             cand = np.flatnonzero(free)
             if len(cand) == 0:
-                cand = np.arange(len(med_idx))
-            deep = cand[np.argsort(-med_r[cand])[:n_probe // 2]]
-            w = med_r[cand] ** 3
+                cand, free = np.arange(len(med_idx)), np.ones(len(med_idx), bool)
+            deep = med_order[free[med_order]][:n_probe // 2]
+            w = med_w[cand]
             spread = rng.choice(cand, size=min(n_probe, len(cand)), replace=False, p=w / w.sum())
             cand = np.unique(np.concatenate([deep, spread]))
-            best = None
-            for k in cand:
-                c, r0 = med_pts[k], med_r[k]
-                cap = max(float(np.min(np.minimum(c - box_lo, box_hi - c))), 0.5 * h)
-                r_hi = min(1.6 * r0 + 2 * h, max(cap, r0))
-                sl, d = _ball_box(grid, c, r_hi)
-                val = (sign[sl] * ~covered[sl]).ravel()
-                dd = d.ravel()
-                near = dd <= r_hi
-                gain = np.cumsum(np.bincount((dd[near] / step).astype(int), weights=val[near],
-                                             minlength=int(r_hi / step) + 2))
-                lo_bin = int(np.ceil(min(0.5 * r0, r_hi) / step))
-                hi_bin = int(np.floor(r_hi / step))
-                if hi_bin < lo_bin:
-                    continue
-                j = lo_bin + int(np.argmax(gain[lo_bin:hi_bin + 1]))
-                if best is None or gain[j] > best[0]:
-                    best = (gain[j], c, (j + 1) * step - 1e-9)
-            if best is None:
+            _, q, r = voxels.best_candidate(solid, count, lo, h, med_pts[cand], med_r[cand], box_lo, box_hi,
+                                            step, cand, memo, placed_c, placed_r, len(radii))
+            if q < 0:
                 break
-            place(best[1], best[2])
+            place(med_pts[cand[q]], r)
         centres, radii = np.asarray(centres, float), np.asarray(radii, float)
         if refine:
             radii = refine_radii(grid, centres, radii)
         return centres, radii
 
+    variants = [n for n in (0, 2, 6) if not (n and n > max_spheres // 2)]
+    with ThreadPoolExecutor(max_workers=len(variants)) as pool:  # the kernels release the GIL
+        runs = list(pool.map(run, variants))
     best = None
-    for n_tips in (0, 2, 6):
-        if n_tips and n_tips > max_spheres // 2:
-            continue
-        c, r = run(n_tips)
+    for c, r in runs:
         sc = score_union(grid, c, r)
         if best is None or sc > best[0]:
             best = (sc, c, r)
@@ -306,61 +300,35 @@ def fitted_fill_cover(grid: SolidGrid, max_spheres: int, coverage: float = 0.995
     Radii are the distance to the outline (Euclidean distance transform, so every sphere lies inside the
     reconstruction). The six extreme spheres (tips along +-x, +-y, +-z: the inscribed sphere reaching
     furthest that way) are placed first, so length, width and height are kept; then the sphere that
-    covers most not-yet-covered cells (among centres at the deepest uncovered cells) is added until
-    `coverage` of the volume is covered or max_spheres are placed.
+    covers most not-yet-covered cells (among centres at the 24 deepest uncovered cells, ties by index) is
+    added until `coverage` of the volume is covered or max_spheres are placed.
     Returns centres (S, 3) [mm], radii (S,) [mm].
     """
     solid = grid.solid
     h = grid.h
-    edt = ndimage.distance_transform_edt(solid) * h
-    radius = np.where(solid, np.maximum(edt - 0.5 * h, 0.5 * h), 0.0)
-    flat_r = radius.ravel()
+    _, radius = _inscribed(grid)
     inside = np.flatnonzero(solid.ravel())
-    if len(inside) == 0:
-        raise ValueError("empty reconstruction")
     pts = grid.centres(inside)
-    rr = flat_r[inside]
-    covered = np.zeros(solid.shape, bool)
-    total = float(len(inside))
+    rr = radius.ravel()[inside]
+    lo = np.ascontiguousarray(grid.lo, float)
+    count = np.zeros(solid.shape, np.int16)
     n_cov = 0
-    centres, radii = [], []
-
-    def add(c, r):
-        nonlocal n_cov
-        i0 = np.floor((c - r - grid.lo) / h - 0.5).astype(int)
-        i1 = np.ceil((c + r - grid.lo) / h - 0.5).astype(int) + 1
-        i0 = np.maximum(i0, 0)
-        i1 = np.minimum(i1, solid.shape)
-        sl = tuple(slice(a, b) for a, b in zip(i0, i1))
-        gx = grid.lo[0] + (np.arange(i0[0], i1[0]) + 0.5) * h - c[0]
-        gy = grid.lo[1] + (np.arange(i0[1], i1[1]) + 0.5) * h - c[1]
-        gz = grid.lo[2] + (np.arange(i0[2], i1[2]) + 0.5) * h - c[2]
-        ball = (gx[:, None, None] ** 2 + gy[None, :, None] ** 2 + gz[None, None, :] ** 2) <= r * r
-        new = ball & solid[sl] & ~covered[sl]
-        n_cov += int(new.sum())
-        covered[sl] |= ball
-        centres.append(c)
-        radii.append(r)
-
+    chosen = []
     for axis in range(3):
         for sign in (1.0, -1.0):
-            k = int(np.argmax(sign * pts[:, axis] + rr))
-            if len(radii) >= max_spheres:
+            if len(chosen) >= max_spheres:
                 break
-            add(pts[k], rr[k])
-    n_probe = 24
-    while len(radii) < max_spheres and n_cov < coverage * total:
-        free = np.flatnonzero(~covered.ravel()[inside])
-        if len(free) == 0:
-            break
-        order = free[np.argsort(-rr[free])[:n_probe]]
-        best, best_gain = None, -1
-        for k in order:
-            gain = _gain(grid, covered, pts[k], rr[k])
-            if gain > best_gain:
-                best, best_gain = k, gain
-        add(pts[best], rr[best])
-    centres, radii = np.asarray(centres, float), np.asarray(radii, float)
+            k = int(np.argmax(sign * pts[:, axis] + rr))
+            n_cov += voxels.add_cover_ball(solid, count, lo, h, pts[k], rr[k])
+            chosen.append(k)
+    cells = np.column_stack(np.unravel_index(inside, solid.shape)).astype(np.int64)
+    by_depth = np.argsort(-rr, kind="stable")
+    placed_c, placed_r = np.zeros((max_spheres, 3)), np.zeros(max_spheres)
+    placed_c[:len(chosen)], placed_r[:len(chosen)] = pts[chosen], rr[chosen]
+    more = voxels.greedy_cover(solid, count, lo, h, pts, rr, cells, by_depth, placed_c, placed_r, len(chosen),
+                               int(max_spheres), coverage * len(inside), n_cov, 24)
+    idx = np.concatenate([np.asarray(chosen, np.int64), more])
+    centres, radii = pts[idx], rr[idx]
     if refine:
         radii = refine_radii(grid, centres, radii)
     return centres, radii
@@ -372,73 +340,23 @@ def refine_radii(grid: SolidGrid, centres: np.ndarray, radii: np.ndarray, passes
     Inscribed spheres leave the thin rim and the scallops between spheres empty (-10 % volume on a flat
     ellipsoid even with 400 spheres); letting a sphere poke out where that fills more than it spills
     fixes most of it. Radii stay within the solid's bounding box, so length, width and height are kept.
-    centres: (S, 3) [mm]; radii: (S,) [mm]. Returns new radii (S,) [mm].
+    Each pass visits the spheres largest first. centres: (S, 3) [mm]; radii: (S,) [mm].
+    Returns new radii (S,) [mm].
     """
     h = grid.h
-    solid = grid.solid
-    occ = np.argwhere(solid)
-    box_lo = grid.lo + occ.min(axis=0) * h
-    box_hi = grid.lo + (occ.max(axis=0) + 1) * h
-    sign = np.where(solid, 1.0, -1.0)
-    count = np.zeros(solid.shape, np.int16)
-    radii = radii.copy()
+    centres = np.ascontiguousarray(centres, float)
+    radii = np.array(radii, float)
+    lo = np.ascontiguousarray(grid.lo, float)
+    box_lo, box_hi = _solid_box(grid)
     r_cap = np.maximum(np.min(np.minimum(centres - box_lo, box_hi - centres), axis=1), 0.5 * h)
-    step = 0.25 * h
-
-    def box(c, r):
-        i0 = np.maximum(np.floor((c - r - grid.lo) / h - 0.5).astype(int), 0)
-        i1 = np.minimum(np.ceil((c + r - grid.lo) / h - 0.5).astype(int) + 1, solid.shape)
-        sl = tuple(slice(a, b) for a, b in zip(i0, i1))
-        gx = grid.lo[0] + (np.arange(i0[0], i1[0]) + 0.5) * h - c[0]
-        gy = grid.lo[1] + (np.arange(i0[1], i1[1]) + 0.5) * h - c[1]
-        gz = grid.lo[2] + (np.arange(i0[2], i1[2]) + 0.5) * h - c[2]
-        d = np.sqrt(gx[:, None, None] ** 2 + gy[None, :, None] ** 2 + gz[None, None, :] ** 2)
-        return sl, d
-
+    count = np.zeros(grid.solid.shape, np.int16)
     for c, r in zip(centres, radii):
-        sl, d = box(c, r)
-        count[sl] += d <= r
+        voxels.paint(count, lo, h, c, r, 1)
     for _ in range(passes):
-        changed = 0
-        for i in np.argsort(-radii):
-            c, r = centres[i], radii[i]
-            r_hi = min(r + max(2 * h, 0.3 * r), r_cap[i])
-            r_lo = max(0.5 * h, r - max(2 * h, 0.3 * r))
-            sl, d = box(c, max(r_hi, r))
-            own = d <= r
-            free = (count[sl] - own) == 0
-            val = (sign[sl] * free).ravel()
-            dd = d.ravel()
-            near = dd <= r_hi
-            bins = np.floor(dd[near] / step).astype(int)
-            gain = np.cumsum(np.bincount(bins, weights=val[near], minlength=int(r_hi / step) + 2))
-            cand = np.arange(int(np.ceil(r_lo / step)), int(np.floor(r_hi / step)) + 1)
-            if len(cand) == 0:
-                continue
-            best = cand[int(np.argmax(gain[np.minimum(cand, len(gain) - 1)]))]
-            r_new = (best + 1) * step - 1e-9  # bins hold d in [k step, (k+1) step)
-            r_new = float(np.clip(r_new, r_lo, r_hi))
-            if abs(r_new - r) > 1e-12:
-                count[sl] -= own
-                count[sl] += d <= r_new
-                radii[i] = r_new
-                changed += 1
-        if not changed:
+        order = np.argsort(-radii, kind="stable")
+        if not voxels.refine_pass(grid.solid, count, lo, h, centres, radii, order, r_cap, 0.25 * h):
             break
     return radii
-
-
-def _gain(grid: SolidGrid, covered, c, r) -> int:
-    """Number of solid, uncovered cells inside the sphere (c (3,), r) [mm]."""
-    h = grid.h
-    i0 = np.maximum(np.floor((c - r - grid.lo) / h - 0.5).astype(int), 0)
-    i1 = np.minimum(np.ceil((c + r - grid.lo) / h - 0.5).astype(int) + 1, grid.solid.shape)
-    sl = tuple(slice(a, b) for a, b in zip(i0, i1))
-    gx = grid.lo[0] + (np.arange(i0[0], i1[0]) + 0.5) * h - c[0]
-    gy = grid.lo[1] + (np.arange(i0[1], i1[1]) + 0.5) * h - c[1]
-    gz = grid.lo[2] + (np.arange(i0[2], i1[2]) + 0.5) * h - c[2]
-    ball = (gx[:, None, None] ** 2 + gy[None, :, None] ** 2 + gz[None, None, :] ** 2) <= r * r
-    return int(np.count_nonzero(ball & grid.solid[sl] & ~covered[sl]))
 
 
 # ---------------------------------------------------------------- accuracy

@@ -11,7 +11,7 @@ from scipy import stats
 
 from . import synthetic
 from .errors import InputError
-from .pipeline import DEFAULT_MODE, Scale, import_views, view_from_photo_array
+from .pipeline import BUDGETS, DEFAULT_MODE, LIBRARY_BUDGET, Scale, import_views, view_from_photo_array
 
 PAPER_SIZES = {
     "length": (7.77, 29.17, 15.98),
@@ -53,17 +53,21 @@ def silhouette_photo(mesh, view: str, mm_per_px: float) -> np.ndarray:
     return np.repeat(np.clip(img, 0, 255).astype(np.uint8)[..., None], 3, axis=2)
 
 
-LIBRARY_META = ("mode", "n_main", "max_spheres", "coefficients", "metrics")
+LIBRARY_META = ("mode", "n_main", "max_spheres", "budget", "coefficients", "metrics")
 """Template meta kept in library files (the photo sources, scale and frame are the same for all)."""
 
 
 def make_library(count: int = 50, seed: int = 1, n_main: int = 4, mode: str = DEFAULT_MODE,
-                 density: float = 2777.0, px_per_length: int = 400, max_spheres: int | None = None):
+                 density: float = 2777.0, px_per_length: int = 400, max_spheres: int | None = None,
+                 budget: str = LIBRARY_BUDGET):
     """Random pebble templates. Returns a list of (ClumpTemplate, report with the true dims/volume).
 
-    Sphere count per template: n_main x n_left (both modes), or max_spheres in the fitted mode."""
+    Sphere count per template: n_main x n_left (both modes; DEM cost scales with it), or in the fitted
+    mode max_spheres if given, or high_budget(n_main) = 20 x n_main with budget "high"."""
     if count < 1 or count > 10000:
         raise InputError(f"--count must be from 1 to 10000, got {count}")
+    if budget not in BUDGETS:
+        raise InputError(f"unknown budget {budget!r}; choose one of {', '.join(BUDGETS)}")
     rng = np.random.default_rng(seed)
     dims = sample_dims(rng, count)
     out = []
@@ -77,7 +81,7 @@ def make_library(count: int = 50, seed: int = 1, n_main: int = 4, mode: str = DE
             views[k] = view_from_photo_array(img, k, f"synthetic pebble {i} ({k} silhouette)")
         name = f"pebble_{i:03d}"
         res = import_views(views, Scale(mm_per_px=mmpp), n_main=n_main, mode=mode, density=density, name=name,
-                           max_spheres=max_spheres)
+                           max_spheres=max_spheres, budget=budget)
         ext = np.asarray(mesh.vertices).max(axis=0) - np.asarray(mesh.vertices).min(axis=0)
         res.report["true_dims_mm"] = [float(v) for v in ext]
         res.report["true_volume_mm3"] = float(mesh.volume)

@@ -8,6 +8,7 @@ against the photo outline, clump volume against the three-view volume estimate, 
 """
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -167,6 +168,12 @@ def three_view_volume(geoms: dict, n: int = 400) -> float:
 
 HIGH_BUDGET_PER_N_MAIN = 20
 """`high_budget(n_main)` = 20 x n_main spheres: the fitted mode's high-accuracy budget (IoU >= 0.95)."""
+BUDGETS = ("high", "paper")
+"""Default sphere budgets of the fitted mode: "high" = high_budget(n_main), "paper" = paper_budget."""
+IMPORT_BUDGET = "high"
+"""Default budget of a photo import (import_pebble, analyse_photos, import_views, `shape import`)."""
+LIBRARY_BUDGET = "paper"
+"""Default budget of template libraries (`shape library`, shapes.library.make_library, DEM beds)."""
 
 
 def paper_budget(n_main: int, length: float, width: float) -> int:
@@ -175,15 +182,21 @@ def paper_budget(n_main: int, length: float, width: float) -> int:
 
 
 def high_budget(n_main: int) -> int:
-    """The fitted mode's high-accuracy budget, 20 x n_main (pass it as max_spheres)."""
+    """The fitted mode's high-accuracy budget, 20 x n_main (the import default)."""
     return int(HIGH_BUDGET_PER_N_MAIN * n_main)
 
 
-def fitted_budget(n_main: int, length: float, width: float, max_spheres: int | None = None) -> int:
-    """Sphere budget of the fitted mode: max_spheres if given, else the paper budget n_main x n_left."""
+def fitted_budget(n_main: int, length: float, width: float, max_spheres: int | None = None,
+                  budget: str = IMPORT_BUDGET) -> int:
+    """Sphere budget of the fitted mode: max_spheres if given, else high_budget(n_main) (budget "high")
+    or paper_budget(n_main, length, width) (budget "paper"); length, width [mm]."""
     if max_spheres is not None:
         return int(max_spheres)
-    return paper_budget(n_main, length, width)
+    if budget == "high":
+        return high_budget(n_main)
+    if budget == "paper":
+        return paper_budget(n_main, length, width)
+    raise InputError(f"unknown budget {budget!r}; choose one of {', '.join(BUDGETS)}")
 
 
 def check_max_spheres(max_spheres) -> int | None:
@@ -194,11 +207,13 @@ def check_max_spheres(max_spheres) -> int | None:
     return int(max_spheres)
 
 
-def build_spheres(geoms: dict, n_main: int, mode: str, dims: dict, max_spheres: int | None = None):
+def build_spheres(geoms: dict, n_main: int, mode: str, dims: dict, max_spheres: int | None = None,
+                  budget: str = IMPORT_BUDGET):
     """Spheres (S, 3), (S,) [mm] in the assembly frame and mode-specific extras.
 
-    The fitted mode places exactly min(budget, what the greedy cover needs) spheres, budget =
-    fitted_budget(n_main, L, W, max_spheres); max_spheres is ignored by the paper mode (n_main x n_left)."""
+    The fitted mode places exactly min(n, what the greedy cover needs) spheres, n =
+    fitted_budget(n_main, L, W, max_spheres, budget); the paper mode ignores max_spheres and budget
+    (n_main x n_left)."""
     if mode == "paper":
         c, r, circles = paper_fill(geoms["main"], geoms["left"], geoms["top"], n_main,
                                    dims["length"], dims["width"])
@@ -208,9 +223,10 @@ def build_spheres(geoms: dict, n_main: int, mode: str, dims: dict, max_spheres: 
                                         for k, v in circles.items()}}
     if mode == "fitted":
         grid = reconstruct_solid(geoms["main"], geoms["left"], geoms["top"])
-        budget = fitted_budget(n_main, dims["length"], dims["width"], max_spheres)
-        c, r = fitted_fill(grid, max_spheres=budget)
-        return c, r, {"sphere_budget": budget, "voxel_mm": grid.h, "solid_volume_mm3": float(grid.solid.sum() * grid.h ** 3),
+        n = fitted_budget(n_main, dims["length"], dims["width"], max_spheres, budget)
+        c, r = fitted_fill(grid, max_spheres=n)
+        return c, r, {"sphere_budget": n, "budget": "max_spheres" if max_spheres is not None else budget,
+                      "voxel_mm": grid.h, "solid_volume_mm3": float(grid.solid.sum() * grid.h ** 3),
                       "visual_hull_volume_mm3": float(grid.hull.sum() * grid.h ** 3)}
     raise InputError(f"unknown mode {mode!r}; choose one of {', '.join(MODES)}")
 
@@ -231,13 +247,17 @@ class ImportResult:
 
 
 def import_views(views: dict, scale: Scale, n_main: int = DEFAULT_N_MAIN, mode: str = DEFAULT_MODE,
-                 density: float = 2777.0, name: str = "pebble", max_spheres: int | None = None) -> ImportResult:
+                 density: float = 2777.0, name: str = "pebble", max_spheres: int | None = None,
+                 budget: str = IMPORT_BUDGET) -> ImportResult:
     """Fit and fill from three aligned views (dict main/left/top -> View).
 
-    Sphere count: paper mode n_main x n_left; fitted mode at most max_spheres, by default the same
-    n_main x n_left (use high_budget(n_main) = 20 x n_main for IoU >= 0.95)."""
+    Sphere count: paper mode n_main x n_left; fitted mode max_spheres if given, else by `budget`:
+    "high" (default) = high_budget(n_main) = 20 x n_main (per-view IoU >= 0.95 from n_main 5), "paper" =
+    n_main x n_left (the compact DEM count of the library)."""
     if mode not in MODES:
         raise InputError(f"unknown mode {mode!r}; choose one of {', '.join(MODES)}")
+    if budget not in BUDGETS:
+        raise InputError(f"unknown budget {budget!r}; choose one of {', '.join(BUDGETS)}")
     if int(n_main) != n_main or n_main < 1 or n_main > 200:
         raise InputError(f"n_main must be an integer from 1 to 200, got {n_main}")
     if not (np.isfinite(density) and density > 0):
@@ -254,7 +274,7 @@ def import_views(views: dict, scale: Scale, n_main: int = DEFAULT_N_MAIN, mode: 
     geoms, fits, curves = {}, {}, {}
     for k in VIEWS:
         geoms[k], fits[k], curves[k] = geometry(outlines[k])
-    centres, radii, extras = build_spheres(geoms, n_main, mode, dims, max_spheres)
+    centres, radii, extras = build_spheres(geoms, n_main, mode, dims, max_spheres, budget)
 
     lo = (centres - radii[:, None]).min(axis=0)
     hi = (centres + radii[:, None]).max(axis=0)
@@ -291,7 +311,7 @@ def import_views(views: dict, scale: Scale, n_main: int = DEFAULT_N_MAIN, mode: 
     }
     report.update({k: v for k, v in extras.items() if k != "paper_circles"})
     meta = {"source": report["sources"], "mode": mode, "n_main": n_main, "scale": report["scale"],
-            "max_spheres": max_spheres,
+            "max_spheres": max_spheres, "budget": extras.get("budget"),
             "coefficients": {k: fits[k].to_dict() for k in VIEWS},
             "metrics": {k: report[k] for k in ("length_mm", "width_mm", "height_mm", "iou", "volume_mm3",
                                                  "volume_3view_mm3", "n_spheres", "dims_error")}}
@@ -301,36 +321,41 @@ def import_views(views: dict, scale: Scale, n_main: int = DEFAULT_N_MAIN, mode: 
 
 
 def load_views(main, left, top) -> dict:
-    """Read and segment the three photos (paths) -> dict of View."""
+    """Read and segment the three photos (paths) -> dict of View. The photos are decoded and segmented
+    on three threads (OpenCV and numpy release the GIL); the first failing photo in main, left, top
+    order is the one reported."""
     paths = {"main": main, "left": left, "top": top}
-    return {k: view_from_photo(Path(p), k) for k, p in paths.items()}
+    with ThreadPoolExecutor(max_workers=3) as pool:
+        views = list(pool.map(lambda kp: view_from_photo(Path(kp[1]), kp[0]), paths.items()))
+    return dict(zip(paths, views))
 
 
 def analyse_photos(main, left, top, scale: Scale, n_main: int = DEFAULT_N_MAIN, mode: str = DEFAULT_MODE,
                    density: float = 2777.0, name: str | None = None,
-                   max_spheres: int | None = None) -> ImportResult:
+                   max_spheres: int | None = None, budget: str = IMPORT_BUDGET) -> ImportResult:
     """Full import from three photo paths; see import_pebble."""
     scale = scale.validate()
     views = load_views(main, left, top)
     return import_views(views, scale, n_main=n_main, mode=mode, density=density,
-                        name=name or Path(main).parent.name or "pebble", max_spheres=max_spheres)
+                        name=name or Path(main).parent.name or "pebble", max_spheres=max_spheres, budget=budget)
 
 
 def import_pebble(main, left, top, scale: Scale | None = None, *, mm_per_px=None, marker_mm=None,
                   dims_mm=None, n_main: int = DEFAULT_N_MAIN, mode: str = DEFAULT_MODE,
-                  density: float = 2777.0, name: str | None = None, max_spheres: int | None = None):
+                  density: float = 2777.0, name: str | None = None, max_spheres: int | None = None,
+                  budget: str = IMPORT_BUDGET):
     """Photos of one pebble -> (ClumpTemplate, report dict).
 
     main, left, top: paths of the main (length x height), left (width x height) and top (length x width)
     photos. scale: a Scale, or give mm_per_px / marker_mm / dims_mm (L, W, H) [mm] directly.
-    max_spheres: fitted-mode budget (default n_main x n_left, as the paper mode; high_budget(n_main) for
-    the high-accuracy fill).
+    Fitted-mode sphere count: max_spheres if given, else budget "high" (default, high_budget(n_main) =
+    20 x n_main: per-view IoU >= 0.95 at n_main 5) or "paper" (n_main x n_left, the library's count).
     """
     if scale is None:
         scale = Scale(mm_per_px=mm_per_px, marker_mm=marker_mm,
                       dims_mm=tuple(dims_mm) if dims_mm is not None else None)
     res = analyse_photos(main, left, top, scale, n_main=n_main, mode=mode, density=density, name=name,
-                         max_spheres=max_spheres)
+                         max_spheres=max_spheres, budget=budget)
     return res.template, res.report
 
 
@@ -348,8 +373,7 @@ def accuracy_sweep(views: dict, scale: Scale, modes=MODES, n_mains=SWEEP_N_MAIN,
     rows = []
     for mode, budget in runs:
         for n in n_mains:
-            ms = high_budget(n) if budget == "high" else None
-            r = import_views(views, scale, n_main=n, mode=mode, density=density, max_spheres=ms).report
+            r = import_views(views, scale, n_main=n, mode=mode, density=density, budget=budget).report
             row = {"mode": mode, "budget": budget, "n_main": n, "n_spheres": r["n_spheres"],
                    "length_mm": r["length_mm"], "width_mm": r["width_mm"], "height_mm": r["height_mm"],
                    "iou_main": r["iou"]["main"], "iou_left": r["iou"]["left"], "iou_top": r["iou"]["top"],

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import cv2
+import numba as nb
 import numpy as np
 
 from .errors import InputError
@@ -43,15 +44,29 @@ def distance_from_background(img: np.ndarray, border_frac: float = 0.02):
 
     img: (H, W, 3) uint8 BGR. The background colour is the median of a frame of width border_frac.
     """
-    f = cv2.GaussianBlur(img, (0, 0), 1.0).astype(np.float32)
+    f = cv2.GaussianBlur(img, (0, 0), 1.0)
     h, w = f.shape[:2]
     b = max(3, int(round(border_frac * min(h, w))))
     frame = np.zeros((h, w), bool)
     frame[:b] = frame[-b:] = True
     frame[:, :b] = frame[:, -b:] = True
-    bg = np.median(f[frame], axis=0)
-    d = np.sqrt(((f - bg[None, None, :]) ** 2).sum(axis=2))
-    return d, frame
+    strips = [f[:b].reshape(-1, 3), f[-b:].reshape(-1, 3), f[b:-b, :b].reshape(-1, 3), f[b:-b, -b:].reshape(-1, 3)]
+    bg = np.median(np.concatenate(strips), axis=0)
+    return _colour_distance(f, bg.astype(np.float32)), frame
+
+
+@nb.njit(cache=True, nogil=True)
+def _colour_distance(img, bg):
+    """(H, W) float32 Euclidean distance of each pixel of img (H, W, 3) uint8 from the colour bg (3,) float32."""
+    h, w = img.shape[0], img.shape[1]
+    out = np.empty((h, w), np.float32)
+    for i in range(h):
+        for j in range(w):
+            a = np.float32(img[i, j, 0]) - bg[0]
+            b = np.float32(img[i, j, 1]) - bg[1]
+            c = np.float32(img[i, j, 2]) - bg[2]
+            out[i, j] = np.sqrt(a * a + b * b + c * c)
+    return out
 
 
 def _is_square(contour: np.ndarray) -> bool:
@@ -171,7 +186,7 @@ def refine_edges(dmap: np.ndarray, contour: np.ndarray, inward: float = 3.0, out
     move = np.where(strong, move, 0.0)
     w = 5
     padded = np.concatenate([move[-w:], move, move[:w]])
-    move = np.array([np.median(padded[i:i + 2 * w + 1]) for i in range(len(move))])
+    move = np.median(np.lib.stride_tricks.sliding_window_view(padded, 2 * w + 1), axis=1)
     return c + move[:, None] * n
 
 

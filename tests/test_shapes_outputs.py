@@ -30,10 +30,34 @@ def test_cli_import_writes_all_outputs(tmp_path):
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
 
 
+def test_cli_import_default_is_the_accurate_budget(tmp_path, capsys):
+    """`shape import` without --mode/--budget: fitted, 20 x n_main = 100 spheres, IoU >= 0.95 per view
+    and dims within 2 % / volume within 5 % of pebble_b's truth; --budget paper and --max-spheres override."""
+    truth = json.loads((SET / "truth.json").read_text())
+    photos = ["--main", str(SET / "main.png"), "--left", str(SET / "left.png"), "--top", str(SET / "top.png"),
+              "--marker-mm", "5"]
+    assert cli_main(["shape", "import", *photos, "--out", str(tmp_path / "a")]) == 0
+    rep = json.loads((tmp_path / "a" / "report.json").read_text())
+    assert (rep["mode"], rep["n_main"], rep["budget"], rep["n_spheres"]) == ("fitted", 5, "high", 100)
+    assert min(rep["iou"].values()) >= 0.95, rep["iou"]
+    for d in ("length", "width", "height"):
+        assert abs(rep[f"{d}_mm"] / truth[f"{d}_mm"] - 1) < 0.02
+    assert abs(rep["volume_mm3"] / truth["volume_mm3"] - 1) < 0.05
+    t = json.loads((tmp_path / "a" / "template.json").read_text())
+    assert t["meta"]["budget"] == "high" and len(t["spheres"]) == 100
+    assert cli_main(["shape", "import", *photos, "--budget", "paper", "--out", str(tmp_path / "b")]) == 0
+    rep = json.loads((tmp_path / "b" / "report.json").read_text())
+    assert rep["budget"] == "paper" and rep["n_spheres"] == 5 * rep["n_left"] == 20
+    assert cli_main(["shape", "import", *photos, "--max-spheres", "30", "--out", str(tmp_path / "c")]) == 0
+    rep = json.loads((tmp_path / "c" / "report.json").read_text())
+    assert rep["budget"] == "max_spheres" and rep["n_spheres"] == 30
+    capsys.readouterr()
+
+
 def test_template_is_in_principal_frame(tmp_path):
     from shapes.pipeline import import_pebble
     t, r = import_pebble(SET / "main.png", SET / "left.png", SET / "top.png", marker_mm=5.0)
-    assert r["n_spheres"] == 5 * r["n_left"]  # default budget: the paper's n_main x n_left
+    assert r["n_spheres"] == 100  # default budget: high_budget(5) = 20 x n_main
     from shapes.massprops import mass_properties
     mp = mass_properties(t.centers, t.radii, t.density)
     np.testing.assert_allclose(mp.com, 0.0, atol=2e-6)
@@ -49,6 +73,9 @@ def test_library_generation_and_bundled_library():
         assert abs(r["volume_mm3"] / r["true_volume_mm3"] - 1) < 0.08
         assert min(r["iou"].values()) > 0.9 and r["n_spheres"] == 60 == len(t.radii)
         np.testing.assert_allclose([r["length_mm"], r["width_mm"], r["height_mm"]], r["true_dims_mm"], rtol=0.03)
+    # the library keeps the compact DEM count n_main x n_left by default (imports default to 20 x n_main)
+    (t, r), = make_library(count=1, seed=7, n_main=3)
+    assert r["budget"] == "paper" and t.meta["budget"] == "paper" and r["n_spheres"] == 3 * r["n_left"]
     lib = load_library()
     assert len(lib) == 50
     index = json.loads((Path(__file__).resolve().parents[1] / "assets" / "library" / "library.json").read_text())

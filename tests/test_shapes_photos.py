@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from shapes.pipeline import Scale, high_budget, import_views, load_views, paper_budget
+from shapes.pipeline import Scale, high_budget, import_pebble, import_views, load_views, paper_budget
 
 PHOTOS = Path(__file__).resolve().parents[1] / "assets" / "photos"
 SETS = ["ellipsoid", "superellipsoid", "pebble_a", "pebble_b", "fractured"]
@@ -22,37 +22,64 @@ def _truth(name):
 
 @pytest.fixture(scope="module")
 def results(photo_views):
-    """n_main 5: "fitted" at the high budget (20 x n_main = 100), "paper" and "fitted_pb" (fitted at the paper
-    budget n_main x n_left) at 5 x n_left; n_main 3: "paper3" and "fitted_pb3"."""
+    """n_main 5: "fitted" = the default import (fitted mode, budget "high" = 20 x n_main = 100 spheres),
+    "paper" and "fitted_pb" (fitted at the paper budget n_main x n_left) at 5 x n_left; n_main 3: "paper3"
+    and "fitted_pb3"."""
     out = {}
     for name in SETS:
         sc = Scale(marker_mm=_truth(name)["marker_mm"])
         v = photo_views[name]
-        out[name, "fitted"] = import_views(v, sc, n_main=5, mode="fitted", max_spheres=high_budget(5)).report
+        out[name, "fitted"] = import_views(v, sc).report  # the defaults
         out[name, "paper"] = import_views(v, sc, n_main=5, mode="paper").report
-        out[name, "fitted_pb"] = import_views(v, sc, n_main=5, mode="fitted").report
+        out[name, "fitted_pb"] = import_views(v, sc, n_main=5, mode="fitted", budget="paper").report
         out[name, "paper3"] = import_views(v, sc, n_main=3, mode="paper").report
-        out[name, "fitted_pb3"] = import_views(v, sc, n_main=3, mode="fitted").report
+        out[name, "fitted_pb3"] = import_views(v, sc, n_main=3, mode="fitted", budget="paper").report
     return out
 
 
+DIMS_TOL, IOU_MIN, VOLUME_TOL = 0.02, 0.95, 0.05
+"""The issue's targets for the default (corrected) import against the ground truth."""
+DEFAULT_MEASURED = {  # (min per-view IoU, volume error vs truth) of the default import, as measured
+    "ellipsoid": (0.9572, -0.0267), "superellipsoid": (0.9611, -0.0364), "pebble_a": (0.9545, -0.0141),
+    "pebble_b": (0.9589, -0.0247), "fractured": (0.9610, +0.0479)}
+
+
 @pytest.mark.parametrize("name", SETS)
-def test_fitted_mode_matches_truth(results, name):
+def test_default_import_matches_truth(results, name):
+    """Default import (fitted, n_main 5, 100 spheres): dimensions within 2 %, IoU >= 0.95 in every view,
+    volume within 5 % of the ground truth (see DEFAULT_MEASURED and docs/shapes.md)."""
     t, r = _truth(name), results[name, "fitted"]
+    assert r["mode"] == "fitted" and r["n_main"] == 5 and r["budget"] == "high"
+    assert r["n_spheres"] == r["sphere_budget"] == high_budget(5) == 100  # the cover stops at 99.5 % only later
     for d in ("length", "width", "height"):
-        assert abs(r[f"{d}_mm"] / t[f"{d}_mm"] - 1) < 0.02, (d, r[f"{d}_mm"], t[f"{d}_mm"])
-        assert abs(r[f"photo_{d}_mm"] / t[f"{d}_mm"] - 1) < 0.02
+        assert abs(r[f"{d}_mm"] / t[f"{d}_mm"] - 1) < DIMS_TOL, (d, r[f"{d}_mm"], t[f"{d}_mm"])
+        assert abs(r[f"photo_{d}_mm"] / t[f"{d}_mm"] - 1) < DIMS_TOL
     for v in ("main", "left", "top"):
-        assert r["iou"][v] >= 0.95, (v, r["iou"][v])
+        assert r["iou"][v] >= IOU_MIN, (v, r["iou"][v])
+    iou_min, v_err = DEFAULT_MEASURED[name]
+    assert min(r["iou"].values()) == pytest.approx(iou_min, abs=0.005)
     err = r["volume_mm3"] / t["volume_mm3"] - 1
+    assert err == pytest.approx(v_err, abs=0.005)
     if name == "fractured":
-        # the paper's stated limit: a flat oblique fracture face is not seen by three orthogonal
-        # outlines; the three-view solid overshoots there. Measured +5.1 %.
-        assert 0.0 < err < 0.08
+        # the known exception (the paper's stated limit): a flat oblique fracture face is not seen by
+        # three orthogonal outlines, so the three-view solid and estimate overshoot there (+6 %); the
+        # clump lands at +4.8 %, inside 5 % by a thin margin, so it is held to 6 %.
+        assert 0.0 < err < 0.06
+        assert 0.0 < r["volume_3view_mm3"] / t["volume_mm3"] - 1 < 0.08
     else:
-        assert abs(err) < 0.05, err
-    assert abs(r["volume_3view_mm3"] / t["volume_mm3"] - 1) < (0.08 if name == "fractured" else 0.03)
-    assert r["n_spheres"] == 100 and r["sphere_budget"] == 100  # the greedy cover stops at 99.5 % only later
+        assert abs(err) < VOLUME_TOL, err
+        assert abs(r["volume_3view_mm3"] / t["volume_mm3"] - 1) < 0.03
+
+
+def test_default_import_from_photo_paths():
+    """import_pebble with only the scale given is the same default import (fitted, 20 x n_main)."""
+    t = _truth("pebble_b")
+    _, r = import_pebble(*(PHOTOS / "pebble_b" / f"{v}.png" for v in ("main", "left", "top")),
+                         marker_mm=t["marker_mm"])
+    assert (r["mode"], r["budget"], r["n_spheres"]) == ("fitted", "high", 100)
+    assert min(r["iou"].values()) >= IOU_MIN and abs(r["volume_mm3"] / t["volume_mm3"] - 1) < VOLUME_TOL
+    for d in ("length", "width", "height"):
+        assert abs(r[f"{d}_mm"] / t[f"{d}_mm"] - 1) < DIMS_TOL
 
 
 @pytest.mark.parametrize("name", SETS)
@@ -117,10 +144,10 @@ def test_fitted_budget_is_the_paper_count_exactly(results, name, n_main):
 def test_fitted_at_paper_budget_at_least_as_accurate_as_paper(results):
     """Same sphere count (n_main x n_left): fitted vs paper, per set, mean per-view IoU and |volume error|.
 
-    Measured (n_main 3 / 5), mean IoU paper -> fitted: ellipsoid 0.700 -> 0.746 / 0.792 -> 0.92,
-    superellipsoid 0.804 -> 0.893 / 0.775 -> 0.95, pebble_a 0.760 -> 0.812 / 0.772 -> 0.93, pebble_b 0.779 ->
-    0.869 / 0.797 -> 0.93, fractured 0.777 -> 0.839 / 0.782 -> 0.91; |V err| paper -> fitted at n_main 3:
-    40.4 -> 2.0, 4.5 -> 3.2, 27.3 -> 1.0, 12.0 -> 1.8, 23.7 -> 5.1 %.
+    Measured (n_main 3 / 5), mean IoU paper -> fitted: ellipsoid 0.700 -> 0.779 / 0.792 -> 0.921,
+    superellipsoid 0.804 -> 0.893 / 0.775 -> 0.927, pebble_a 0.760 -> 0.823 / 0.772 -> 0.925, pebble_b
+    0.779 -> 0.869 / 0.797 -> 0.933, fractured 0.777 -> 0.839 / 0.782 -> 0.910; |V err| paper -> fitted at
+    n_main 3: 40.4 -> 3.9, 4.5 -> 3.2, 27.3 -> 1.7, 12.0 -> 1.8, 23.7 -> 5.1 %.
     """
     for name in SETS:
         vol = _truth(name)["volume_mm3"]
@@ -140,10 +167,13 @@ def test_fitted_at_paper_budget_at_least_as_accurate_as_paper(results):
 def test_max_spheres_is_respected_exactly(photo_views):
     v, sc = photo_views["pebble_a"], Scale(marker_mm=_truth("pebble_a")["marker_mm"])
     for n_main, ms in ((4, 1), (4, 7), (2, 33), (3, 45)):
-        r = import_views(v, sc, n_main=n_main, mode="fitted", max_spheres=ms).report
+        r = import_views(v, sc, n_main=n_main, mode="fitted", max_spheres=ms, budget="paper").report
         assert r["n_spheres"] == ms == r["sphere_budget"], (ms, r["n_spheres"])
+        assert r["budget"] == "max_spheres" and r["mode"] == "fitted"
     r = import_views(v, sc, n_main=4, mode="paper", max_spheres=7).report  # ignored by the paper mode
     assert r["n_spheres"] == 4 * r["n_left"]
     from shapes.errors import InputError
     with pytest.raises(InputError, match="max_spheres"):
         import_views(v, sc, n_main=4, max_spheres=0)
+    with pytest.raises(InputError, match="unknown budget"):
+        import_views(v, sc, n_main=4, budget="large")

@@ -49,7 +49,7 @@ def cmd_import(args) -> int:
     from shapes.pipeline import analyse_photos
 
     res = analyse_photos(args.main, args.left, args.top, _scale(args), n_main=args.n_main, mode=args.mode,
-                         density=args.density, name=args.name, max_spheres=args.max_spheres)
+                         density=args.density, name=args.name, max_spheres=args.max_spheres, budget=args.budget)
     out = write_import(res, args.out)
     r = res.report
     print(f"{r['name']}: mode {r['mode']}, n_main {r['n_main']}, {r['n_spheres']} spheres; "
@@ -65,7 +65,7 @@ def cmd_library(args) -> int:
     from shapes.outputs import staged_dir, write_json, write_template
 
     items = make_library(count=args.count, seed=args.seed, n_main=args.n_main, mode=args.mode,
-                         density=args.density, max_spheres=args.max_spheres)
+                         density=args.density, max_spheres=args.max_spheres, budget=args.budget)
     with staged_dir(args.out) as tmp:
         index = []
         for t, r in items:
@@ -80,7 +80,7 @@ def cmd_library(args) -> int:
                        "mean": float(np.mean([e[f"{k}_mm"] for e in index]))} for k in ("length", "width", "height")}
         write_json(tmp / "library.json", {"format": "arrester.template_library/1", "count": len(index),
                                           "seed": args.seed, "n_main": args.n_main, "mode": args.mode,
-                                          "max_spheres": args.max_spheres,
+                                          "max_spheres": args.max_spheres, "budget": args.budget,
                                           "size_summary_mm": summary, "templates": index}, digits=6, indent=1)
     mean_n = float(np.mean([e["n_spheres"] for e in index]))
     print(f"{len(items)} templates ({mean_n:.2f} spheres each on average) -> {args.out}; length {summary['length']['min']:.2f}-"
@@ -143,7 +143,7 @@ def cmd_accuracy(args) -> int:
 
 def register(subparsers) -> None:
     """Add the ``shape`` command (import, library, accuracy) to an argparse subparsers object."""
-    from shapes.pipeline import DEFAULT_MODE, DEFAULT_N_MAIN, MODES
+    from shapes.pipeline import BUDGETS, DEFAULT_MODE, DEFAULT_N_MAIN, IMPORT_BUDGET, LIBRARY_BUDGET, MODES
 
     shape = subparsers.add_parser("shape", help="photos of a pebble -> DEM clump templates")
     sub = shape.add_subparsers(dest="shape_command", required=True, metavar="SUBCOMMAND")
@@ -154,9 +154,11 @@ def register(subparsers) -> None:
     p.add_argument("--n-main", type=int, default=DEFAULT_N_MAIN, help="circles in the main view (default 5)")
     p.add_argument("--mode", choices=MODES, default=DEFAULT_MODE, help="ball filling (default fitted)")
     p.add_argument("--density", type=float, default=2777.0, help="kg/m3 (default 2777)")
+    p.add_argument("--budget", choices=BUDGETS, default=IMPORT_BUDGET,
+                   help="fitted mode's sphere count: high = 20 x n_main (default; per-view IoU >= 0.95 at "
+                        "n_main 5), paper = n_main x n_left (the library's compact DEM count)")
     p.add_argument("--max-spheres", type=int, default=None,
-                   help="fitted mode: sphere budget (default n_main x n_left, the paper mode's count; "
-                        "20 x n_main gives per-view IoU >= 0.95)")
+                   help="fitted mode: sphere budget N, overriding --budget (exactly N up to 40, else at most N)")
     p.add_argument("--name", default=None, help="template name (default: the photo folder's name)")
     p.add_argument("--out", required=True, help="output folder (replaced)")
     p.set_defaults(handler=cmd_import)
@@ -166,9 +168,12 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--n-main", type=int, default=4)
     p.add_argument("--mode", choices=MODES, default=DEFAULT_MODE)
+    p.add_argument("--budget", choices=BUDGETS, default=LIBRARY_BUDGET,
+                   help="fitted mode's sphere count: paper = n_main x n_left (default; DEM cost scales with "
+                        "spheres), high = 20 x n_main")
     p.add_argument("--max-spheres", type=int, default=None,
-                   help="fitted mode: sphere budget (default n_main x n_left, the paper mode's count; "
-                        "20 x n_main gives per-view IoU >= 0.95)")
+                   help="fitted mode: sphere budget N per template, overriding --budget (exactly N up to 40, "
+                        "else at most N)")
     p.add_argument("--density", type=float, default=2777.0)
     p.add_argument("--out", required=True)
     p.set_defaults(handler=cmd_library)
