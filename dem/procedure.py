@@ -322,8 +322,9 @@ class CompressionTest:
                             raise InputError(f"setting seating_force = {c.seating_force} N was not reached "
                                              f"within half the layer ({d * 1e3:.1f} mm of plate travel)")
                         continue
-                    # the displacement origin: where the plate first carries the seating load
-                    self._seated, self._seat_at, self._seat_force = True, d, f
+                    # the displacement origin: the sample point where the plate first carries the
+                    # seating load (its nominal position, so that the samples stay on their grid)
+                    self._seated, self._seat_at, self._seat_force = True, next_d, f
                     self.record["force_N"][0] = f
                     self.record["time_s"][0] = sim.time - self._press_t0
                     continue

@@ -56,23 +56,10 @@ def paint(count, lo, h, c, r, delta):
 @nb.njit(cache=True, nogil=True)
 def union_mask(shape, lo, h, centres, radii):
     """(nx, ny, nz) bool: cells whose centre lies in at least one ball (centres (S, 3), radii (S,) [mm])."""
-    out = np.zeros((shape[0], shape[1], shape[2]), np.bool_)
+    count = np.zeros((shape[0], shape[1], shape[2]), np.int32)
     for s in range(len(radii)):
-        c = centres[s]
-        r = radii[s]
-        i0, i1 = _span(lo[0], h, shape[0], c[0], r)
-        j0, j1 = _span(lo[1], h, shape[1], c[1], r)
-        k0, k1 = _span(lo[2], h, shape[2], c[2], r)
-        for i in range(i0, i1):
-            gx = lo[0] + (i + 0.5) * h - c[0]
-            for j in range(j0, j1):
-                gy = lo[1] + (j + 0.5) * h - c[1]
-                a, b = _zspan(lo[2], h, k0, k1, c[2], r, gx * gx + gy * gy)
-                for k in range(a, b):
-                    gz = lo[2] + (k + 0.5) * h - c[2]
-                    if math.sqrt(gx * gx + gy * gy + gz * gz) <= r:
-                        out[i, j, k] = True
-    return out
+        paint(count, lo, h, centres[s], radii[s], 1)
+    return count > 0
 
 
 @nb.njit(cache=True, nogil=True)

@@ -129,5 +129,6 @@ def test_seating_load_moves_the_displacement_origin_along_the_same_trajectory(be
     n = min(len(fs), len(fp) - k)
     assert n > 5
     assert np.array_equal(fs[:n], fp[k:k + n])
-    assert np.allclose(ds[:n], dp[k:k + n] - dp[k], atol=1e-9)
-    assert ds[-1] == pytest.approx(small_cfg.press_depth * 1e3, abs=1e-6)
+    # the origin is the seating sample's nominal position, k sample intervals from first touch
+    assert np.allclose(ds[1:n], dp[k + 1:k + n] - k * small_cfg.sample_interval * 1e3, atol=1e-9)
+    assert ds[-1] == pytest.approx(small_cfg.press_depth * 1e3, abs=2e-4)  # within one step of plate travel
