@@ -421,9 +421,7 @@ class Discovery:
             best = (float(r.x), 0.0, float(r.fun)) if r.fun <= min(vals) else (float(m0), 0.0, float(min(vals)))
             return best
         if model == RIG:
-            dmax = max(float(t.d[-1]) for t in self.tests) * 1e-3
-            fmax = max(float(np.max(t.f)) for t in self.tests)
-            plo, phi, log = 0.0, dmax / max(fmax, 1e-9), False
+            plo, phi, log = 0.0, self._fit_bounds_rig(), False
         else:
             plo, phi = sur.bounds(model)
             log = model == "hertz_contact"
@@ -476,6 +474,7 @@ class Discovery:
                                                      for t, b, e in zip(self.tests, base, eff)}}
 
     def _fit_bounds_rig(self) -> float:
+        """Largest rig compliance [m/N] fitted: the whole last displacement at the largest force."""
         dmax = max(float(t.d[-1]) for t in self.tests) * 1e-3
         return dmax / max(max(float(np.max(t.f)) for t in self.tests), 1e-9)
 
