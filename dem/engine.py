@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -145,6 +146,10 @@ class Simulation:
             self.set_time_step(dt)
         # a skin of 0.4 mean radii: few rebuilds while pebbles fall, few extra candidate pairs
         self.skin = float(skin) if skin is not None else 0.4 * (float(self.s_rad.mean()) if S else 1e-3)
+        self.skin_base = self.skin
+        # > 0: at each rebuild the skin grows so that the fastest clump needs about this many steps
+        # to use half of it (at most 6 skin_base); fast rain rebuilds less, the contacts are the same
+        self.skin_steps = 0
         self.time = 0.0
         self.steps = 0
         self.n_contacts = 0
@@ -371,6 +376,11 @@ class Simulation:
     def rebuild(self) -> None:
         """New candidate lists (sphere pairs and sphere-wall) with the shear history carried over."""
         S = len(self.s_rad)
+        if self.skin_steps > 0:
+            vmax = math.sqrt(float(self.c_speed2.max())) if len(self.c_speed2) else 0.0
+            self.skin = min(max(self.skin_base, 2.0 * vmax * self.dt * self.skin_steps), 6.0 * self.skin_base)
+        elif self.skin != self.skin_base:
+            self.skin = self.skin_base
         skin = self.skin
         old = (self.pp_start, self.pp_j, self.pp_shear, self.pw_start, self.pw_w, self.pw_shear,
                self.pp_roll, self.pw_roll)
@@ -569,6 +579,50 @@ class Simulation:
         self.s_owner = new_c[self.s_owner[keep_s]]
         self.rebuild()
 
+    def add_clumps(self, template_ids, positions, quaternions, velocities=None, mass_scale: float = 1.0,
+                   material: int = 0) -> None:
+        """Append clumps: template_ids (n,), positions (n, 3) [m], quaternions (n, 4), velocities
+        (n, 3) [m/s] (default at rest), no spin; masses and inertias x mass_scale. The time step is
+        kept; existing contacts and their shear history are kept."""
+        tid = np.asarray(template_ids, dtype=np.int64).reshape(-1)
+        n = len(tid)
+        if n == 0:
+            return
+        if tid.min() < 0 or tid.max() >= len(self.templates):
+            raise InputError("template id out of range")
+        q = np.array(quaternions, dtype=np.float64).reshape(n, 4)
+        vel = np.zeros((n, 3)) if velocities is None else np.array(velocities, float).reshape(n, 3)
+        new = {
+            "c_pos": np.array(positions, dtype=np.float64).reshape(n, 3),
+            "c_quat": q / np.linalg.norm(q, axis=1, keepdims=True),
+            "c_vel": vel,
+            "c_angmom": np.zeros((n, 3)), "c_angvel": np.zeros((n, 3)),
+            "c_mass": mass_scale * np.array([self.templates[t].mass for t in tid], dtype=np.float64),
+            "c_inertia": mass_scale * np.array([self.templates[t].inertia for t in tid],
+                                               dtype=np.float64).reshape(n, 3),
+            "c_template": tid, "c_material": np.full(n, int(material), np.int64),
+            "c_fixed": np.zeros(n, np.bool_), "c_force": np.zeros((n, 3)), "c_torque": np.zeros((n, 3)),
+            "c_disp2": np.zeros(n), "c_speed2": np.sum(vel ** 2, axis=1),
+        }
+        first = self.n_clumps
+        for name, arr in new.items():
+            setattr(self, name, np.concatenate([getattr(self, name), arr.astype(getattr(self, name).dtype)]))
+        counts = np.array([self.templates[t].n_spheres for t in tid], dtype=np.int64)
+        S0 = self.n_spheres
+        self.c_sph_start = np.concatenate([self.c_sph_start, self.c_sph_start[-1] + np.cumsum(counts)])
+        self.s_local = np.concatenate([self.s_local] + [self.templates[t].centers for t in tid])
+        self.s_rad = np.concatenate([self.s_rad] + [self.templates[t].radii for t in tid])
+        self.s_owner = np.concatenate([self.s_owner, np.repeat(np.arange(first, first + n, dtype=np.int64), counts)])
+        self.s_mat = np.concatenate([self.s_mat, np.full(int(counts.sum()), int(material), np.int64)])
+        S = len(self.s_rad)
+        self.s_pos = np.concatenate([self.s_pos, np.zeros((S - S0, 3))])
+        self.s_ref = np.concatenate([self.s_ref, np.zeros((S - S0, 3))])
+        # the new spheres have no candidates yet: extend the lists so the history carries over
+        self.pp_start = np.concatenate([self.pp_start, np.full(S - S0, self.pp_start[-1], np.int64)])
+        self.pw_start = np.concatenate([self.pw_start, np.full(S - S0, self.pw_start[-1], np.int64)])
+        self._refresh_spheres()
+        self.rebuild()
+
     # ----- checkpoints ----------------------------------------------------------------------
     _STATE = ("c_pos", "c_quat", "c_vel", "c_angmom", "c_angvel", "c_mass", "c_inertia", "c_template",
               "c_material", "c_fixed", "c_sph_start", "s_local", "s_rad", "s_owner", "s_mat",
@@ -581,7 +635,7 @@ class Simulation:
         """Write the whole state to an .npz checkpoint (atomically; no pickle)."""
         meta = {
             "format": CHECKPOINT_FORMAT, "time": self.time, "steps": self.steps, "dt": self.dt,
-            "skin": self.skin, "damping": self.damping, "damp_gravity": self.damp_gravity,
+            "skin": self.skin, "skin_base": self.skin_base, "skin_steps": self.skin_steps, "damping": self.damping, "damp_gravity": self.damp_gravity,
             "gravity": self.gravity.tolist(), "speed_limit": self.speed_limit,
             "damp_free_flight": self.damp_free_flight,
             "effects": {"viscous_damping": self.viscous_damping, "rolling_friction": self.rolling_friction,
@@ -625,6 +679,8 @@ class Simulation:
         sim.damping, sim.damp_gravity = float(meta["damping"]), bool(meta["damp_gravity"])
         sim.damp_free_flight = bool(meta.get("damp_free_flight", True))
         sim.speed_limit, sim.skin = float(meta["speed_limit"]), float(meta["skin"])
+        sim.skin_base = float(meta.get("skin_base", sim.skin))
+        sim.skin_steps = int(meta.get("skin_steps", 0))
         fx = meta.get("effects", {})
         sim.viscous_damping = float(fx.get("viscous_damping", 0.0))
         sim.rolling_friction = float(fx.get("rolling_friction", 0.0))

@@ -29,6 +29,8 @@ from .walls import box_walls, plate_wall
 G = 9.81
 PHASES = ("new", "rainfall", "settling", "trimming", "ready", "pressing", "done")
 ASSUMED_POROSITY = 0.40
+# rainfall rebuilds neighbours about every this many steps of its fastest pebble (Simulation.skin_steps)
+RAIN_SKIN_STEPS = 16
 
 
 def library_for(cfg: CompressionConfig) -> list[ClumpTemplate]:
@@ -72,6 +74,7 @@ class CompressionTest:
         self._settle_start = 0.0
         self._settle_stage = ""
         self._press = {}
+        self._pending = None
         self.rng = np.random.default_rng(cfg.seed)
 
     # ----- building the bed -------------------------------------------------------------------
@@ -113,10 +116,64 @@ class CompressionTest:
         self.sim = Simulation(self.templates, tid, pos, quat, walls, materials=self._materials(True),
                               damping=c.damping, damp_gravity=True, dt_safety=c.dt_safety)
         self.sim.damp_free_flight = False
+        self.sim.skin_steps = RAIN_SKIN_STEPS
         self._scale_mass(c.rain_density_scale, keep_weight=False)
         self.column_height = column
         self.fall_time = math.sqrt(2 * column / G)
+        # Pebbles high above the pile fall alone, undamped and without spin: they wait outside the
+        # simulation on the exact free-fall trajectory of its integrator and join it before anything
+        # can reach them (see _release_pending). The bed is the same; the cost follows the pile.
+        reach_k = np.array([self.templates[t].bounding_radius for t in tid])
+        self._pending = {"tid": tid, "pos": pos, "quat": quat, "reach": reach_k, "step0": self.sim.steps}
+        self.sim.remove_clumps(np.ones(n, bool))
+        self._release_pending(0.0)
         self._begin_settle("rainfall", self.fall_time + c.settle_max_time)
+
+    def _free_fall(self, steps: int) -> tuple[float, float]:
+        """(drop [m], downward speed [m/s]) after steps of the leapfrog from rest in gravity."""
+        g, dt = -float(self.sim.gravity[2]), self.sim.dt
+        return g * dt * dt * steps * (steps + 1) / 2.0, g * dt * steps
+
+    def _release_pending(self, horizon: float) -> None:
+        """Move into the simulation every waiting pebble that could touch something within the next
+        horizon [s]. Obstacles are the floor and every clump no longer in free fall (touched, spun or
+        slowed); above the highest obstacle at most two rows of free-falling pebbles can land in one
+        check (a row falls one grid spacing in more than a check at the paper's column heights), so
+        a waiting pebble joins once its lowest point, at the end of the horizon, is within two grid
+        spacings of the obstacles' top, plus their rise over the horizon and one more spacing."""
+        pend = self._pending
+        if pend is None or not len(pend["tid"]):
+            return
+        sim, s = self.sim, self.cfg.grid_spacing
+        n = sim.steps - pend["step0"]
+        drop, speed = self._free_fall(n)
+        free_v = np.array([0.0, 0.0, -speed])
+        moving = (np.abs(sim.c_vel - free_v).max(axis=1) > 1e-6) | (np.abs(sim.c_angmom).max(axis=1) > 0) \
+            | (np.abs(sim.c_force).max(axis=1) > 0) if sim.n_clumps else np.zeros(0, bool)
+        top = 0.0
+        rise = 0.0
+        if moving.any():
+            sph = moving[sim.s_owner]
+            top = float(np.max(sim.s_pos[sph, 2] + sim.s_rad[sph]))
+            rise = float(np.sqrt(np.max(np.sum(sim.c_vel[moving] ** 2, axis=1)))) * horizon
+        if math.isinf(horizon):
+            go = np.ones(len(pend["tid"]), bool)
+        else:
+            drop_ahead, _ = self._free_fall(n + int(math.ceil(horizon / sim.dt)) + 1)
+            low_later = pend["pos"][:, 2] - pend["reach"] - drop_ahead
+            go = low_later < top + rise + 3.0 * s + sim.skin
+        if not go.any():
+            return
+        pos = pend["pos"][go].copy()
+        pos[:, 2] -= drop
+        vel = np.tile(free_v, (int(go.sum()), 1))
+        sim.add_clumps(pend["tid"][go], pos, pend["quat"][go], vel, mass_scale=self.mass_scale)
+        self._pending = {k: (v[~go] if isinstance(v, np.ndarray) else v) for k, v in pend.items()}
+
+    @property
+    def pending_clumps(self) -> int:
+        """Pebbles of the rainfall still waiting above the simulated column."""
+        return 0 if self._pending is None else int(len(self._pending["tid"]))
 
     def _scale_mass(self, factor: float, keep_weight: bool) -> None:
         """Multiply masses and inertias (relative to the true ones) by factor; with keep_weight the
@@ -152,9 +209,10 @@ class CompressionTest:
         return ratio, vmax
 
     def _settled(self) -> bool:
-        ratio, vmax = self.settle_state()
-        if self.phase == "rainfall" and self.sim.time - self._settle_start < self.fall_time:
+        if self.phase == "rainfall" and (self.pending_clumps or
+                                         self.sim.time - self._settle_start < self.fall_time):
             return False
+        ratio, vmax = self.settle_state()
         return ratio < self.cfg.settle_ratio and vmax < self.cfg.settle_speed
 
     def _advance_settle(self, max_steps: int) -> bool:
@@ -163,6 +221,8 @@ class CompressionTest:
         done = 0
         while done < max_steps:
             k = min(check, max_steps - done)
+            if self.phase == "rainfall":
+                self._release_pending(k * sim.dt)
             sim.run(k)
             done += k
             elapsed = sim.time - self._settle_start
@@ -176,6 +236,9 @@ class CompressionTest:
     def _after_settle(self) -> None:
         c = self.cfg
         if self.phase == "rainfall":
+            self._release_pending(math.inf)
+            self._pending = None
+            self.sim.skin_steps = 0
             self.phase = "trimming"
             remove = self.sim.c_pos[:, 2] > c.layer_thickness
             if remove.all():

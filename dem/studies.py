@@ -315,8 +315,9 @@ def curve_rmse(record_d, record_f, meas_d, meas_f) -> float:
 
 
 def calibrate(cfg: CompressionConfig, measured: dict, param: str, lo: float, hi: float, out,
-              log=print, xatol: float | None = None, max_evals: int = 12) -> dict:
-    """Fit one pressing parameter to a measured curve with a bounded scalar optimiser (Brent)."""
+              log=print, xatol: float | None = None, max_evals: int = 12, grid_points: int = 5) -> dict:
+    """Fit one pressing parameter to a measured curve: a grid of grid_points values over [lo, hi],
+    then a bounded scalar optimiser (Brent) around the best of them; max_evals presses in all."""
     from scipy.optimize import minimize_scalar
     out = Path(out)
     name, meas = next(iter(measured.items()))
@@ -333,14 +334,21 @@ def calibrate(cfg: CompressionConfig, measured: dict, param: str, lo: float, hi:
         log(f"  {param} = {x:.5g}: RMSE {err:.4g} N")
         return err
 
-    res = minimize_scalar(objective, bounds=(lo, hi), method="bounded",
-                          options={"xatol": xatol or (hi - lo) * 0.01, "maxiter": max_evals})
+    # a coarse grid first: a small bed's error is not unimodal in the parameter, and Brent alone can
+    # settle in a side minimum; then bounded Brent between the best grid point's neighbours
+    grid = np.linspace(lo, hi, max(3, min(grid_points, max_evals - 3)))
+    for x in grid:
+        objective(float(x))
+    k = int(np.argmin([e["rmse_N"] for e in evals]))
+    a, b = float(grid[max(k - 1, 0)]), float(grid[min(k + 1, len(grid) - 1)])
+    res = minimize_scalar(objective, bounds=(a, b), method="bounded",
+                          options={"xatol": xatol or (hi - lo) * 0.01, "maxiter": max(max_evals - len(grid), 1)})
     best = min(evals, key=lambda e: e["rmse_N"])
     scale = float(np.sqrt(np.mean(meas["force_N"] ** 2)))
     report = {"param": param, "value": best["value"], "rmse_N": best["rmse_N"],
               "relative_rmse": best["rmse_N"] / scale if scale else None,
               "range": [lo, hi], "evaluations": [{k: e[k] for k in ("value", "rmse_N")} for e in evals],
-              "optimizer": "scipy.optimize.minimize_scalar(method='bounded')", "converged": bool(res.success),
+              "optimizer": f"grid of {len(grid)}, then scipy.optimize.minimize_scalar(method='bounded')", "converged": bool(res.success),
               "measured": name}
     atomic_write(out / "best_force_displacement.csv", record_csv(best["record"]))
     atomic_write(out / "config.toml", apply_overrides(base, [f"{param}={best['value']}"]).to_toml())

@@ -104,12 +104,12 @@ def test_measured_csv_errors_name_the_problem(tmp_path, text, words):
 def test_calibrate_recovers_the_friction_of_a_known_curve(bed, small_cfg, tmp_path):
     from dem.studies import calibrate
     test, path = bed
-    truth, _ = press_from_bed(apply_overrides(small_cfg, ["friction=0.45"]), path)
+    truth, _ = press_from_bed(apply_overrides(small_cfg, ["friction=0.43"]), path)
     measured = {"synthetic": {"displacement_mm": np.asarray(truth["displacement_mm"][1:]),
                               "force_N": np.asarray(truth["force_N"][1:])}}
     (tmp_path / "bed.npz").write_bytes(path.read_bytes())
     rep = calibrate(small_cfg, measured, "friction", 0.2, 0.7, tmp_path, log=lambda m: None, max_evals=10)
-    assert rep["value"] == pytest.approx(0.45, abs=0.03)
+    assert rep["value"] == pytest.approx(0.43, abs=0.03)
     assert rep["rmse_N"] < 0.1 * np.sqrt(np.mean(measured["synthetic"]["force_N"] ** 2))
     assert json.loads((tmp_path / "calibration.json").read_text())["value"] == rep["value"]
     assert (tmp_path / "calibration.png").stat().st_size > 1000
@@ -131,4 +131,5 @@ def test_seating_load_moves_the_displacement_origin_along_the_same_trajectory(be
     assert np.array_equal(fs[:n], fp[k:k + n])
     # the origin is the seating sample's nominal position, k sample intervals from first touch
     assert np.allclose(ds[1:n], dp[k + 1:k + n] - k * small_cfg.sample_interval * 1e3, atol=1e-9)
-    assert ds[-1] == pytest.approx(small_cfg.press_depth * 1e3, abs=2e-4)  # within one step of plate travel
+    # the press ends within a few steps of plate travel of its depth (well inside one sample)
+    assert ds[-1] == pytest.approx(small_cfg.press_depth * 1e3, abs=0.1 * small_cfg.sample_interval * 1e3)

@@ -1,0 +1,93 @@
+"""Rainfall bookkeeping: clumps added mid-run, pebbles waiting on their exact free-fall path, and the
+speed-adaptive skin. None of them may change the physics; every test asserts numbers."""
+import numpy as np
+import pytest
+
+from dem import Material, Simulation, box_walls
+from dem.config import apply_overrides, preset
+from dem.discovery import TINY_SCENE
+from dem.procedure import CompressionTest
+from dem_helpers import asymmetric_template, sphere_template
+
+
+def _pair(extra_far: bool):
+    """Two spheres pressed together on the floor and sliding (shear history), plus optionally a
+    third clump far away that never touches them."""
+    tpl = sphere_template(0.005)
+    pos = [[0.05, 0.05, 0.00499], [0.05998, 0.05, 0.00499]]
+    vel = [[0.02, 0.0, 0.0], [-0.01, 0.01, 0.0]]
+    if extra_far:
+        pos.append([0.15, 0.15, 0.05])
+        vel.append([0.0, 0.0, 0.0])
+    return Simulation([tpl], [0] * len(pos), pos, [[1, 0, 0, 0]] * len(pos), box_walls([0.2, 0.2, 0.1]),
+                      materials=[Material(kn=1e5, ks=5e4, friction=0.4)], velocities=vel, damping=0.3, dt=2e-6)
+
+
+def test_added_clump_keeps_the_contacts_and_shear_history_of_the_others():
+    ref = _pair(extra_far=True)
+    sim = _pair(extra_far=False)
+    ref.run(50)
+    sim.run(50)
+    shear_before = (np.abs(sim.pp_shear).max(), np.abs(sim.pw_shear).max())
+    assert min(shear_before) > 0
+    sim.add_clumps([0], [ref.c_pos[2]], [ref.c_quat[2]], [ref.c_vel[2]])
+    assert sim.n_clumps == 3 and sim.n_spheres == 3
+    assert np.abs(sim.pp_shear).max() == pytest.approx(shear_before[0], rel=1e-12)
+    assert np.abs(sim.pw_shear).max() == pytest.approx(shear_before[1], rel=1e-12)
+    ref.run(600)
+    sim.run(600)
+    assert np.allclose(sim.c_pos, ref.c_pos, rtol=0, atol=1e-12)
+    assert np.allclose(sim.c_vel, ref.c_vel, rtol=0, atol=1e-10)
+
+
+def test_added_clump_mass_scale_and_velocity():
+    tpl = asymmetric_template()
+    sim = Simulation([tpl], [0], [[0.05, 0.05, 0.05]], [[1, 0, 0, 0]], box_walls([0.2, 0.2, 0.2]))
+    sim.add_clumps([0], [[0.12, 0.12, 0.12]], [[0.5, 0.5, 0.5, 0.5]], [[0.0, 0.0, -1.5]], mass_scale=25.0)
+    assert sim.c_mass[1] == pytest.approx(25.0 * tpl.mass)
+    assert np.allclose(sim.c_inertia[1], 25.0 * np.asarray(tpl.inertia))
+    assert sim.c_speed2[1] == pytest.approx(2.25)
+    assert sim.s_owner[-1] == 1 and len(sim.s_rad) == 2 * tpl.n_spheres
+
+
+def test_waiting_pebbles_follow_the_integrators_free_fall_exactly():
+    tpl = sphere_template(0.004)
+    sim = Simulation([tpl], [0], [[0.1, 0.1, 2.0]], [[1, 0, 0, 0]], [], damping=0.7, dt=1e-5)
+    sim.damp_free_flight = False
+    n = 30000
+    sim.run(n)
+    test = CompressionTest.__new__(CompressionTest)
+    test.sim = sim
+    drop, speed = test._free_fall(n)
+    assert sim.c_pos[0, 2] == pytest.approx(2.0 - drop, abs=1e-12)
+    assert -sim.c_vel[0, 2] == pytest.approx(speed, rel=1e-12)
+
+
+def test_rainfall_releases_every_pebble_before_anything_can_touch_it():
+    cfg = apply_overrides(preset("quick"), list(TINY_SCENE) + ["seed=3"]).check()
+    test = CompressionTest(cfg)
+    test.start_build()
+    planned = test.sim.n_clumps + test.pending_clumps
+    assert test.pending_clumps > planned // 2  # most of the column waits
+    release = test._release_pending
+    gaps = []
+
+    def checked(horizon):
+        n0, s0 = test.sim.n_clumps, test.sim.n_spheres
+        release(horizon)
+        sim = test.sim
+        if sim.n_clumps > n0 and s0:
+            new, old = np.arange(s0, sim.n_spheres), np.arange(s0)
+            d = np.linalg.norm(sim.s_pos[new, None, :] - sim.s_pos[None, old, :], axis=2)
+            gaps.append(float((d - sim.s_rad[new, None] - sim.s_rad[None, old]).min()))
+    test._release_pending = checked
+    while test.phase == "rainfall":
+        test.advance(2000)
+    assert test.pending_clumps == 0
+    assert gaps and min(gaps) > 0.0  # no pebble joins touching another one
+    assert test.sim.skin_steps == 0 and test.sim.skin == test.sim.skin_base
+    test._release_pending = release
+    test.build_bed()
+    assert test.phase == "ready"
+    assert test.sim.n_clumps < planned  # trimmed
+    assert 0.35 < test.porosity < 0.47
