@@ -21,7 +21,7 @@ from dem.config import apply_overrides, preset  # noqa: E402
 from dem.discovery import (TINY_CONDITIONS, TINY_LEVELS, TINY_SCENE, DiscoverySettings, discover,  # noqa: E402
                            synthesize)
 
-HIDDEN = {"none": None, "rig_compliance": 3e4, "hertz_contact": 6e7, "rolling_resistance": 0.6,
+HIDDEN = {"none": None, "rig_compliance": 2e4, "hertz_contact": 6e7, "rolling_resistance": 0.6,
           "wall_friction": 0.02, "viscous_damping": 0.9}
 
 
@@ -49,6 +49,8 @@ def main() -> None:
             row = {"hidden": hidden, "true_strength": strength, "seed": seed, "named": rep["missing_effect"],
                    "strength": rep["strength"], "gap_before": rep["gap_before"], "gap_after": rep["gap_after"],
                    "confidence": rep["confidence"], "baseline_p": rep["baseline"]["p_value"],
+                   "hidden_detectable_at": next((c["detection"]["detectable"] for c in rep["candidates"]
+                                                 if c["effect"] == hidden), None),
                    "wall_s": time.perf_counter() - t0}
             results.append(row)
             print(json.dumps(row), file=sys.stderr, flush=True)
@@ -62,15 +64,16 @@ def main() -> None:
         counts = [sum(1 for r in results if r["hidden"] == h and r["named"] == n) for n in names]
         print(f"| {h} | " + " | ".join(str(c) for c in counts) + " |")
     print("\n## Per case\n")
-    print("| hidden | true strength | seed | named | fitted strength | error | gap before [N] | gap after [N] | confidence |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| hidden | true strength | seed | named | fitted strength | error | gap before [N] | gap after [N] | confidence | hidden effect detectable at |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
         err = (f"{(r['strength'] - r['true_strength']) / r['true_strength']:+.0%}"
                if r["strength"] is not None and r["true_strength"] else "-")
         ts = "-" if r["true_strength"] is None else f"{r['true_strength']:.3g}"
         fs = "-" if r["strength"] is None else f"{r['strength']:.3g}"
         print(f"| {r['hidden']} | {ts} | {r['seed']} | {r['named']} | {fs} | {err} | {r['gap_before']:.3g} | "
-              f"{r['gap_after']:.3g} | {'-' if r['confidence'] is None else format(r['confidence'], '.2f')} |")
+              f"{r['gap_after']:.3g} | {'-' if r['confidence'] is None else format(r['confidence'], '.2f')} | "
+              f"{r['hidden_detectable_at'] or '-'} |")
     print(f"\n{len(results)} discoveries in {time.perf_counter() - t_start:.0f} s")
 
 

@@ -16,10 +16,10 @@ layer thicknesses):
    pressed on ``noise_seeds`` more beds) and the measurement's own scatter (second differences,
    repeated conditions).
 4. Every candidate is fitted jointly with friction; its chi-square, AIC, Akaike weight and
-   leave-one-condition-out error are compared. ``none`` when the baseline fits within the noise
-   (chi-square p-value above ``alpha``) or no candidate beats it by ``aic_margin`` and on held-out
-   conditions; otherwise the best candidate is added, verified by real runs at its fitted
-   strength, and the gap before and after is reported.
+   leave-one-condition-out error are compared. ``none`` when no candidate beats the baseline by
+   ``aic_margin`` and on held-out conditions (the baseline's chi-square p-value against ``alpha``
+   is reported beside it); otherwise the best candidate is added, verified by real runs at its
+   fitted strength, and the gap before and after is reported.
 """
 from __future__ import annotations
 
@@ -325,13 +325,16 @@ class Discovery:
         return d0, np.mean([np.interp(d0, d, f) for d, f in curves], axis=0)
 
     # -- statistics
-    def chi2(self, preds, which=None) -> float:
-        """Generalised chi-square of binned residuals, bins of one test correlated (self.weights)."""
+    def chi2(self, preds, which=None, reference=None) -> float:
+        """Generalised chi-square of binned residuals against the measurements (or against the
+        curves of reference, per test at the measured displacements), bins of one test correlated
+        (self.weights)."""
         total = 0.0
         for k, (t, p) in enumerate(zip(self.tests, preds)):
             if which is not None and k not in which:
                 continue
-            r = bin_means(p - t.f, self.idx[k], self.s.bins)[self.ok[k]]
+            ref = t.f if reference is None else reference[k]
+            r = bin_means(p - ref, self.idx[k], self.s.bins)[self.ok[k]]
             total += float(r @ self.weights[k] @ r)
         return total
 
@@ -473,6 +476,39 @@ class Discovery:
         return {"strength": mid, "relative_change": {t.name: float(np.mean(e - b) / max(np.mean(np.abs(b)), 1e-9))
                                                      for t, b, e in zip(self.tests, base, eff)}}
 
+    def _detection(self, sur: Surrogate, model, friction: float, points: int = 13) -> dict:
+        """How strong the effect must be to be seen in these tests with this noise: if the truth were
+        the effect at strength s (at the baseline's friction), the baseline's best friction would
+        still leave a chi-square delta_chi2(s); the effect is detectable where that exceeds the AIC
+        margin plus the penalty of its extra parameter. Strengths over the design's range."""
+        lo, hi = self.s.friction_range
+        mus = np.linspace(lo, hi, 41)
+        base = [sur.predict(None, m) for m in mus]
+        if model == RIG:
+            top = self._fit_bounds_rig()
+            grid = top * np.geomspace(1e-3, 1.0, points)
+        elif model == "hertz_contact":
+            a, b = sur.bounds(model)
+            grid = np.geomspace(a, b, points)
+        else:
+            a, b = sur.bounds(model)
+            grid = np.linspace(a, b, points)
+        threshold = self.s.aic_margin + 2.0
+        delta = []
+        for p in grid:
+            truth = sur.predict(model, friction, float(p))
+            delta.append(min(self.chi2(b_, reference=truth) for b_ in base))
+        strengths = [(1.0 / p if p > 0 else math.inf) if model == RIG else float(p) for p in grid]
+        seen = [st for st, d in zip(strengths, delta) if d >= threshold]
+        if model == RIG:
+            summary = f"k_rig <= {max(seen):.3g}" if seen else "not within the design range"
+        elif model == "wall_friction":
+            summary = (", ".join(f"{st:.3g}" for st in seen) if seen else "not within the design range")
+        else:
+            summary = f">= {min(seen):.3g}" if seen else "not within the design range"
+        return {"threshold_chi2": threshold, "strengths": strengths, "delta_chi2": [float(d) for d in delta],
+                "detectable": summary}
+
     def _fit_bounds_rig(self) -> float:
         """Largest rig compliance [m/N] fitted: the whole last displacement at the largest force."""
         dmax = max(float(t.d[-1]) for t in self.tests) * 1e-3
@@ -526,7 +562,8 @@ class Discovery:
             cands.append({"effect": e, "strength": strength, "strength_unit": EFFECTS[e][1], "friction": m,
                           "chi2": c2, "dof": max(n_bins - 2, 1), "aic": aic, "delta_aic": aic_b - aic,
                           "loo_chi2": loo, "rmse_surrogate_N": self.rmse(sur.predict(e, m, p)),
-                          "signature": self._signature(sur, e, mu_b), "_param": p})
+                          "signature": self._signature(sur, e, mu_b), "detection": self._detection(sur, e, mu_b),
+                          "_param": p})
             self.log(f"  {e}: strength {strength:.4g}, friction {m:.3f}, chi2 {c2:.1f}, "
                      f"dAIC {aic_b - aic:.1f}, LOO {loo if loo is None else round(loo, 1)}")
         aics = np.array([aic_b] + [c["aic"] for c in cands])
@@ -538,9 +575,13 @@ class Discovery:
         within_noise = p_b >= s.alpha
         qualified = [c for c in cands if c["delta_aic"] >= s.aic_margin
                      and (c["loo_chi2"] is None or loo_b is None or c["loo_chi2"] < loo_b)]
+        # The goodness-of-fit p-value alone decides nothing: against one named alternative the
+        # likelihood ratio (here the AIC drop, with the held-out check and the real runs below) is
+        # the more powerful test, so an effect can be named although the baseline's overall
+        # chi-square is within the noise.
         for c in cands:
-            c["qualifies"] = (not within_noise) and c in qualified
-        winner = None if within_noise or not qualified else min(qualified, key=lambda c: c["aic"])
+            c["qualifies"] = c in qualified
+        winner = min(qualified, key=lambda c: c["aic"]) if qualified else None
         # verification: real runs of the baseline and of the improved model
         base_curves = self._verify("baseline", round(mu_b, 4), {})
         base_pred = [np.interp(t.d, d, f) for t, (d, f) in zip(tests, base_curves)]
@@ -564,12 +605,14 @@ class Discovery:
         if rejected:
             reason = (f"{rejected['effect']} scored best on the surrogate but did not shrink the gap in real "
                       f"runs ({gap_before:.3g} -> {rejected['gap_after']:.3g} N)")
-        elif within_noise:
-            reason = "the baseline fits within the noise"
+        elif winner is None and within_noise:
+            reason = (f"the baseline fits within the noise (p = {p_b:.2g}) and no candidate beats it by the AIC "
+                      "margin and on held-out conditions")
         elif winner is None:
             reason = "no candidate beats the baseline by the AIC margin and on held-out conditions"
         else:
-            reason = f"{winner['effect']} has the lowest AIC of the candidates that beat the baseline"
+            reason = f"{winner['effect']} has the lowest AIC of the candidates that beat the baseline" + (
+                f" (the baseline's chi-square alone, p = {p_b:.2g}, is within the noise)" if within_noise else "")
         report = {
             "missing_effect": winner["effect"] if winner else "none",
             "strength": winner["strength"] if winner else None,
@@ -707,14 +750,17 @@ def report_markdown(rep: dict) -> str:
              f"- Confidence (Akaike weight of the answer): "
              f"{'-' if rep['confidence'] is None else format(rep['confidence'], '.2f')}. Simulations used: {rep['runs']}.",
              "", "## Candidates", "",
-             "| effect | strength | friction | chi-square | ΔAIC vs baseline | Akaike weight | held-out chi-square | qualifies |",
-             "|---|---|---|---|---|---|---|---|",
+             "| effect | strength | friction | chi-square | ΔAIC vs baseline | Akaike weight | held-out chi-square | qualifies | detectable at |",
+             "|---|---|---|---|---|---|---|---|---|",
              f"| baseline | - | {b['friction']:.3f} | {b['chi2']:.1f} | 0 | {b['akaike_weight']:.3f} | "
-             f"{_num(b['loo_chi2'])} | - |"]
+             f"{_num(b['loo_chi2'])} | - | - |"]
     for c in rep["candidates"]:
         lines.append(f"| {c['effect']} | {c['strength']:.4g} | {c['friction']:.3f} | {c['chi2']:.1f} | "
                      f"{c['delta_aic']:.1f} | {c['akaike_weight']:.3f} | {_num(c['loo_chi2'])} | "
-                     f"{'yes' if c['qualifies'] else 'no'} |")
+                     f"{'yes' if c['qualifies'] else 'no'} | {c['detection']['detectable']} |")
+    lines += ["", "*Detectable at*: the strengths at which the effect, were it the truth at the baseline's "
+              "friction, would leave the best baseline a chi-square above the AIC margin plus its extra "
+              "parameter, with this noise: weaker effects cannot be told from the scatter of these tests."]
     lines += ["", "## Signatures", "",
               "Relative change of each test's mean force with the effect at mid-range, at the baseline friction.", "",
               "| effect | " + " | ".join(t["test"] for t in rep["tests"]) + " |",

@@ -44,33 +44,49 @@ def _monotone(values) -> str:
     return "not monotone"
 
 
-def reproduce(cfg: CompressionConfig, preset_name: str, out, log=print) -> dict:
+def _spread(values) -> str:
+    """'mean' for one value, 'mean ± sd' over several (packing seeds)."""
+    v = np.asarray(values, float)
+    return f"{v.mean():.2f}" if len(v) == 1 else f"{v.mean():.2f} ± {v.std(ddof=1):.2f}"
+
+
+def reproduce(cfg: CompressionConfig, preset_name: str, out, log=print, seeds=None) -> dict:
+    """The three studies; with several seeds every point is pressed on each packing and the report
+    gives the mean ± standard deviation over them (trends are judged on the means)."""
     ref = paper_results()
     out = Path(out)
+    seeds = [int(x) for x in (seeds or [cfg.seed])]
     studies = {}
     frics = ref["dem_calibration"]["friction_sweep"]["friction"]
     vels = ref["velocity_sweep"]["plate_velocity_m_s"]
     thick = ref["thickness_sweep"]["layer_thickness_m"]
     base = replace(cfg, press_depth=max(cfg.press_depth, 0.0042))
+    by_seed = {"seed": [str(x) for x in seeds]} if len(seeds) > 1 else {}
+    if not by_seed:
+        base = replace(base, seed=seeds[0])
     log("study 1: friction")
-    studies["friction"] = run_sweep(base, {"friction": [str(x) for x in frics]}, out / "friction", log=log,
-                                    beds_dir=out / "beds")
+    studies["friction"] = run_sweep(base, {"friction": [str(x) for x in frics], **by_seed}, out / "friction",
+                                    log=log, beds_dir=out / "beds")
     log("study 2: plate velocity")
-    studies["velocity"] = run_sweep(base, {"plate_velocity": [str(x) for x in vels]}, out / "velocity", log=log,
-                                    beds_dir=out / "beds")
+    studies["velocity"] = run_sweep(base, {"plate_velocity": [str(x) for x in vels], **by_seed}, out / "velocity",
+                                    log=log, beds_dir=out / "beds")
     log("study 3: layer thickness")
     th_cfg = replace(base, plate_velocity=ref["thickness_sweep"]["plate_velocity_mm_per_min"] / 60000.0)
-    studies["thickness"] = run_sweep(th_cfg, {"layer_thickness": [str(x) for x in thick]}, out / "thickness",
-                                     log=log, beds_dir=out / "beds")
+    studies["thickness"] = run_sweep(th_cfg, {"layer_thickness": [str(x) for x in thick], **by_seed},
+                                     out / "thickness", log=log, beds_dir=out / "beds")
 
-    def curve(study, row):
-        return read_record(out / study / row["run"] / "force_displacement.csv")
+    def curves(study, key, value):
+        """The curves of every packing at one value of the study's key."""
+        rows = [r for r in studies[study] if float(r[key]) == float(value)]
+        return rows, [read_record(out / study / r["run"] / "force_displacement.csv") for r in rows]
 
     lines = [f"# Reproduction of the paper's compression studies ({preset_name} preset)", "",
              f"Made by `arrester reproduce --preset {preset_name} --out {out}`. Settings: "
              f"box {list(cfg.box_size)} m, plate {list(cfg.plate_size)} m, layer {cfg.layer_thickness} m "
              f"(friction and velocity studies), kn {cfg.kn:g} N/m, ks {cfg.ks:g} N/m, damping {cfg.damping}, "
-             f"seed {cfg.seed}, pressing inertia scale {cfg.press_mass_scale:g} (see docs/compression.md on its "
+             + (f"seed {seeds[0]}" if len(seeds) == 1 else
+                f"packing seeds {', '.join(map(str, seeds))} (our values: mean ± standard deviation over them)")
+             + f", pressing inertia scale {cfg.press_mass_scale:g} (see docs/compression.md on its "
              "effect). Forces are the plate's normal force; the paper's are for its full rig "
              "(0.1 x 0.1 m plate, 0.343 x 0.236 m box).", ""]
     fr = ref["dem_calibration"]["friction_sweep"]
@@ -78,37 +94,43 @@ def reproduce(cfg: CompressionConfig, preset_name: str, out, log=print) -> dict:
               "| friction | paper F(0.9255 mm) [N] | ours [N] | paper F(4.2 mm) [N] | ours [N] | ours R² linear | stage-2/stage-1 slope |",
               "|---|---|---|---|---|---|---|"]
     ours_42 = []
-    for mu, p1, p2, row in zip(frics, fr["force_at_stage1_end_N"], fr["force_at_4p2mm_N"], studies["friction"]):
-        d, f = curve("friction", row)
-        f1, f2 = np.interp(0.9255, d, f), np.interp(4.2, d, f)
-        ours_42.append(f2)
-        s1, s2 = _stage_slopes(d, f, 0.9255)
-        lines.append(f"| {mu} | {p1} | {f1:.2f} | {p2} | {f2:.2f} | {_linearity(d, f):.3f} | {s2 / s1 if s1 else float('nan'):.2f} |")
+    for mu, p1, p2 in zip(frics, fr["force_at_stage1_end_N"], fr["force_at_4p2mm_N"]):
+        _, cs = curves("friction", "friction", mu)
+        f1 = [np.interp(0.9255, d, f) for d, f in cs]
+        f2 = [np.interp(4.2, d, f) for d, f in cs]
+        ours_42.append(float(np.mean(f2)))
+        ratio = [b / a if a else float("nan") for a, b in (_stage_slopes(d, f, 0.9255) for d, f in cs)]
+        lin = np.mean([_linearity(d, f) for d, f in cs])
+        lines.append(f"| {mu} | {p1} | {_spread(f1)} | {p2} | {_spread(f2)} | {lin:.3f} | {np.mean(ratio):.2f} |")
     lines += ["", f"Trend of F(4.2 mm) with friction: paper {_monotone(fr['force_at_4p2mm_N'])}, "
               f"ours {_monotone(ours_42)}.", "", "![friction](friction/sweep.png)", ""]
     vs = ref["velocity_sweep"]
     lines += ["## Study 2: plate velocity (paper Fig. 20)", "",
               "| velocity [m/s] | paper F(4 mm) [N] | ours [N] | ours R² linear |", "|---|---|---|---|"]
     ours_4 = []
-    for v, p, row in zip(vels, vs["force_at_4mm_N"], studies["velocity"]):
-        d, f = curve("velocity", row)
-        ours_4.append(np.interp(4.0, d, f))
-        lines.append(f"| {v} | {p} | {ours_4[-1]:.2f} | {_linearity(d, f):.3f} |")
+    for v, p in zip(vels, vs["force_at_4mm_N"]):
+        _, cs = curves("velocity", "plate_velocity", v)
+        f4 = [np.interp(4.0, d, f) for d, f in cs]
+        ours_4.append(float(np.mean(f4)))
+        lines.append(f"| {v} | {p} | {_spread(f4)} | {np.mean([_linearity(d, f) for d, f in cs]):.3f} |")
     slope = np.polyfit(vels, ours_4, 1)[0]
     pslope = np.polyfit(vels, vs["force_at_4mm_N"], 1)[0]
     lines += ["", f"Trend with velocity: paper {_monotone(vs['force_at_4mm_N'])} ({pslope:.0f} N per m/s), "
-              f"ours {_monotone(ours_4)} ({slope:.0f} N per m/s, least squares). One packing seed: the "
-              "differences between neighbouring speeds include how the plate meets the pebbles under it, "
-              "which changes from run to run as the plate's arrival time changes.", "",
+              f"ours {_monotone(ours_4)} ({slope:.0f} N per m/s, least squares). "
+              + ("One packing seed: the differences between neighbouring speeds include how the plate meets "
+                 "the pebbles under it, which changes from run to run as the plate's arrival time changes."
+                 if len(seeds) == 1 else f"Means over {len(seeds)} packings."), "",
               "![velocity](velocity/sweep.png)", ""]
     ts = ref["thickness_sweep"]
     lines += ["## Study 3: layer thickness (paper Fig. 21)", "",
               "| thickness [m] | paper F(3.5 mm) [N] | ours [N] | porosity | ours R² linear |", "|---|---|---|---|---|"]
     ours_35 = []
-    for h, p, row in zip(thick, ts["force_at_3p5mm_N"], studies["thickness"]):
-        d, f = curve("thickness", row)
-        ours_35.append(np.interp(3.5, d, f))
-        lines.append(f"| {h} | {p} | {ours_35[-1]:.2f} | {row.get('porosity', float('nan')):.3f} | {_linearity(d, f):.3f} |")
+    for h, p in zip(thick, ts["force_at_3p5mm_N"]):
+        rows, cs = curves("thickness", "layer_thickness", h)
+        f35 = [np.interp(3.5, d, f) for d, f in cs]
+        ours_35.append(float(np.mean(f35)))
+        por = np.mean([r.get("porosity", float("nan")) for r in rows])
+        lines.append(f"| {h} | {p} | {_spread(f35)} | {por:.3f} | {np.mean([_linearity(d, f) for d, f in cs]):.3f} |")
     lines += ["", f"Trend with thickness: paper's numbers {_monotone(ts['force_at_3p5mm_N'])} (its text says "
               f"decreasing), ours {_monotone(ours_35)}.", "", "![thickness](thickness/sweep.png)", ""]
     atomic_write(out / "report.md", "\n".join(lines) + "\n")

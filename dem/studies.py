@@ -153,6 +153,14 @@ def _press_job(cfg_dict: dict, bed_path: str, folder: str, threads: int, plot: b
     return summary
 
 
+def _bed_job(cfg_dict: dict, bed_path: str, threads: int) -> str:
+    """Worker entry: build and checkpoint one bed."""
+    import numba
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    from .config import from_mapping
+    return str(ensure_bed(from_mapping(cfg_dict), bed_path))
+
+
 def run_presses(runs, out, settle_with: CompressionConfig, scheduler=None, workers: int | None = None,
                 log=print, beds_dir=None, progress=None, plot: bool = True) -> list[dict]:
     """Press every (name, config) in runs that has no out/name/summary.json yet; returns every run's
@@ -164,11 +172,20 @@ def run_presses(runs, out, settle_with: CompressionConfig, scheduler=None, worke
     for name, c in runs:
         bc = bed_config(c, settle_with=settle_with)
         beds.setdefault(bed_key(bc), bc)
-    for key, bc in beds.items():
-        p = beds_dir / f"bed_{key}.npz"
-        if not p.exists():
-            log(f"building bed {key} (layer {bc.layer_thickness} m, seed {bc.seed})")
-        ensure_bed(bc, p)
+    missing = [(key, bc) for key, bc in beds.items() if not (beds_dir / f"bed_{key}.npz").exists()]
+    for key, bc in missing:
+        log(f"building bed {key} (layer {bc.layer_thickness} m, seed {bc.seed})")
+    n_pool = min(len(missing), workers or os.cpu_count() or 1)
+    if scheduler or n_pool <= 1:
+        for key, bc in missing:
+            ensure_bed(bc, beds_dir / f"bed_{key}.npz")
+    else:  # several beds: one process each, one thread each (a small bed does not use two cores well)
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+        threads = max(1, (os.cpu_count() or 1) // n_pool)
+        with ProcessPoolExecutor(n_pool, mp_context=mp.get_context("spawn")) as pool:
+            list(pool.map(_bed_job, [bc.to_dict() for _, bc in missing],
+                          [str(beds_dir / f"bed_{key}.npz") for key, _ in missing], [threads] * len(missing)))
     todo = [(n, c) for n, c in runs if not (out / n / "summary.json").exists()]
     log(f"{len(runs)} runs, {len(runs) - len(todo)} already done, {len(todo)} to run")
     jobs = [(c.to_dict(), str(beds_dir / f"bed_{bed_key(bed_config(c, settle_with))}.npz"), str(out / n))

@@ -59,3 +59,44 @@ def test_cli_bad_input_exits_2_without_traceback(tmp_path, capsys):
     assert not (tmp_path / "o" / "summary.json").exists()
     rc = main(["compress", "--config", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "o")])
     assert rc == 2 and "not found" in capsys.readouterr().err
+
+
+def test_reproduce_reports_the_mean_and_spread_over_packing_seeds(tmp_path, monkeypatch):
+    """The report's arithmetic over several seeds, on known straight-line curves (no simulation):
+    F = slope x d with slope = 100 x value + seed, so the mean and sd over seeds are known."""
+    import itertools
+
+    import numpy as np
+
+    import dem.reproduce as R
+    from dem.config import preset
+
+    def fake_sweep(cfg, vary, out, log=None, beds_dir=None):
+        rows = []
+        keys = list(vary)
+        for combo in itertools.product(*(vary[k] for k in keys)):
+            values = dict(zip(keys, combo))
+            name = "_".join(f"{k}-{v}" for k, v in values.items())
+            slope = 100 * float(values[keys[0]]) + int(values.get("seed", cfg.seed))
+            d = np.linspace(0, 4.5, 46)
+            (out / name).mkdir(parents=True, exist_ok=True)
+            (out / name / "force_displacement.csv").write_text(
+                "displacement_mm,force_N\n" + "".join(f"{a},{slope * a}\n" for a in d))
+            rows.append({**values, "run": name, "porosity": 0.4})
+        return rows
+
+    monkeypatch.setattr(R, "run_sweep", fake_sweep)
+    res = R.reproduce(preset("quick"), "quick", tmp_path, log=lambda m: None, seeds=[1, 3])
+    # friction 0.2: slopes 21 and 23 -> F(4.2 mm) 88.2 and 96.6, mean 92.4, sd 5.94
+    assert res["friction_F4p2"][0] == pytest.approx(92.4)
+    text = (tmp_path / "report.md").read_text()
+    assert "92.40 ± 5.94" in text and "packing seeds 1, 3" in text
+    single = R.reproduce(preset("quick"), "quick", tmp_path / "one", log=lambda m: None, seeds=[3])
+    assert single["friction_F4p2"][0] == pytest.approx(23 * 4.2)
+
+
+def test_reproduce_refuses_bad_seeds(tmp_path, capsys):
+    rc = main(["reproduce", "--preset", "quick", "--seeds", "1,x", "--out", str(tmp_path / "r")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--seeds '1,x'" in err and "Traceback" not in err
+    assert not (tmp_path / "r" / "report.md").exists()

@@ -89,11 +89,12 @@ def test_surrogate_interpolates_between_design_points_and_maps_rig_compliance_ex
 
 # ----- hidden effects on the tiny scene ---------------------------------------------------------
 SETTINGS = DiscoverySettings(friction_levels=4, levels=TINY_LEVELS, design_seeds=3, noise_seeds=2)
-# Hidden effects the tiny scene can show: their signature stands clear of its ~25 % scatter across
-# packings. hertz_contact, rolling_resistance, wall_friction and viscous_damping change its curves
-# by less than that (docs/discovery.md, confusion table): on this scene the workflow answers none
+# Hidden effects the tiny scene can show: their signature stands clear of its 30-50 % scatter across
+# packings (a machine of 2e4 N/m; at 3e4 N/m one packing in two hides it). hertz_contact,
+# rolling_resistance, wall_friction and viscous_damping change its curves by less than that
+# (docs/discovery.md, confusion table and scatter study): on this scene the workflow answers none
 # for them, which benchmarks/discovery_confusion.py records.
-HIDDEN = {"rig_compliance": 3e4}
+HIDDEN = {"rig_compliance": 2e4}
 
 
 @pytest.fixture(scope="module")
@@ -131,6 +132,12 @@ def test_hidden_effect_is_named_recovered_and_closes_the_gap(scene, effect):
     assert rep["missing_effect"] == effect, json.dumps(rep["candidates"], indent=1)[:2000]
     assert rep["strength"] == pytest.approx(HIDDEN[effect], rel=0.3)
     assert rep["gap_after"] <= 0.5 * rep["gap_before"]
+    # the detection limit agrees: the hidden strength is within what these tests can show
+    det = next(c for c in rep["candidates"] if c["effect"] == effect)["detection"]
+    seen = [st for st, d in zip(det["strengths"], det["delta_chi2"]) if d >= det["threshold_chi2"]]
+    if effect == "rig_compliance":
+        assert seen and max(seen) >= HIDDEN[effect]  # softer machines than the hidden one are seen too
+    assert det["detectable"] in (scene[1] / f"out_{effect}" / "report.md").read_text()
 
 
 def test_rig_compliance_of_the_engine_equals_the_mapped_rigid_curve(scene):

@@ -216,7 +216,15 @@ def run_reproduce(args) -> int:
     from dem.config import apply_overrides, preset
     cfg = apply_overrides(preset(args.preset), args.set).check()
     out = _out_dir(args.out)
-    reproduce(cfg, args.preset, out, log=_log)
+    seeds = None
+    if args.seeds:
+        try:
+            seeds = [int(x) for x in args.seeds.split(",") if x.strip()]
+        except ValueError:
+            raise InputError(f"--seeds {args.seeds!r}: expected packing seeds as integers, e.g. --seeds 1,2,3") from None
+        if not seeds or min(seeds) < 0:
+            raise InputError(f"--seeds {args.seeds!r}: expected non-negative integers, e.g. --seeds 1,2,3")
+    reproduce(cfg, args.preset, out, log=_log, seeds=seeds)
     _log(f"wrote {out / 'report.md'}")
     return 0
 
@@ -248,5 +256,7 @@ def register_compression(sub) -> None:
     p = sub.add_parser("reproduce", help="the paper's three studies and a report beside its numbers")
     p.add_argument("--preset", choices=("quick", "paper"), required=True)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--seeds", default="", help="packing seeds, comma separated: every point on each packing, "
+                   "reported as mean ± standard deviation (default: the config's seed)")
     p.add_argument("--out", required=True)
     p.set_defaults(handler=run_reproduce)

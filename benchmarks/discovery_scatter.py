@@ -1,0 +1,75 @@
+"""Packing scatter against effect signatures: the tiny discovery scene (or a variant) pressed at
+friction 0.4 on several packings, every effect pressed on the same beds; prints, per condition, the
+scatter of the mean force across packings and each effect's change on the same bed (mean and
+standard deviation over the packings).
+
+    python benchmarks/discovery_scatter.py [--set key=value ...] [--conditions 0.005:0.03,0.05:0.03]
+        [--seeds 1,1001,2001,77,78,79] [--work DIR]
+
+Results are in docs/discovery.md ("Why the four effects stay hidden here").
+"""
+from __future__ import annotations
+
+import argparse
+import itertools
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from dem.config import apply_overrides, preset  # noqa: E402
+from dem.discovery import TINY_SCENE, run_name  # noqa: E402
+from dem.studies import read_record, run_presses  # noqa: E402
+
+MODELS = {"base": {}, "viscous 0.9": {"viscous_damping": 0.9}, "rolling 0.6": {"rolling_resistance": 0.6},
+          "walls 0.02": {"wall_friction": 0.02}, "walls 1.5": {"wall_friction": 1.5},
+          "hertz 6e7": {"hertz_contact": 6e7}}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--set", action="append", default=[], help="override of the tiny scene, key=value")
+    ap.add_argument("--conditions", default="0.005:0.03,0.05:0.03,0.005:0.05",
+                    help="plate velocity [m/s]:layer thickness [m], comma separated")
+    ap.add_argument("--seeds", default="1,1001,2001,77,78,79")
+    ap.add_argument("--work", default="discovery_scatter")
+    args = ap.parse_args()
+    cfg = apply_overrides(preset("quick"), list(TINY_SCENE) + args.set).check()
+    conds = [tuple(float(x) for x in c.split(":")) for c in args.conditions.split(",")]
+    seeds = [int(x) for x in args.seeds.split(",")]
+    work = Path(args.work)
+    jobs, keys = [], []
+    for (v, h), (name, fx), sd in itertools.product(conds, MODELS.items(), seeds):
+        c = replace(cfg, plate_velocity=v, layer_thickness=h, seed=sd, friction=0.4, effects=fx).check()
+        jobs.append((run_name(c), c))
+        keys.append((v, h, name, sd))
+    t0 = time.perf_counter()
+    run_presses(jobs, work / "runs", cfg, beds_dir=work / "beds", log=lambda m: None, plot=False)
+    print(f"{len(jobs)} presses in {time.perf_counter() - t0:.0f} s (beds included)")
+    grid = np.linspace(0, cfg.press_depth * 1e3 * 0.98, 40)
+    force = {}
+    for (n, _), k in zip(jobs, keys):
+        d, f = read_record(work / "runs" / n / "force_displacement.csv")
+        force[k] = np.interp(grid, d, f)
+    for v, h in conds:
+        base = np.array([force[(v, h, "base", s)] for s in seeds])
+        bm = base.mean(axis=1)
+        print(f"\n{v * 1e3:g} mm/s, {h * 1e3:g} mm: mean force per packing {np.round(bm, 1).tolist()} N, "
+              f"scatter {bm.std(ddof=1) / bm.mean():.1%}")
+        for name in MODELS:
+            if name == "base":
+                continue
+            e = np.array([force[(v, h, name, s)] for s in seeds])
+            level = e.mean(axis=1) / bm - 1
+            half = len(grid) // 2
+            shape = (e[:, half:].mean(1) / e[:, :half].mean(1)) / (base[:, half:].mean(1) / base[:, :half].mean(1)) - 1
+            print(f"  {name:12s} same packing: level {level.mean():+.1%} ± {level.std(ddof=1):.1%}, "
+                  f"shape (late/early half) {shape.mean():+.1%} ± {shape.std(ddof=1):.1%}")
+
+
+if __name__ == "__main__":
+    main()
