@@ -20,8 +20,8 @@ def run(name):
     test = CompressionTest(cfg)
     test.start_build()
     phases, last, t_last = {}, test.phase, t0
-    print(f"{name}: {test.sim.n_clumps} clumps, {test.sim.n_spheres} spheres raining, "
-          f"dt {test.sim.dt:.3g} s", flush=True)
+    print(f"{name}: {test.sim.n_clumps + test.pending_clumps} clumps raining ({test.sim.n_clumps} simulated, "
+          f"{test.pending_clumps} waiting above the pile), dt {test.sim.dt:.3g} s", flush=True)
     while test.advance(5000):
         if test.phase != last:
             now = time.perf_counter()

@@ -629,7 +629,7 @@ class Simulation:
               "w_center", "w_normal", "w_u", "w_v", "w_half", "w_vel", "w_mat", "w_force",
               "pp_start", "pp_j", "pp_shear", "pw_start", "pw_w", "pw_shear")
     # written since the optional effects; older checkpoints load with zeros
-    _STATE_OPTIONAL = ("pp_roll", "pw_roll")
+    _STATE_OPTIONAL = ("pp_roll", "pw_roll", "pp_force", "pp_point", "pw_force", "pw_point")
 
     def save(self, path, extra: dict | None = None) -> None:
         """Write the whole state to an .npz checkpoint (atomically; no pickle)."""
@@ -697,5 +697,14 @@ class Simulation:
         sim.c_disp2, sim.c_speed2 = np.zeros(n), np.zeros(n)
         sim.s_pos, sim.s_ref = np.zeros((S, 3)), np.zeros((S, 3))
         sim._refresh_spheres()
+        # the last step's contact forces (for contact counts, force chains) onto the new lists
+        last = {k: np.array(arrays[k]) for k in ("pp_force", "pp_point", "pw_force", "pw_point")}
+        old_lists = (np.array(sim.pp_start), np.array(sim.pp_j), np.array(sim.pw_start), np.array(sim.pw_w))
         sim.rebuild()
+        if len(last["pp_force"]) == len(old_lists[1]) and len(last["pw_force"]) == len(old_lists[3]):
+            for a, (start, j) in (("pp", old_lists[:2]), ("pw", old_lists[2:])):
+                for b in ("force", "point"):
+                    NB.carry_shear(getattr(sim, f"{a}_start"), getattr(sim, f"{a}_w" if a == "pw" else "pp_j"),
+                                   getattr(sim, f"{a}_{b}"), start, j, last[f"{a}_{b}"])
+        sim.n_contacts = int(np.any(sim.pp_force != 0, axis=1).sum() + np.any(sim.pw_force != 0, axis=1).sum())
         return sim

@@ -140,6 +140,13 @@ def test_checkpoint_restart_matches_uninterrupted_run(tmp_path):
     half.save(path)
     again = Simulation.load(path)
     assert again.time == pytest.approx(half.time) and again.steps == 60000
+    # a loaded state knows its contacts before it is stepped (counts, forces for force chains)
+    assert again.n_contacts == half.n_contacts > 5
+    for name in ("active_contacts", "active_wall_contacts"):
+        a, b = getattr(again, name)(), getattr(half, name)()
+        order_a, order_b = np.lexsort((a[1], a[0])), np.lexsort((b[1], b[0]))
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x[order_a], y[order_b])
     again.run(60000)
     np.testing.assert_array_equal(again.c_pos, full.c_pos)
     np.testing.assert_array_equal(again.c_vel, full.c_vel)
