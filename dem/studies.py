@@ -161,6 +161,14 @@ def _bed_job(cfg_dict: dict, bed_path: str, threads: int) -> str:
     return str(ensure_bed(from_mapping(cfg_dict), bed_path))
 
 
+def _process_pool(jobs: int, workers: int | None):
+    """(a spawn-context process pool for jobs, numba threads per worker)."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+    n = min(jobs, workers or os.cpu_count() or 1)
+    return ProcessPoolExecutor(n, mp_context=mp.get_context("spawn")), max(1, (os.cpu_count() or 1) // n)
+
+
 def run_presses(runs, out, settle_with: CompressionConfig, scheduler=None, workers: int | None = None,
                 log=print, beds_dir=None, progress=None, plot: bool = True) -> list[dict]:
     """Press every (name, config) in runs that has no out/name/summary.json yet; returns every run's
@@ -175,15 +183,12 @@ def run_presses(runs, out, settle_with: CompressionConfig, scheduler=None, worke
     missing = [(key, bc) for key, bc in beds.items() if not (beds_dir / f"bed_{key}.npz").exists()]
     for key, bc in missing:
         log(f"building bed {key} (layer {bc.layer_thickness} m, seed {bc.seed})")
-    n_pool = min(len(missing), workers or os.cpu_count() or 1)
-    if scheduler or n_pool <= 1:
+    if scheduler or min(len(missing), workers or os.cpu_count() or 1) <= 1:
         for key, bc in missing:
             ensure_bed(bc, beds_dir / f"bed_{key}.npz")
     else:  # several beds: one process each, one thread each (a small bed does not use two cores well)
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-        threads = max(1, (os.cpu_count() or 1) // n_pool)
-        with ProcessPoolExecutor(n_pool, mp_context=mp.get_context("spawn")) as pool:
+        pool, threads = _process_pool(len(missing), workers)
+        with pool:
             list(pool.map(_bed_job, [bc.to_dict() for _, bc in missing],
                           [str(beds_dir / f"bed_{key}.npz") for key, _ in missing], [threads] * len(missing)))
     todo = [(n, c) for n, c in runs if not (out / n / "summary.json").exists()]
@@ -212,11 +217,8 @@ def run_presses(runs, out, settle_with: CompressionConfig, scheduler=None, worke
                 if progress:
                     progress(done, len(jobs))
         else:
-            import multiprocessing as mp
-            from concurrent.futures import ProcessPoolExecutor
-            n = workers or min(len(jobs), os.cpu_count() or 1)
-            threads = max(1, (os.cpu_count() or 1) // n)
-            with ProcessPoolExecutor(n, mp_context=mp.get_context("spawn")) as pool:
+            pool, threads = _process_pool(len(jobs), workers)
+            with pool:
                 for _ in pool.map(_press_job, *zip(*jobs), [threads] * len(jobs), [plot] * len(jobs)):
                     done += 1
                     if progress:
