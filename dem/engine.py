@@ -388,30 +388,13 @@ class Simulation:
         if S == 0:
             self._empty_lists()
         else:
-            cell = 2.0 * float(self.s_rad.max()) + skin
-            lo = self.s_pos.min(axis=0) - 1e-9
-            hi = self.s_pos.max(axis=0) + 1e-9
-            dims = np.maximum(np.ceil((hi - lo) / cell).astype(np.int64), 1)
-            while np.prod(dims) > max(4 * S, 4096):
-                cell *= 1.5
-                dims = np.maximum(np.ceil((hi - lo) / cell).astype(np.int64), 1)
-            ncell = int(np.prod(dims))
-            cell_of = np.empty(S, np.int64)
-            cell_start = np.empty(ncell + 1, np.int64)
-            cell_items = np.empty(S, np.int64)
-            NB.bin_spheres(self.s_pos, lo, cell, dims, cell_of, cell_start, cell_items)
-            counts = np.empty(S, np.int64)
-            dummy_start = np.zeros(S + 1, np.int64)
-            NB.pair_counts(self.s_pos, self.s_rad, self.s_owner, skin, dims, cell_of, cell_start,
-                           cell_items, counts, np.zeros(0, np.int64), dummy_start, False)
-            pp_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-            pp_j = np.empty(int(pp_start[-1]), np.int64)
-            NB.pair_counts(self.s_pos, self.s_rad, self.s_owner, skin, dims, cell_of, cell_start,
-                           cell_items, counts, pp_j, pp_start, True)
+            pp_start, pp_j = self._sphere_pairs(skin)
             pp_shear = np.zeros((len(pp_j), 3))
             if len(old[0]) == S + 1:
                 NB.carry_shear(pp_start, pp_j, pp_shear, old[0], old[1], old[2])
             W = len(self.w_center)
+            counts = np.empty(S, np.int64)
+            dummy_start = np.zeros(S + 1, np.int64)
             NB.wall_counts(self.s_pos, self.s_rad, skin, self.w_center, self.w_normal, self.w_u, self.w_v,
                            self.w_half, counts, np.zeros(0, np.int64), dummy_start, False)
             pw_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
@@ -440,6 +423,41 @@ class Simulation:
         self.s_ref[:] = self.s_pos
         self.w_disp[:] = 0.0
         self.n_rebuilds += 1
+
+    def _sphere_pairs(self, skin: float):
+        """Candidate sphere pairs (CSR: pp_start (S + 1,), pp_j) with a gap below skin [m]: clump
+        pairs from a cell grid on the clumps' bounding spheres, then their spheres."""
+        C, S = self.n_clumps, len(self.s_rad)
+        c_bound = np.empty(C)
+        NB.clump_bounds(self.c_pos, self.c_sph_start, self.s_pos, self.s_rad, c_bound)
+        cell = 2.0 * float(c_bound.max()) + skin
+        lo = self.c_pos.min(axis=0) - 1e-9
+        hi = self.c_pos.max(axis=0) + 1e-9
+        dims = np.maximum(np.ceil((hi - lo) / cell).astype(np.int64), 1)
+        while np.prod(dims) > max(4 * C, 4096):
+            cell *= 1.5
+            dims = np.maximum(np.ceil((hi - lo) / cell).astype(np.int64), 1)
+        cell_of = np.empty(C, np.int64)
+        cell_start = np.empty(int(np.prod(dims)) + 1, np.int64)
+        cell_items = np.empty(C, np.int64)
+        NB.bin_spheres(self.c_pos, lo, cell, dims, cell_of, cell_start, cell_items)
+        counts = np.empty(C, np.int64)
+        no_start = np.zeros(C + 1, np.int64)
+        NB.clump_pair_counts(self.c_pos, c_bound, skin, dims, cell_of, cell_start, cell_items, counts,
+                             np.zeros(0, np.int64), no_start, False)
+        cp_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        cp_b = np.empty(int(cp_start[-1]), np.int64)
+        NB.clump_pair_counts(self.c_pos, c_bound, skin, dims, cell_of, cell_start, cell_items, counts,
+                             cp_b, cp_start, True)
+        counts = np.empty(S, np.int64)
+        no_start = np.zeros(S + 1, np.int64)
+        NB.pair_counts(self.s_pos, self.s_rad, self.s_owner, self.c_pos, c_bound, self.c_sph_start,
+                       cp_start, cp_b, skin, counts, np.zeros(0, np.int64), no_start, False)
+        pp_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        pp_j = np.empty(int(pp_start[-1]), np.int64)
+        NB.pair_counts(self.s_pos, self.s_rad, self.s_owner, self.c_pos, c_bound, self.c_sph_start,
+                       cp_start, cp_b, skin, counts, pp_j, pp_start, True)
+        return pp_start, pp_j
 
     def run(self, n_steps: int) -> None:
         """Advance n_steps time steps (rebuilding neighbours as needed)."""

@@ -34,38 +34,84 @@ def bin_spheres(s_pos, lo, cell, dims, cell_of, cell_start, cell_items):
 
 
 @nb.njit(parallel=True, **JIT)
-def pair_counts(s_pos, s_rad, s_owner, skin, dims, cell_of, cell_start, cell_items, counts, out_j,
-                out_start, fill):
-    """Count (fill=False) or write (fill=True, into out_j at out_start) the candidate partners j > i
-    of each sphere i: other clump, gap below skin. Written segments are sorted by j."""
-    for i in prange(s_pos.shape[0]):
-        c = cell_of[i]
+def clump_bounds(c_pos, c_sph_start, s_pos, s_rad, c_bound):
+    """Bounding radius [m] of each clump about its centre c_pos: max |s_pos - c_pos| + s_rad."""
+    for c in prange(c_pos.shape[0]):
+        R = 0.0
+        for i in range(c_sph_start[c], c_sph_start[c + 1]):
+            d = np.sqrt((s_pos[i, 0] - c_pos[c, 0]) ** 2 + (s_pos[i, 1] - c_pos[c, 1]) ** 2
+                        + (s_pos[i, 2] - c_pos[c, 2]) ** 2) + s_rad[i]
+            if d > R:
+                R = d
+        c_bound[c] = R
+
+
+@nb.njit(parallel=True, **JIT)
+def clump_pair_counts(c_pos, c_bound, skin, dims, cell_of, cell_start, cell_items, counts, out_b,
+                      out_start, fill):
+    """Broad phase: count (fill=False) or write (fill=True) the clumps b > a whose bounding spheres
+    come within skin of clump a's (|x_a - x_b| < R_a + R_b + skin). Written segments sorted by b.
+    A sphere pair within skin always belongs to such a clump pair."""
+    for a in prange(c_pos.shape[0]):
+        c = cell_of[a]
         iz = c % dims[2]
         iy = (c // dims[2]) % dims[1]
         ix = c // (dims[1] * dims[2])
         n = 0
-        base = out_start[i] if fill else 0
+        base = out_start[a] if fill else 0
         for ax in range(max(ix - 1, 0), min(ix + 2, dims[0])):
             for ay in range(max(iy - 1, 0), min(iy + 2, dims[1])):
                 for az in range(max(iz - 1, 0), min(iz + 2, dims[2])):
                     cc = (ax * dims[1] + ay) * dims[2] + az
                     for m in range(cell_start[cc], cell_start[cc + 1]):
-                        j = cell_items[m]
-                        if j <= i or s_owner[j] == s_owner[i]:
+                        b = cell_items[m]
+                        if b <= a:
                             continue
-                        dx = s_pos[j, 0] - s_pos[i, 0]
-                        dy = s_pos[j, 1] - s_pos[i, 1]
-                        dz = s_pos[j, 2] - s_pos[i, 2]
-                        reach = s_rad[i] + s_rad[j] + skin
+                        dx = c_pos[b, 0] - c_pos[a, 0]
+                        dy = c_pos[b, 1] - c_pos[a, 1]
+                        dz = c_pos[b, 2] - c_pos[a, 2]
+                        # the margin keeps rounding from dropping a pair exactly at reach
+                        reach = (c_bound[a] + c_bound[b] + skin) * (1.0 + 1e-9)
                         if dx * dx + dy * dy + dz * dz < reach * reach:
                             if fill:
-                                # insertion keeps the segment sorted by j
                                 p = base + n
-                                while p > base and out_j[p - 1] > j:
-                                    out_j[p] = out_j[p - 1]
+                                while p > base and out_b[p - 1] > b:
+                                    out_b[p] = out_b[p - 1]
                                     p -= 1
-                                out_j[p] = j
+                                out_b[p] = b
                             n += 1
+        counts[a] = n
+
+
+@nb.njit(parallel=True, **JIT)
+def pair_counts(s_pos, s_rad, s_owner, c_pos, c_bound, c_sph_start, cp_start, cp_b, skin, counts,
+                out_j, out_start, fill):
+    """Narrow phase: count (fill=False) or write (fill=True, into out_j at out_start) the candidate
+    partners j > i of each sphere i: spheres of the clumps paired with i's clump (cp_start, cp_b)
+    whose gap to i is below skin. Spheres are numbered clump by clump, so the segments come out
+    sorted by j."""
+    for i in prange(s_pos.shape[0]):
+        a = s_owner[i]
+        xi, yi, zi, ri = s_pos[i, 0], s_pos[i, 1], s_pos[i, 2], s_rad[i]
+        n = 0
+        base = out_start[i] if fill else 0
+        for m in range(cp_start[a], cp_start[a + 1]):
+            b = cp_b[m]
+            dx = c_pos[b, 0] - xi
+            dy = c_pos[b, 1] - yi
+            dz = c_pos[b, 2] - zi
+            reach = (ri + c_bound[b] + skin) * (1.0 + 1e-9)
+            if dx * dx + dy * dy + dz * dz >= reach * reach:
+                continue
+            for j in range(c_sph_start[b], c_sph_start[b + 1]):
+                dx = s_pos[j, 0] - xi
+                dy = s_pos[j, 1] - yi
+                dz = s_pos[j, 2] - zi
+                reach = ri + s_rad[j] + skin
+                if dx * dx + dy * dy + dz * dz < reach * reach:
+                    if fill:
+                        out_j[base + n] = j
+                    n += 1
         counts[i] = n
 
 

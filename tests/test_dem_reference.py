@@ -108,6 +108,28 @@ def test_fast_contact_kernel_matches_slow_reference(seed):
     np.testing.assert_allclose(sim.c_torque, T_ref, rtol=0, atol=1e-10 * scale * 0.01)
 
 
+@pytest.mark.parametrize("seed", [1, 2])
+def test_neighbour_lists_match_brute_force(seed):
+    """The two-level search (clump bounding spheres, then spheres) finds exactly the sphere pairs
+    of different clumps with a gap below the skin, each sphere's partners ascending."""
+    templates, tid, pos, q, vel, angvel, walls, mats = random_scene(seed, n=80)
+    # an elongated clump too: bounding spheres much larger than its spheres
+    templates.append(ClumpTemplate.from_spheres(np.column_stack([np.linspace(-0.012, 0.012, 7),
+                                                                 np.zeros(7), np.zeros(7)]),
+                                                np.full(7, 0.002), 2777.0, cells_on_short_side=12))
+    tid[::7] = len(templates) - 1
+    for skin in (1e-4, 2e-3, 8e-3):
+        sim = Simulation(templates, tid, pos, q, walls, materials=mats, skin=skin)
+        d = np.linalg.norm(sim.s_pos[:, None, :] - sim.s_pos[None, :, :], axis=2)
+        reach = sim.s_rad[:, None] + sim.s_rad[None, :] + skin
+        close = (d < reach) & (sim.s_owner[:, None] != sim.s_owner[None, :])
+        close &= np.arange(sim.n_spheres)[:, None] < np.arange(sim.n_spheres)[None, :]
+        i, j = np.nonzero(close)  # row-major: by i, then ascending j
+        assert len(i) > 50
+        np.testing.assert_array_equal(np.diff(sim.pp_start), np.bincount(i, minlength=sim.n_spheres))
+        np.testing.assert_array_equal(sim.pp_j, j)
+
+
 def _settle_scene(threads, steps=100000):
     templates, tid, pos, q, vel, angvel, walls, mats = random_scene(7, n=60, box=(0.08, 0.06, 0.2))
     k = np.arange(len(tid))  # a loose lattice, 20 mm apart, that falls into a heap
