@@ -420,6 +420,15 @@ class Simulation:
         self.rv_start = np.zeros(S + 1, np.int64)
         self.rv_pair = np.zeros(len(self.pp_j), np.int64)
         NB.reverse_index(self.pp_start, self.pp_j, self.rv_start, self.rv_pair, np.zeros(S, np.int64))
+        self.pp_i = np.repeat(np.arange(S, dtype=np.int64), np.diff(self.pp_start))
+        self.pw_i = np.repeat(np.arange(S, dtype=np.int64), np.diff(self.pw_start))
+        per_sphere = np.diff(self.pp_start) + np.diff(self.rv_start) + np.diff(self.pw_start)
+        per_clump = np.add.reduceat(per_sphere, self.c_sph_start[:-1]) if S else np.zeros(self.n_clumps, np.int64)
+        per_clump[np.diff(self.c_sph_start) == 0] = 0
+        self.ce_start = np.concatenate([[0], np.cumsum(per_clump)]).astype(np.int64)
+        self.ce = np.empty(int(self.ce_start[-1]), np.int64)
+        NB.clump_entries(self.c_sph_start, self.pp_start, self.rv_start, self.rv_pair, self.pw_start,
+                         self.ce_start, self.ce)
         self.s_ref[:] = self.s_pos
         self.w_disp[:] = 0.0
         self.n_rebuilds += 1
@@ -471,9 +480,9 @@ class Simulation:
                 self.c_inertia, self.c_force, self.c_torque, self.c_fixed, self.c_sph_start,
                 self.c_disp2, self.c_speed2,
                 self.s_local, self.s_pos, self.s_ref, self.s_rad, self.s_owner, self.s_mat,
-                self.pp_start, self.pp_j, self.pp_shear, self.pp_force, self.pp_point,
-                self.rv_start, self.rv_pair,
-                self.pw_start, self.pw_w, self.pw_shear, self.pw_force, self.pw_point,
+                self.pp_i, self.pp_j, self.pp_shear, self.pp_force, self.pp_point,
+                self.ce_start, self.ce,
+                self.pw_i, self.pw_w, self.pw_shear, self.pw_force, self.pw_point,
                 self.w_center, self.w_normal, self.w_u, self.w_v, self.w_half, self.w_vel, self.w_mat,
                 self.w_force, self.w_torque, self.w_force_sum, self.w_disp,
                 self.kn_tab, self.ks_tab, self.mu_tab, self._counters, self.pp_roll, self.pw_roll,

@@ -1,9 +1,9 @@
 """Numba kernels of the DEM step. Pure, allocation-free, ``nogil``; each writes only its own rows.
 
 Conventions: clump arrays are indexed by clump c, sphere arrays by sphere i; sphere-sphere candidate
-pairs form a CSR list by the lower sphere index (``pp_start``, ``pp_j``) with a reverse CSR
-(``rv_start``, ``rv_pair``) for the higher index; sphere-wall candidates form a CSR list by sphere
-(``pw_start``, ``pw_w``). Forces stored per pair act on the lower sphere (on the sphere for walls).
+pairs form a CSR list by the lower sphere index (``pp_start``, ``pp_j``); sphere-wall candidates form
+a CSR list by sphere (``pw_start``, ``pw_w``); each clump's entries in both lists, signed, form a CSR
+list by clump (``ce_start``, ``ce``, see neighbors.clump_entries). Forces stored per pair act on the lower sphere (on the sphere for walls).
 Quaternions are (w, x, y, z), body to world.
 """
 import numba as nb
@@ -238,111 +238,121 @@ def _clear(k, a, b, c):
         c[k, m] = 0.0
 
 
+@nb.njit(inline="always", **JIT)
+def _clear_if_set(k, a, b, c):
+    """Zero row k of a, b and c unless it is zero already (a pair out of contact stays untouched)."""
+    if (a[k, 0] != 0.0 or a[k, 1] != 0.0 or a[k, 2] != 0.0 or b[k, 0] != 0.0 or b[k, 1] != 0.0
+            or b[k, 2] != 0.0 or c[k, 0] != 0.0 or c[k, 1] != 0.0 or c[k, 2] != 0.0):
+        _clear(k, a, b, c)
+
+
 @nb.njit(parallel=True, **JIT)
 def contact_forces(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
-                   pp_start, pp_j, pp_shear, pp_force, pp_point,
-                   pw_start, pw_w, pw_shear, pw_force, pw_point,
+                   pp_i, pp_j, pp_shear, pp_force, pp_point,
+                   pw_i, pw_w, pw_shear, pw_force, pw_point,
                    w_center, w_normal, w_u, w_v, w_half, w_vel, w_mat,
                    kn_tab, ks_tab, mu_tab, dt):
-    """Forces of every candidate contact (sphere-sphere and sphere-wall). Returns the active count."""
+    """Forces of every candidate contact: sphere pairs k = (pp_i[k], pp_j[k]) and sphere-wall
+    pairs k = (pw_i[k], pw_w[k]). Returns the active count."""
     n_active = 0
-    for i in prange(s_pos.shape[0]):
-        ci = s_owner[i]
-        mi = s_mat[i]
-        for k in range(pp_start[i], pp_start[i + 1]):
-            j = pp_j[k]
-            ov, nx, ny, nz, px, py, pz, vrx, vry, vrz = _sphere_pair(s_pos, s_rad, c_pos, c_vel, c_angvel,
-                                                                   i, j, ci, s_owner[j])
-            if ov <= 0.0:
-                _clear(k, pp_shear, pp_force, pp_force)
-                continue
-            n_active += 1
-            _store_point(pp_point, k, px, py, pz)
-            mj = s_mat[j]
-            _contact_law(nx, ny, nz, ov, vrx, vry, vrz, k, pp_shear, pp_force,
-                         kn_tab[mi, mj], ks_tab[mi, mj], mu_tab[mi, mj], dt)
-        for k in range(pw_start[i], pw_start[i + 1]):
-            w = pw_w[k]
-            ov, nx, ny, nz, px, py, pz, vrx, vry, vrz = _sphere_wall(
-                s_pos, s_rad, c_pos, c_vel, c_angvel, i, ci, w, w_center, w_normal, w_u, w_v, w_half, w_vel)
-            if ov <= 0.0:
-                _clear(k, pw_shear, pw_force, pw_force)
-                continue
-            n_active += 1
-            _store_point(pw_point, k, px, py, pz)
-            mw = w_mat[w]
-            _contact_law(nx, ny, nz, ov, vrx, vry, vrz, k, pw_shear, pw_force,
-                         kn_tab[mi, mw], ks_tab[mi, mw], mu_tab[mi, mw], dt)
+    for k in prange(pp_j.shape[0]):
+        i = pp_i[k]
+        j = pp_j[k]
+        ov, nx, ny, nz, px, py, pz, vrx, vry, vrz = _sphere_pair(s_pos, s_rad, c_pos, c_vel, c_angvel,
+                                                               i, j, s_owner[i], s_owner[j])
+        if ov <= 0.0:
+            _clear_if_set(k, pp_shear, pp_force, pp_force)
+            continue
+        n_active += 1
+        _store_point(pp_point, k, px, py, pz)
+        mi, mj = s_mat[i], s_mat[j]
+        _contact_law(nx, ny, nz, ov, vrx, vry, vrz, k, pp_shear, pp_force,
+                     kn_tab[mi, mj], ks_tab[mi, mj], mu_tab[mi, mj], dt)
+    for k in prange(pw_w.shape[0]):
+        i = pw_i[k]
+        w = pw_w[k]
+        ov, nx, ny, nz, px, py, pz, vrx, vry, vrz = _sphere_wall(
+            s_pos, s_rad, c_pos, c_vel, c_angvel, i, s_owner[i], w, w_center, w_normal, w_u, w_v, w_half, w_vel)
+        if ov <= 0.0:
+            _clear_if_set(k, pw_shear, pw_force, pw_force)
+            continue
+        n_active += 1
+        _store_point(pw_point, k, px, py, pz)
+        mi, mw = s_mat[i], w_mat[w]
+        _contact_law(nx, ny, nz, ov, vrx, vry, vrz, k, pw_shear, pw_force,
+                     kn_tab[mi, mw], ks_tab[mi, mw], mu_tab[mi, mw], dt)
     return n_active
 
 
 @nb.njit(parallel=True, **JIT)
 def contact_forces_fx(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
-                      pp_start, pp_j, pp_shear, pp_force, pp_point,
-                      pw_start, pw_w, pw_shear, pw_force, pw_point,
+                      pp_i, pp_j, pp_shear, pp_force, pp_point,
+                      pw_i, pw_w, pw_shear, pw_force, pw_point,
                       w_center, w_normal, w_u, w_v, w_half, w_vel, w_mat,
                       kn_tab, ks_tab, mu_tab, dt, c_mass, pp_roll, pw_roll, beta, mu_r, h_E, h_G):
     """contact_forces with the optional effects (see _contact_law_fx); pp_roll, pw_roll: rolling
     moments on the (lower) sphere [N m], history and output at once. Returns the active count."""
     n_active = 0
-    for i in prange(s_pos.shape[0]):
-        ci = s_owner[i]
-        mi = s_mat[i]
+    for k in prange(pp_j.shape[0]):
+        i = pp_i[k]
+        j = pp_j[k]
+        ci, cj = s_owner[i], s_owner[j]
+        ov, nx, ny, nz, px, py, pz, vrx, vry, vrz = _sphere_pair(s_pos, s_rad, c_pos, c_vel, c_angvel,
+                                                               i, j, ci, cj)
+        if ov <= 0.0:
+            _clear_if_set(k, pp_shear, pp_force, pp_roll)
+            continue
+        n_active += 1
+        _store_point(pp_point, k, px, py, pz)
+        mi, mj = s_mat[i], s_mat[j]
         ri = s_rad[i]
-        for k in range(pp_start[i], pp_start[i + 1]):
-            j = pp_j[k]
-            cj = s_owner[j]
-            ov, nx, ny, nz, px, py, pz, vrx, vry, vrz = _sphere_pair(s_pos, s_rad, c_pos, c_vel, c_angvel,
-                                                                   i, j, ci, cj)
-            if ov <= 0.0:
-                _clear(k, pp_shear, pp_force, pp_roll)
-                continue
-            n_active += 1
-            _store_point(pp_point, k, px, py, pz)
-            mj = s_mat[j]
-            m_eff = c_mass[ci] * c_mass[cj] / (c_mass[ci] + c_mass[cj])
-            r_eff = ri * s_rad[j] / (ri + s_rad[j])
-            _contact_law_fx(nx, ny, nz, ov, vrx, vry, vrz, c_angvel[ci, 0] - c_angvel[cj, 0],
-                            c_angvel[ci, 1] - c_angvel[cj, 1], c_angvel[ci, 2] - c_angvel[cj, 2], k,
-                            pp_shear, pp_roll, pp_force, kn_tab[mi, mj], ks_tab[mi, mj],
-                            mu_tab[mi, mj], dt, m_eff, r_eff, beta, mu_r, h_E, h_G)
-        for k in range(pw_start[i], pw_start[i + 1]):
-            w = pw_w[k]
-            ov, nx, ny, nz, px, py, pz, vrx, vry, vrz = _sphere_wall(
-                s_pos, s_rad, c_pos, c_vel, c_angvel, i, ci, w, w_center, w_normal, w_u, w_v, w_half, w_vel)
-            if ov <= 0.0:
-                _clear(k, pw_shear, pw_force, pw_roll)
-                continue
-            n_active += 1
-            _store_point(pw_point, k, px, py, pz)
-            mw = w_mat[w]
-            _contact_law_fx(nx, ny, nz, ov, vrx, vry, vrz, c_angvel[ci, 0], c_angvel[ci, 1],
-                            c_angvel[ci, 2], k, pw_shear, pw_roll, pw_force, kn_tab[mi, mw],
-                            ks_tab[mi, mw], mu_tab[mi, mw], dt, c_mass[ci], ri, beta, mu_r, h_E, h_G)
+        m_eff = c_mass[ci] * c_mass[cj] / (c_mass[ci] + c_mass[cj])
+        r_eff = ri * s_rad[j] / (ri + s_rad[j])
+        _contact_law_fx(nx, ny, nz, ov, vrx, vry, vrz, c_angvel[ci, 0] - c_angvel[cj, 0],
+                        c_angvel[ci, 1] - c_angvel[cj, 1], c_angvel[ci, 2] - c_angvel[cj, 2], k,
+                        pp_shear, pp_roll, pp_force, kn_tab[mi, mj], ks_tab[mi, mj],
+                        mu_tab[mi, mj], dt, m_eff, r_eff, beta, mu_r, h_E, h_G)
+    for k in prange(pw_w.shape[0]):
+        i = pw_i[k]
+        w = pw_w[k]
+        ci = s_owner[i]
+        ov, nx, ny, nz, px, py, pz, vrx, vry, vrz = _sphere_wall(
+            s_pos, s_rad, c_pos, c_vel, c_angvel, i, ci, w, w_center, w_normal, w_u, w_v, w_half, w_vel)
+        if ov <= 0.0:
+            _clear_if_set(k, pw_shear, pw_force, pw_roll)
+            continue
+        n_active += 1
+        _store_point(pw_point, k, px, py, pz)
+        mi, mw = s_mat[i], w_mat[w]
+        _contact_law_fx(nx, ny, nz, ov, vrx, vry, vrz, c_angvel[ci, 0], c_angvel[ci, 1],
+                        c_angvel[ci, 2], k, pw_shear, pw_roll, pw_force, kn_tab[mi, mw],
+                        ks_tab[mi, mw], mu_tab[mi, mw], dt, c_mass[ci], s_rad[i], beta, mu_r, h_E, h_G)
     return n_active
 
 
 @nb.njit(parallel=True, **JIT)
-def gather_rolling_moments(c_sph_start, pp_start, pp_roll, rv_start, rv_pair, pw_start, pw_roll,
-                           c_torque):
+def gather_rolling_moments(ce_start, ce, pp_roll, pw_roll, c_torque):
     """Add the rolling moments [N m] (pure couples: +M on the lower sphere, -M on the other) to
     c_torque, per clump in the fixed order of gather_clump_loads."""
+    P = pp_roll.shape[0]
     for c in prange(c_torque.shape[0]):
         tx, ty, tz = c_torque[c, 0], c_torque[c, 1], c_torque[c, 2]
-        for i in range(c_sph_start[c], c_sph_start[c + 1]):
-            for k in range(pp_start[i], pp_start[i + 1]):
-                tx += pp_roll[k, 0]
-                ty += pp_roll[k, 1]
-                tz += pp_roll[k, 2]
-            for m in range(rv_start[i], rv_start[i + 1]):
-                k = rv_pair[m]
-                tx -= pp_roll[k, 0]
-                ty -= pp_roll[k, 1]
-                tz -= pp_roll[k, 2]
-            for k in range(pw_start[i], pw_start[i + 1]):
+        for m in range(ce_start[c], ce_start[c + 1]):
+            e = ce[m]
+            if e >= P:
+                k = e - P
                 tx += pw_roll[k, 0]
                 ty += pw_roll[k, 1]
                 tz += pw_roll[k, 2]
+            elif e >= 0:
+                tx += pp_roll[e, 0]
+                ty += pp_roll[e, 1]
+                tz += pp_roll[e, 2]
+            else:
+                k = -e - 1
+                tx -= pp_roll[k, 0]
+                ty -= pp_roll[k, 1]
+                tz -= pp_roll[k, 2]
         c_torque[c, 0] = tx
         c_torque[c, 1] = ty
         c_torque[c, 2] = tz
@@ -358,27 +368,30 @@ def _add_load(fx, fy, fz, tx, ty, tz, f0, f1, f2, p0, p1, p2):
 
 
 @nb.njit(parallel=True, **JIT)
-def gather_clump_loads(c_sph_start, c_pos, pp_start, pp_force, pp_point, rv_start, rv_pair,
-                       pw_start, pw_force, pw_point, c_force, c_torque):
-    """Sum contact forces and torques (about the centre of mass) per clump, in a fixed order."""
+def gather_clump_loads(c_pos, ce_start, ce, pp_force, pp_point, pw_force, pw_point, c_force, c_torque):
+    """Sum contact forces and torques (about the centre of mass) per clump, in the fixed order of
+    its entries ce (see neighbors.clump_entries)."""
+    P = pp_force.shape[0]
     for c in prange(c_pos.shape[0]):
         fx = fy = fz = 0.0
         tx = ty = tz = 0.0
         X0, X1, X2 = c_pos[c, 0], c_pos[c, 1], c_pos[c, 2]
-        for i in range(c_sph_start[c], c_sph_start[c + 1]):
-            for k in range(pp_start[i], pp_start[i + 1]):
-                fx, fy, fz, tx, ty, tz = _add_load(
-                    fx, fy, fz, tx, ty, tz, pp_force[k, 0], pp_force[k, 1], pp_force[k, 2],
-                    pp_point[k, 0] - X0, pp_point[k, 1] - X1, pp_point[k, 2] - X2)
-            for m in range(rv_start[i], rv_start[i + 1]):
-                k = rv_pair[m]
-                fx, fy, fz, tx, ty, tz = _add_load(
-                    fx, fy, fz, tx, ty, tz, -pp_force[k, 0], -pp_force[k, 1], -pp_force[k, 2],
-                    pp_point[k, 0] - X0, pp_point[k, 1] - X1, pp_point[k, 2] - X2)
-            for k in range(pw_start[i], pw_start[i + 1]):
+        for m in range(ce_start[c], ce_start[c + 1]):
+            e = ce[m]
+            if e >= P:
+                k = e - P
                 fx, fy, fz, tx, ty, tz = _add_load(
                     fx, fy, fz, tx, ty, tz, pw_force[k, 0], pw_force[k, 1], pw_force[k, 2],
                     pw_point[k, 0] - X0, pw_point[k, 1] - X1, pw_point[k, 2] - X2)
+            elif e >= 0:
+                fx, fy, fz, tx, ty, tz = _add_load(
+                    fx, fy, fz, tx, ty, tz, pp_force[e, 0], pp_force[e, 1], pp_force[e, 2],
+                    pp_point[e, 0] - X0, pp_point[e, 1] - X1, pp_point[e, 2] - X2)
+            else:
+                k = -e - 1
+                fx, fy, fz, tx, ty, tz = _add_load(
+                    fx, fy, fz, tx, ty, tz, -pp_force[k, 0], -pp_force[k, 1], -pp_force[k, 2],
+                    pp_point[k, 0] - X0, pp_point[k, 1] - X1, pp_point[k, 2] - X2)
         c_force[c, 0] = fx
         c_force[c, 1] = fy
         c_force[c, 2] = fz
@@ -388,24 +401,22 @@ def gather_clump_loads(c_sph_start, c_pos, pp_start, pp_force, pp_point, rv_star
 
 
 @nb.njit(**JIT)
-def gather_wall_loads(pw_start, pw_w, pw_force, pw_point, w_center, w_force, w_torque):
+def gather_wall_loads(pw_w, pw_force, pw_point, w_center, w_force, w_torque):
     """Force [N] and torque about the wall centre [N m] that the spheres exert on each wall (serial)."""
     w_force[:] = 0.0
     w_torque[:] = 0.0
-    n_sph = pw_start.shape[0] - 1
-    for i in range(n_sph):
-        for k in range(pw_start[i], pw_start[i + 1]):
-            w = pw_w[k]
-            f0, f1, f2 = -pw_force[k, 0], -pw_force[k, 1], -pw_force[k, 2]
-            a0 = pw_point[k, 0] - w_center[w, 0]
-            a1 = pw_point[k, 1] - w_center[w, 1]
-            a2 = pw_point[k, 2] - w_center[w, 2]
-            w_force[w, 0] += f0
-            w_force[w, 1] += f1
-            w_force[w, 2] += f2
-            w_torque[w, 0] += a1 * f2 - a2 * f1
-            w_torque[w, 1] += a2 * f0 - a0 * f2
-            w_torque[w, 2] += a0 * f1 - a1 * f0
+    for k in range(pw_w.shape[0]):
+        w = pw_w[k]
+        f0, f1, f2 = -pw_force[k, 0], -pw_force[k, 1], -pw_force[k, 2]
+        a0 = pw_point[k, 0] - w_center[w, 0]
+        a1 = pw_point[k, 1] - w_center[w, 1]
+        a2 = pw_point[k, 2] - w_center[w, 2]
+        w_force[w, 0] += f0
+        w_force[w, 1] += f1
+        w_force[w, 2] += f2
+        w_torque[w, 0] += a1 * f2 - a2 * f1
+        w_torque[w, 1] += a2 * f0 - a0 * f2
+        w_torque[w, 2] += a0 * f1 - a1 * f0
 
 
 @nb.njit(inline="always", **JIT)
@@ -529,8 +540,8 @@ def advance(n_steps, dt, gravity, alpha, damp_gravity, damp_free_flight, half_sk
             c_pos, c_quat, c_vel, c_angmom, c_angvel, c_mass, c_inertia, c_force, c_torque, c_fixed,
             c_sph_start, c_disp2, c_speed2,
             s_local, s_pos, s_ref, s_rad, s_owner, s_mat,
-            pp_start, pp_j, pp_shear, pp_force, pp_point, rv_start, rv_pair,
-            pw_start, pw_w, pw_shear, pw_force, pw_point,
+            pp_i, pp_j, pp_shear, pp_force, pp_point, ce_start, ce,
+            pw_i, pw_w, pw_shear, pw_force, pw_point,
             w_center, w_normal, w_u, w_v, w_half, w_vel, w_mat, w_force, w_torque, w_force_sum,
             w_disp, kn_tab, ks_tab, mu_tab, counters,
             pp_roll, pw_roll, use_fx=False, beta=0.0, mu_r=0.0, h_E=0.0, h_G=0.0):
@@ -544,23 +555,21 @@ def advance(n_steps, dt, gravity, alpha, damp_gravity, damp_free_flight, half_sk
     for step in range(n_steps):
         if use_fx:
             counters[1] = contact_forces_fx(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
-                                            pp_start, pp_j, pp_shear, pp_force, pp_point,
-                                            pw_start, pw_w, pw_shear, pw_force, pw_point,
+                                            pp_i, pp_j, pp_shear, pp_force, pp_point,
+                                            pw_i, pw_w, pw_shear, pw_force, pw_point,
                                             w_center, w_normal, w_u, w_v, w_half, w_vel, w_mat,
                                             kn_tab, ks_tab, mu_tab, dt, c_mass, pp_roll, pw_roll,
                                             beta, mu_r, h_E, h_G)
         else:
             counters[1] = contact_forces(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
-                                         pp_start, pp_j, pp_shear, pp_force, pp_point,
-                                         pw_start, pw_w, pw_shear, pw_force, pw_point,
+                                         pp_i, pp_j, pp_shear, pp_force, pp_point,
+                                         pw_i, pw_w, pw_shear, pw_force, pw_point,
                                          w_center, w_normal, w_u, w_v, w_half, w_vel, w_mat,
                                          kn_tab, ks_tab, mu_tab, dt)
-        gather_clump_loads(c_sph_start, c_pos, pp_start, pp_force, pp_point, rv_start, rv_pair,
-                           pw_start, pw_force, pw_point, c_force, c_torque)
+        gather_clump_loads(c_pos, ce_start, ce, pp_force, pp_point, pw_force, pw_point, c_force, c_torque)
         if use_fx and mu_r > 0.0:
-            gather_rolling_moments(c_sph_start, pp_start, pp_roll, rv_start, rv_pair, pw_start,
-                                   pw_roll, c_torque)
-        gather_wall_loads(pw_start, pw_w, pw_force, pw_point, w_center, w_force, w_torque)
+            gather_rolling_moments(ce_start, ce, pp_roll, pw_roll, c_torque)
+        gather_wall_loads(pw_w, pw_force, pw_point, w_center, w_force, w_torque)
         for w in range(w_force.shape[0]):
             for a in range(3):
                 w_force_sum[w, a] += w_force[w, a]

@@ -165,3 +165,23 @@ def reverse_index(pp_start, pp_j, rv_start, rv_pair, fill):
             j = pp_j[k]
             rv_pair[rv_start[j] + fill[j]] = k
             fill[j] += 1
+
+
+@nb.njit(parallel=True, **JIT)
+def clump_entries(c_sph_start, pp_start, rv_start, rv_pair, pw_start, ce_start, ce):
+    """Each clump's contact entries in the fixed summation order (per sphere: its own pairs, the
+    pairs where it is the higher sphere, its wall pairs), encoded in ce: k >= 0 pair k (+),
+    -k - 1 pair k (-), P + k wall pair k, with P pairs. ce_start: (C + 1,) from the counts."""
+    P = pp_start[-1]
+    for c in prange(c_sph_start.shape[0] - 1):
+        m = ce_start[c]
+        for i in range(c_sph_start[c], c_sph_start[c + 1]):
+            for k in range(pp_start[i], pp_start[i + 1]):
+                ce[m] = k
+                m += 1
+            for r in range(rv_start[i], rv_start[i + 1]):
+                ce[m] = -rv_pair[r] - 1
+                m += 1
+            for k in range(pw_start[i], pw_start[i + 1]):
+                ce[m] = P + k
+                m += 1
