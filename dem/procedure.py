@@ -72,6 +72,7 @@ class CompressionTest:
         self.effects_applied = False
         self._job_left = 0
         self._settle_start = 0.0
+        self._settle_steps = 0
         self._settle_stage = ""
         self._press = {}
         self._pending = None
@@ -193,6 +194,7 @@ class CompressionTest:
     def _begin_settle(self, phase: str, max_time: float) -> None:
         self.phase = phase
         self._settle_start = self.sim.time
+        self._settle_steps = 0
         self._settle_max = max_time
         self.progress = 0.0
 
@@ -216,15 +218,22 @@ class CompressionTest:
         return ratio < self.cfg.settle_ratio and vmax < self.cfg.settle_speed
 
     def _advance_settle(self, max_steps: int) -> bool:
+        # The checks (pebble release, settle criterion) fall every `check` steps counted from the
+        # phase's start, whatever the chunks: the same settings give the same bed from the command
+        # line and from the workbench, whose chunks follow the wall clock.
         sim = self.sim
         check = max(1, int(2e-3 / sim.dt))
         done = 0
         while done < max_steps:
-            k = min(check, max_steps - done)
-            if self.phase == "rainfall":
-                self._release_pending(k * sim.dt)
+            into = self._settle_steps % check
+            if into == 0 and self.phase == "rainfall":
+                self._release_pending(check * sim.dt)
+            k = min(check - into, max_steps - done)
             sim.run(k)
             done += k
+            self._settle_steps += k
+            if self._settle_steps % check:
+                break
             elapsed = sim.time - self._settle_start
             self.progress = min(elapsed / self._settle_max, 1.0)
             if self._settled() or elapsed >= self._settle_max:

@@ -74,14 +74,21 @@ def record_csv(record: dict) -> str:
     return out.getvalue()
 
 
-def plot_curves(path, curves, title: str, measured=None, paper_points=None) -> None:
-    """curves: list of (label, displacement_mm, force_N)."""
+def plot_curves(path, curves, title: str, measured=None, paper_points=None, styles=None) -> None:
+    """curves: list of (label, displacement_mm, force_N); styles: optional (colour index, line-style
+    index) per curve."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=110)
-    for label, d, f in curves:
-        ax.plot(d, f, label=label, lw=1.4)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    dashes = ("-", "--", ":", "-.")
+    for k, (label, d, f) in enumerate(curves):
+        if styles:
+            c, ls = styles[k]
+            ax.plot(d, f, label=label, lw=1.4, color=colours[c % len(colours)], ls=dashes[ls % len(dashes)])
+        else:
+            ax.plot(d, f, label=label, lw=1.4)
     if measured is not None:
         for name, (d, f) in measured.items():
             ax.plot(d, f, "k.", ms=3, label=f"measured {name}")
@@ -244,7 +251,12 @@ def run_sweep(cfg: CompressionConfig, vary: dict, out, scheduler: str | None = N
     w.writeheader()
     w.writerows(rows)
     atomic_write(out / "sweep.csv", buf.getvalue())
-    plot_curves(out / "sweep.png", curves, "sweep: " + ", ".join(vary))
+    # one colour per value of the first varied setting, one line style per combination of the rest
+    keys = list(vary)
+    first = {v: k for k, v in enumerate(dict.fromkeys(vals[keys[0]] for _, vals, _ in runs))}
+    rest = {v: k for k, v in enumerate(dict.fromkeys(tuple(vals[k] for k in keys[1:]) for _, vals, _ in runs))}
+    styles = [(first[vals[keys[0]]], rest[tuple(vals[k] for k in keys[1:])]) for _, vals, _ in runs]
+    plot_curves(out / "sweep.png", curves, "sweep: " + ", ".join(vary), styles=styles)
     return rows
 
 

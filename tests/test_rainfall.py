@@ -91,3 +91,23 @@ def test_rainfall_releases_every_pebble_before_anything_can_touch_it():
     assert test.phase == "ready"
     assert test.sim.n_clumps < planned  # trimmed
     assert 0.35 < test.porosity < 0.47
+
+
+def test_bed_does_not_depend_on_how_the_run_is_chunked():
+    """The workbench drives the build in wall-clock-sized chunks, the command line in 20,000-step
+    ones: the checks fall on the same steps, so the beds are identical."""
+    cfg = apply_overrides(preset("quick"), list(TINY_SCENE) + ["seed=4", "layer_thickness=0.02",
+                                                               "settle_max_time=0.05"]).check()
+    beds = []
+    for chunks in ((20000,), (137, 1, 4096, 333)):
+        test = CompressionTest(cfg)
+        test.start_build()
+        k = 0
+        while test.advance(chunks[k % len(chunks)]):
+            k += 1
+        assert test.phase == "ready"
+        beds.append(test)
+    a, b = beds
+    assert a.sim.steps == b.sim.steps and a.sim.n_clumps == b.sim.n_clumps
+    np.testing.assert_array_equal(a.sim.c_pos, b.sim.c_pos)
+    assert a.porosity == b.porosity
