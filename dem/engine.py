@@ -449,7 +449,7 @@ class Simulation:
         cell_of = np.empty(C, np.int64)
         cell_start = np.empty(int(np.prod(dims)) + 1, np.int64)
         cell_items = np.empty(C, np.int64)
-        NB.bin_spheres(self.c_pos, lo, cell, dims, cell_of, cell_start, cell_items)
+        NB.bin_points(self.c_pos, lo, cell, dims, cell_of, cell_start, cell_items)
         counts = np.empty(C, np.int64)
         no_start = np.zeros(C + 1, np.int64)
         NB.clump_pair_counts(self.c_pos, c_bound, skin, dims, cell_of, cell_start, cell_items, counts,

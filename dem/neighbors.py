@@ -10,14 +10,14 @@ from .kernels import JIT, wall_gap
 
 
 @nb.njit(**JIT)
-def bin_spheres(s_pos, lo, cell, dims, cell_of, cell_start, cell_items):
-    """Counting sort of spheres into cells. cell_start: (ncells + 1,), cell_items: (S,)."""
+def bin_points(pts, lo, cell, dims, cell_of, cell_start, cell_items):
+    """Counting sort of points (N, 3) [m] into cells. cell_start: (ncells + 1,), cell_items: (N,)."""
     ncell = dims[0] * dims[1] * dims[2]
     cell_start[:] = 0
-    for i in range(s_pos.shape[0]):
-        ix = min(max(int((s_pos[i, 0] - lo[0]) / cell), 0), dims[0] - 1)
-        iy = min(max(int((s_pos[i, 1] - lo[1]) / cell), 0), dims[1] - 1)
-        iz = min(max(int((s_pos[i, 2] - lo[2]) / cell), 0), dims[2] - 1)
+    for i in range(pts.shape[0]):
+        ix = min(max(int((pts[i, 0] - lo[0]) / cell), 0), dims[0] - 1)
+        iy = min(max(int((pts[i, 1] - lo[1]) / cell), 0), dims[1] - 1)
+        iz = min(max(int((pts[i, 2] - lo[2]) / cell), 0), dims[2] - 1)
         c = (ix * dims[1] + iy) * dims[2] + iz
         cell_of[i] = c
         cell_start[c + 1] += 1
@@ -25,7 +25,7 @@ def bin_spheres(s_pos, lo, cell, dims, cell_of, cell_start, cell_items):
         cell_start[c + 1] += cell_start[c]
     for c in range(ncell):
         cell_items[cell_start[c]:cell_start[c + 1]] = -1
-    for i in range(s_pos.shape[0]):
+    for i in range(pts.shape[0]):
         c = cell_of[i]
         k = cell_start[c]
         while cell_items[k] != -1:
