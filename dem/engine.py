@@ -417,17 +417,17 @@ class Simulation:
         self.pp_point = np.zeros((len(self.pp_j), 3))
         self.pw_force = np.zeros((len(self.pw_w), 3))
         self.pw_point = np.zeros((len(self.pw_w), 3))
-        self.rv_start = np.zeros(S + 1, np.int64)
-        self.rv_pair = np.zeros(len(self.pp_j), np.int64)
-        NB.reverse_index(self.pp_start, self.pp_j, self.rv_start, self.rv_pair, np.zeros(S, np.int64))
+        # the pairs where each sphere is the higher one, only to order each clump's entries
+        rv_start = np.zeros(S + 1, np.int64)
+        rv_pair = np.zeros(len(self.pp_j), np.int64)
+        NB.reverse_index(self.pp_start, self.pp_j, rv_start, rv_pair, np.zeros(S, np.int64))
         self.pp_i = np.repeat(np.arange(S, dtype=np.int64), np.diff(self.pp_start))
         self.pw_i = np.repeat(np.arange(S, dtype=np.int64), np.diff(self.pw_start))
-        per_sphere = np.diff(self.pp_start) + np.diff(self.rv_start) + np.diff(self.pw_start)
+        per_sphere = np.diff(self.pp_start) + np.diff(rv_start) + np.diff(self.pw_start)
         per_clump = np.add.reduceat(per_sphere, self.c_sph_start[:-1]) if S else np.zeros(self.n_clumps, np.int64)
-        per_clump[np.diff(self.c_sph_start) == 0] = 0
         self.ce_start = np.concatenate([[0], np.cumsum(per_clump)]).astype(np.int64)
         self.ce = np.empty(int(self.ce_start[-1]), np.int64)
-        NB.clump_entries(self.c_sph_start, self.pp_start, self.rv_start, self.rv_pair, self.pw_start,
+        NB.clump_entries(self.c_sph_start, self.pp_start, rv_start, rv_pair, self.pw_start,
                          self.ce_start, self.ce)
         self.s_ref[:] = self.s_pos
         self.w_disp[:] = 0.0
