@@ -1,11 +1,13 @@
 """Hidden-effect study of the discovery workflow on the tiny scene: every effect (and none) hidden in
-synthetic measurements on several packing seeds; prints the confusion table (hidden vs named),
-the strength recovery and the gap before and after, as markdown.
+synthetic measurements, each file one repeat of every condition on each packing seed of a set;
+prints the confusion table (hidden vs named), the strength recovery and the gap before and after,
+as markdown.
 
-    python benchmarks/discovery_confusion.py [--seeds 77,78,79] [--work DIR]
+    python benchmarks/discovery_confusion.py [--sets "77,78,79;80,81,82;83,84,85"] [--work DIR]
 
 All cases share one simulation design (cached in DIR/runs), so the first case pays for it
-(about 330 presses of about a second each, plus the beds) and the others cost a few presses each.
+(about 400 presses of about a second each, plus the beds) and the others cost a few presses each,
+plus the beds of every new seed.
 """
 from __future__ import annotations
 
@@ -18,35 +20,35 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from dem.config import apply_overrides, preset  # noqa: E402
-from dem.discovery import (TINY_CONDITIONS, TINY_LEVELS, TINY_SCENE, DiscoverySettings, discover,  # noqa: E402
-                           synthesize)
+from dem.discovery import TINY_CONDITIONS, TINY_SCENE, discover, synthesize, tiny_settings  # noqa: E402
 
-HIDDEN = {"none": None, "rig_compliance": 2e4, "hertz_contact": 6e7, "rolling_resistance": 0.6,
-          "wall_friction": 0.02, "viscous_damping": 0.9}
+HIDDEN = {"none": None, "rig_compliance": 1e5, "hertz_contact": 2e7, "rolling_resistance": 1.0,
+          "wall_friction": 2.0, "viscous_damping": 0.9}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", default="77,78,79", help="packing seeds of the synthetic measurements")
+    ap.add_argument("--sets", default="77,78,79;80,81,82;83,84,85",
+                    help="packing seeds of the synthetic measurements: one file per set, one repeat per seed")
     ap.add_argument("--noise", type=float, default=0.02, help="measurement noise, fraction of the largest force")
     ap.add_argument("--work", default="discovery_confusion", help="work folder (runs, beds, reports)")
     args = ap.parse_args()
     work = Path(args.work)
     cfg = apply_overrides(preset("quick"), list(TINY_SCENE)).check()
-    settings = DiscoverySettings(friction_levels=4, levels=TINY_LEVELS, design_seeds=3, noise_seeds=2)
-    seeds = [int(s) for s in args.seeds.split(",")]
+    settings = tiny_settings()
+    seeds = [tuple(int(x) for x in part.split(",")) for part in args.sets.split(";")]
     results = []
     t_start = time.perf_counter()
     for seed in seeds:
         for hidden, strength in HIDDEN.items():
             t0 = time.perf_counter()
             fx = {hidden: strength} if strength is not None else {}
-            tag = f"{hidden}_seed{seed}"
+            tag = f"{hidden}_seeds{'-'.join(map(str, seed))}"
             csv = synthesize(cfg, TINY_CONDITIONS, work / "measured" / f"{tag}.csv", effects=fx, seed=seed,
                              noise=args.noise, runs_dir=work / "runs", beds_dir=work / "beds", log=lambda m: None)
             rep = discover(cfg, csv, work / "reports" / tag, settings, runs_dir=work / "runs",
                            beds_dir=work / "beds", log=lambda m: None)
-            row = {"hidden": hidden, "true_strength": strength, "seed": seed, "named": rep["missing_effect"],
+            row = {"hidden": hidden, "true_strength": strength, "seed": "/".join(map(str, seed)), "named": rep["missing_effect"],
                    "strength": rep["strength"], "gap_before": rep["gap_before"], "gap_after": rep["gap_after"],
                    "confidence": rep["confidence"], "baseline_p": rep["baseline"]["p_value"],
                    "hidden_detectable_at": next((c["detection"]["detectable"] for c in rep["candidates"]
@@ -56,7 +58,7 @@ def main() -> None:
             print(json.dumps(row), file=sys.stderr, flush=True)
     (work / "confusion.json").write_text(json.dumps(results, indent=1))
     names = list(HIDDEN)
-    print(f"## Confusion table ({len(seeds)} packing seeds of the measurements: {args.seeds}; noise "
+    print(f"## Confusion table ({len(seeds)} measured files, packing seeds {args.sets}; noise "
           f"{args.noise:.0%})\n")
     print("| hidden \\ named | " + " | ".join(names) + " |")
     print("|---|" + "---|" * len(names))
@@ -64,7 +66,7 @@ def main() -> None:
         counts = [sum(1 for r in results if r["hidden"] == h and r["named"] == n) for n in names]
         print(f"| {h} | " + " | ".join(str(c) for c in counts) + " |")
     print("\n## Per case\n")
-    print("| hidden | true strength | seed | named | fitted strength | error | gap before [N] | gap after [N] | confidence | hidden effect detectable at |")
+    print("| hidden | true strength | seeds | named | fitted strength | error | gap before [N] | gap after [N] | confidence | hidden effect detectable at |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
         err = (f"{(r['strength'] - r['true_strength']) / r['true_strength']:+.0%}"

@@ -60,6 +60,9 @@ def main() -> None:
         bm = base.mean(axis=1)
         print(f"\n{v * 1e3:g} mm/s, {h * 1e3:g} mm: mean force per packing {np.round(bm, 1).tolist()} N, "
               f"scatter {bm.std(ddof=1) / bm.mean():.1%}")
+        half = len(grid) // 2
+        bshape = base[:, half:].mean(1) / base[:, :half].mean(1)
+        print(f"  baseline shape (late/early half) {bshape.mean():.3f}, scatter {bshape.std(ddof=1) / bshape.mean():.1%}")
         for name in MODELS:
             if name == "base":
                 continue

@@ -49,17 +49,30 @@ DEFAULT_LEVELS: dict[str, tuple[float, ...]] = {
 RIG = "rig_compliance"
 
 # The hidden-effect test scene (CI and benchmarks/discovery_confusion.py), on the quick preset: a
-# small box with a near-confining plate, contacts 48x softer than the paper's (a smooth, cheap
-# response: presses take about a second), frictionless rainfall (a dense bed, porosity ~0.41) and a
-# 10 N seating load (the displacement origin; it cuts the scatter across packings from 42 % to
-# 13 %). It tests the method, not the paper's material.
-TINY_SCENE = ("box_size=0.08,0.07,0.08", "plate_size=0.06,0.05", "layer_thickness=0.03", "kn=1e5", "ks=5e4",
-              "rain_friction=0", "seating_force=10", "plate_velocity=0.005", "press_depth=0.002",
-              "settle_max_time=0.3")
-TINY_CONDITIONS = ((0.005, 0.03, 0.002), (0.02, 0.03, 0.002), (0.005, 0.04, 0.002))
-TINY_LEVELS = {"viscous_damping": (0.3, 0.9), "rolling_resistance": (0.3, 1.0), "wall_friction": (0.02, 1.5),
-               "hertz_contact": (2e7, 5e7, 1.2e8)}
+# column of pebbles about as deep as it is wide (a 0.06 x 0.06 m box, 0.06-0.07 m layers) pressed by a
+# plate that covers it, so that the plate force is carried by the whole bed rather than a few high
+# pebbles; contacts 48x softer than the paper's (presses take about a second), frictionless rainfall
+# (porosity ~0.42), a 40 N seating load (the displacement origin) and true inertia at 0.2-0.5 m/s
+# (press_mass_scale 1: the same inertial number as 20-50 mm/s at the presets' mass scale of 100).
+# Its packing scatter is 6-14 % of the force (the earlier 0.08 x 0.07 m box with a smaller plate
+# scattered by 50 %). It tests the method, not the paper's material.
+TINY_SCENE = ("box_size=0.06,0.06,0.11", "plate_size=0.058,0.058", "layer_thickness=0.06", "kn=1e5", "ks=5e4",
+              "rain_friction=0", "seating_force=40", "plate_velocity=0.2", "press_depth=0.002",
+              "settle_max_time=0.3", "press_mass_scale=1")
+TINY_CONDITIONS = ((0.2, 0.06, 0.002), (0.5, 0.06, 0.002), (0.2, 0.07, 0.002))
+TINY_LEVELS = {"viscous_damping": (0.3, 0.9), "rolling_resistance": (0.3, 1.0), "wall_friction": (0.02, 2.0),
+               "hertz_contact": (1e7, 3e7, 1e8, 3e8)}
+# Packing seeds of the synthetic measurements: one repeat of every condition on each (the workflow's
+# own packings are 1, 1001, 2001).
+TINY_MEASURED_SEEDS = (77, 78, 79)
 ANALYTIC = (RIG,)
+
+
+def tiny_settings(**kw) -> "DiscoverySettings":
+    """The discovery settings of the tiny scene: 4 frictions, the baseline and every effect level on
+    3 packings."""
+    return DiscoverySettings(**{"friction_levels": 4, "levels": dict(TINY_LEVELS), "design_seeds": 3,
+                                "effect_seeds": 3, "noise_seeds": 2, **kw})
 
 
 @dataclass(frozen=True)
@@ -74,10 +87,12 @@ class DiscoverySettings:
     levels: dict = field(default_factory=lambda: dict(DEFAULT_LEVELS))
     noise_seeds: int = 2
     design_seeds: int = 1        # packings averaged in the baseline's design (1: the config's seed)
+    effect_seeds: int = 1        # of those, the packings each effect level is pressed on (its change is averaged)
     bins: int = 6
     alpha: float = 0.01          # chi-square p-value above which the baseline fits within the noise
     aic_margin: float = 10.0     # AIC drop a candidate needs over the baseline
     verify_ratio: float = 0.7    # the named effect's real runs must bring the gap below this x before
+    tie_aic: float = 2.0         # qualifying candidates this close to the best AIC are decided by real runs
     grid_points: int = 160       # displacement points per test of the surrogate
 
     def check(self) -> "DiscoverySettings":
@@ -102,6 +117,8 @@ class DiscoverySettings:
         if not 1 <= self.design_seeds <= self.noise_seeds + 1:
             raise InputError(f"design seeds = {self.design_seeds}: need 1 to noise seeds + 1 "
                              f"({self.noise_seeds + 1})")
+        if not 1 <= self.effect_seeds <= self.design_seeds:
+            raise InputError(f"effect seeds = {self.effect_seeds}: need 1 to design seeds ({self.design_seeds})")
         if self.bins < 1:
             raise InputError("bins: need at least 1")
         return self
@@ -135,11 +152,18 @@ def load_tests(path) -> list[MeasuredTest]:
                  t.get("porosity")) for n, t in raw.items()]
 
 
+# Press depths of the design are rounded up to this grid [m], so that tests of one condition whose last
+# points differ a little (repeats, a compliant machine) share their runs.
+DEPTH_GRID = 1e-4
+
+
 def condition_config(cfg: CompressionConfig, test: MeasuredTest, seed: int | None = None, friction=None,
-                effects: dict | None = None) -> CompressionConfig:
-    """The pressing settings of a test: its velocity, thickness and depth (past its last point)."""
-    step = cfg.sample_interval
-    depth = math.ceil((float(test.d[-1]) * 1e-3 + step) / step - 1e-9) * step
+                     effects: dict | None = None, last_mm: float | None = None) -> CompressionConfig:
+    """The pressing settings of a test: its velocity, thickness and depth: past its last point (or
+    last_mm [mm]) by one sample interval, rounded up to DEPTH_GRID."""
+    last = float(test.d[-1]) if last_mm is None else float(last_mm)
+    grid = max(DEPTH_GRID, cfg.sample_interval)
+    depth = math.ceil((last * 1e-3 + cfg.sample_interval) / grid - 1e-9) * grid
     c = replace(cfg, plate_velocity=float(test.plate_velocity), layer_thickness=float(test.layer_thickness),
                 press_depth=round(depth, 9), seed=cfg.seed if seed is None else int(seed),
                 friction=cfg.friction if friction is None else float(friction),
@@ -264,6 +288,11 @@ class Discovery:
         self.seeds = [cfg.seed] + [cfg.seed + 1000 * (k + 1) for k in range(self.s.noise_seeds)]
 
     # -- simulations
+    def _config(self, test: MeasuredTest, **kw) -> CompressionConfig:
+        """condition_config of a test, pressed as deep as the longest test of its condition."""
+        last = max(float(t.d[-1]) for t in self.tests if t.condition == test.condition)
+        return condition_config(self.cfg, test, last_mm=last, **kw)
+
     def _press(self, stage: str, configs: list[CompressionConfig]) -> list[tuple]:
         """Run (or reuse) configs; returns their (d_mm, F_N) curves."""
         names = [run_name(c) for c in configs]
@@ -281,35 +310,40 @@ class Discovery:
 
     def _design(self) -> Surrogate:
         """The design's runs and their surrogate. The baseline is pressed on design_seeds packings
-        and averaged; every effect level is pressed on the first packing only and enters as its
-        change against the baseline on that same packing (common random numbers: the packing's
-        own high or low level cancels)."""
+        and averaged; every effect level is pressed on the first effect_seeds of them and enters
+        as its change against the baseline on the same packing, averaged over those packings
+        (common random numbers: a packing's own high or low level cancels)."""
         s, tests = self.s, self.tests
         sur = Surrogate(tests, s.frictions, s.grid_points, self.force_scale)
         seeds = self.seeds[:s.design_seeds]
         n = len(tests)
-        base_cfgs = [condition_config(self.cfg, t, seed=sd, friction=mu)
+        base_cfgs = [self._config(t, seed=sd, friction=mu)
                      for mu in s.frictions for sd in seeds for t in tests]
         plan = [(e, row, lv) for e in self.candidates if e not in ANALYTIC
                 for row in range(len(s.frictions)) for lv in s.levels[e]]
-        fx_cfgs = [condition_config(self.cfg, t, seed=seeds[0], friction=s.frictions[row], effects={e: float(lv)})
-                   for e, row, lv in plan for t in tests]
+        fx_seeds = seeds[:s.effect_seeds]
+        fx_cfgs = [self._config(t, seed=sd, friction=s.frictions[row], effects={e: float(lv)})
+                   for e, row, lv in plan for sd in fx_seeds for t in tests]
         self.log(f"design: baseline {len(s.frictions)} frictions x {len(seeds)} packings x {n} tests, effects "
-                 f"{len(plan)} points x {n} tests: {len(base_cfgs) + len(fx_cfgs)} presses")
+                 f"{len(plan)} points x {len(fx_seeds)} packings x {n} tests: {len(base_cfgs) + len(fx_cfgs)} presses")
         curves = self._press("design", base_cfgs + fx_cfgs)
         m = len(seeds) * n
-        first = []  # per row: the first packing's baseline, transformed
+        own = []  # per row, per effect packing: that packing's baseline, transformed
         self._baseline_sets = []  # per row: [seed][test] curves, for the noise model
         for row in range(len(s.frictions)):
             chunk = curves[row * m:(row + 1) * m]
             self._baseline_sets.append([chunk[k * n:(k + 1) * n] for k in range(len(seeds))])
             sur.add(None, row, 0.0, [self._mean_curve(t, chunk[j::n]) for j, t in enumerate(tests)])
-            first.append(sur.transform(chunk[:n]))
+            own.append([sur.transform(chunk[k * n:(k + 1) * n]) for k in range(len(fx_seeds))])
         fx_curves = curves[len(base_cfgs):]
+        q = len(fx_seeds) * n
         for k, (e, row, lv) in enumerate(plan):
-            y = sur.transform(fx_curves[k * n:(k + 1) * n])
+            block = fx_curves[k * q:(k + 1) * q]
+            changes = [[a - f for a, f in zip(sur.transform(block[j * n:(j + 1) * n]), own[row][j])]
+                       for j in range(len(fx_seeds))]
             mean = sur.rows[None][row][0][1]
-            sur.add_transformed(e, row, lv, [b + (a - f) for b, a, f in zip(mean, y, first[row])])
+            sur.add_transformed(e, row, lv, [b + np.mean([c[t] for c in changes], axis=0)
+                                             for t, b in enumerate(mean)])
         for e in self.candidates:  # the off point of each effect: the baseline of that row
             if e in ANALYTIC or e == "hertz_contact":
                 continue
@@ -356,21 +390,25 @@ class Discovery:
         r = np.concatenate([p - t.f for t, p in zip(self.tests, preds)])
         return float(np.sqrt(np.mean(r ** 2)))
 
-    def _scatter(self, seed_curves: list[list[tuple]]) -> tuple[float, float]:
-        """(relative scatter, bin correlation) of one model's curves on several packings:
-        seed_curves[seed][test] = (d_mm, F_N). The scatter is pooled over tests and bins."""
+    def _scatter(self, seed_curves: list[list[tuple]]) -> tuple[float, np.ndarray, float]:
+        """(relative scatter, relative scatter per bin (bins,), bin correlation) of one model's
+        curves on several packings: seed_curves[seed][test] = (d_mm, F_N). The scatter is pooled
+        over tests (per bin: over the tests' bins of the same rank) and bins."""
         s = self.s
-        num = den = 0.0
+        num, den = np.zeros(s.bins), np.zeros(s.bins)
         rel_dev = []
         for k, (t, i) in enumerate(zip(self.tests, self.idx)):
             m = np.array([bin_means(np.interp(t.d, *curves[k]), i, s.bins) for curves in seed_curves])
             mean = np.nanmean(m, axis=0)
-            num += float(np.nansum(np.nanvar(m, axis=0, ddof=1)))
-            den += float(np.nansum(mean ** 2))
-            ok = np.isfinite(mean) & (np.abs(mean) > 0)
+            ok = np.isfinite(mean)
+            num[ok] += np.var(m[:, ok], axis=0, ddof=1)
+            den[ok] += mean[ok] ** 2
+            ok &= np.abs(mean) > 0
             if ok.sum() >= 2:
                 rel_dev.append((m[:, ok] - mean[ok]) / np.abs(mean[ok]))
-        return (math.sqrt(num / den) if den > 0 else 0.0), _pooled_correlation(rel_dev)
+        total = math.sqrt(num.sum() / den.sum()) if den.sum() > 0 else 0.0
+        per_bin = np.where(den > 0, np.sqrt(num / np.maximum(den, 1e-300)), total)
+        return total, per_bin, _pooled_correlation(rel_dev)
 
     def _noise(self, sets: list[list[list[tuple]]]) -> dict:
         """The noise model. sets: the baseline on several packings, at one or more frictions
@@ -382,18 +420,23 @@ class Discovery:
         of design_seeds packings."""
         s = self.s
         scat = [self._scatter(sc) for sc in sets]
-        rel_seed = float(np.median([r for r, _ in scat]))
-        self.rho = float(np.median([c for _, c in scat]))
-        rn = rd = 0.0
+        rel_seed = float(np.median([r for r, _, _ in scat]))
+        rel_seed_bins = np.median([b for _, b, _ in scat], axis=0)
+        self.rho = float(np.median([c for _, _, c in scat]))
+        rn, rd = np.zeros(s.bins), np.zeros(s.bins)
         groups = {}
         for k, t in enumerate(self.tests):
             groups.setdefault(t.condition, []).append(k)
         for ks in groups.values():
             if len(ks) > 1:
                 m = np.array([self.meas_bins[k] for k in ks])
-                rn += float(np.nansum(np.nanvar(m, axis=0, ddof=1)))
-                rd += float(np.nansum(np.nanmean(m, axis=0) ** 2))
-        rel_rep = math.sqrt(rn / rd) if rd > 0 else None
+                ok = np.all(np.isfinite(m), axis=0)
+                rn[ok] += np.var(m[:, ok], axis=0, ddof=1)
+                rd[ok] += np.mean(m[:, ok], axis=0) ** 2
+        rel_rep = math.sqrt(rn.sum() / rd.sum()) if rd.sum() > 0 else None
+        rel_rep_bins = np.where(rd > 0, np.sqrt(rn / np.maximum(rd, 1e-300)), 0.0)
+        # per bin: the larger of the simulation's scatter and that between measured repeats
+        rel_bins = np.maximum(rel_seed_bins, rel_rep_bins)
         rel = max(rel_seed, rel_rep or 0.0)
         factor = math.sqrt(1.0 + 1.0 / s.design_seeds)
         corr, free, point = [], [], []
@@ -401,11 +444,13 @@ class Discovery:
             n_in = np.bincount(self.idx[k], minlength=s.bins)
             sp = point_noise(t)
             point.append(sp)
-            corr.append(factor * rel * np.abs(self.meas_bins[k]))
+            corr.append(factor * rel_bins * np.abs(self.meas_bins[k]))
             free.append(np.sqrt(sp ** 2 / np.maximum(n_in, 1) + (1e-3 * self.force_scale) ** 2))
         self._set_weights(corr, free)
-        return {"seed_relative_scatter": rel_seed, "seed_relative_scatter_per_set": [r for r, _ in scat],
-                "repeat_relative_scatter": rel_rep, "relative_scatter_used": rel, "bin_correlation": self.rho,
+        return {"seed_relative_scatter": rel_seed, "seed_relative_scatter_per_set": [r for r, _, _ in scat],
+                "seed_relative_scatter_per_bin": [float(x) for x in rel_seed_bins],
+                "repeat_relative_scatter": rel_rep, "relative_scatter_used": rel,
+                "relative_scatter_used_per_bin": [float(x) for x in rel_bins], "bin_correlation": self.rho,
                 "measurement_sigma_N": float(np.median(point)),
                 "noise_rmse_N": float(np.sqrt(np.nanmean(np.concatenate(self.sigma) ** 2))),
                 "packing_seeds": len(sets[0]), "design_seeds": s.design_seeds}
@@ -534,7 +579,7 @@ class Discovery:
             self._set_weights([0.1 * np.abs(b) for b in self.meas_bins],
                               [np.full(s.bins, point_noise(t) + 1e-3 * self.force_scale) for t in tests])
             mu0 = round(self._fit(sur, None)[0], 3)
-            configs = [condition_config(cfg, t, seed=sd, friction=mu0) for sd in self.seeds for t in tests]
+            configs = [self._config(t, seed=sd, friction=mu0) for sd in self.seeds for t in tests]
             flat = self._press("noise", configs)
             sets.append([flat[k * n:(k + 1) * n] for k in range(len(self.seeds))])
         noise = self._noise(sets)
@@ -587,12 +632,27 @@ class Discovery:
         base_pred = [np.interp(t.d, d, f) for t, (d, f) in zip(tests, base_curves)]
         gap_before = self.rmse(base_pred)
         rejected = None
+        tie = None
         if winner:
-            e, p = winner["effect"], winner["_param"]
-            fx_strength = (1.0 / p) if e == RIG else p
-            imp_curves = self._verify("improved", round(winner["friction"], 4), {e: float(f"{fx_strength:.6g}")})
-            imp_pred = [np.interp(t.d, d, f) for t, (d, f) in zip(tests, imp_curves)]
-            gap_after = self.rmse(imp_pred)
+            # AIC differences below tie_aic do not tell models apart: the real runs of every such
+            # contender decide, by their chi-square against the measurements
+            contenders = [c for c in qualified if c["aic"] <= winner["aic"] + s.tie_aic]
+            runs = {}
+            for c in contenders:
+                e, p = c["effect"], c["_param"]
+                fx_strength = (1.0 / p) if e == RIG else p
+                curves = self._verify("improved", round(c["friction"], 4), {e: float(f"{fx_strength:.6g}")})
+                pred = [np.interp(t.d, d, f) for t, (d, f) in zip(tests, curves)]
+                runs[e] = (curves, self.chi2(pred), self.rmse(pred))
+            if len(contenders) > 1:
+                winner = min(contenders, key=lambda c: runs[c["effect"]][1])
+                tie = {"contenders": [{"effect": c["effect"], "aic": c["aic"], "real_chi2": runs[c["effect"]][1],
+                                       "real_gap_N": runs[c["effect"]][2]} for c in contenders],
+                       "decided_by": "chi-square of real runs"}
+                self.log("tie within " + f"{s.tie_aic:g} AIC: " + ", ".join(
+                    f"{c['effect']} real chi2 {runs[c['effect']][1]:.1f}" for c in contenders))
+            e = winner["effect"]
+            imp_curves, _, gap_after = runs[e]
             if gap_after > s.verify_ratio * gap_before:
                 # the surrogate chose it, the real runs do not bear it out
                 rejected = {"effect": e, "gap_after": gap_after}
@@ -610,6 +670,10 @@ class Discovery:
                       "margin and on held-out conditions")
         elif winner is None:
             reason = "no candidate beats the baseline by the AIC margin and on held-out conditions"
+        elif tie:
+            others = ", ".join(c["effect"] for c in tie["contenders"] if c["effect"] != winner["effect"])
+            reason = (f"{winner['effect']} fits the measurements best in real runs among the candidates within "
+                      f"{s.tie_aic:g} of the lowest AIC ({others} too close to tell apart by AIC)")
         else:
             reason = f"{winner['effect']} has the lowest AIC of the candidates that beat the baseline" + (
                 f" (the baseline's chi-square alone, p = {p_b:.2g}, is within the noise)" if within_noise else "")
@@ -620,7 +684,8 @@ class Discovery:
             "friction_baseline": mu_b, "friction_with_effect": winner["friction"] if winner else mu_b,
             "gap_before": gap_before, "gap_after": gap_after,
             "confidence": (winner["akaike_weight"] if winner else None if rejected else baseline["akaike_weight"]),
-            "reason": reason, "rejected_after_verification": rejected, "noise": noise, "baseline": baseline,
+            "reason": reason, "rejected_after_verification": rejected, "tie": tie, "noise": noise,
+            "baseline": baseline,
             "candidates": sorted(cands, key=lambda c: c["aic"]),
             "residuals": self._residual_table(base_pred),
             "tests": [{"test": t.name, "plate_velocity_m_s": t.plate_velocity,
@@ -631,8 +696,10 @@ class Discovery:
             "settings": {"friction_range": list(s.friction_range), "friction_levels": s.friction_levels,
                          "effects": list(self.candidates), "levels": {k: list(v) for k, v in s.levels.items()
                                                                     if k in self.candidates},
-                         "noise_seeds": s.noise_seeds, "design_seeds": s.design_seeds, "bins": s.bins,
-                         "alpha": s.alpha, "aic_margin": s.aic_margin, "verify_ratio": s.verify_ratio},
+                         "noise_seeds": s.noise_seeds, "design_seeds": s.design_seeds,
+                         "effect_seeds": s.effect_seeds, "bins": s.bins,
+                         "alpha": s.alpha, "aic_margin": s.aic_margin, "verify_ratio": s.verify_ratio,
+                         "tie_aic": s.tie_aic},
             "config": cfg.to_dict(),
         }
         self._write(report, base_curves, imp_curves)
@@ -642,7 +709,7 @@ class Discovery:
         """Real runs of a model at its fitted settings: per test, the mean over the design seeds."""
         seeds = self.seeds[:self.s.design_seeds]
         n = len(self.tests)
-        curves = self._press(stage, [condition_config(self.cfg, t, seed=sd, friction=friction, effects=effects)
+        curves = self._press(stage, [self._config(t, seed=sd, friction=friction, effects=effects)
                                      for sd in seeds for t in self.tests])
         return [self._mean_curve(t, curves[j::n]) for j, t in enumerate(self.tests)]
 
@@ -744,7 +811,9 @@ def report_markdown(rep: dict) -> str:
              + (" **It is at the end of the friction range: widen `--friction-range`, or an effect that only "
                 "adds strength may win for the wrong reason.**" if b.get("friction_at_range_end") else ""),
              f"- Noise: simulation scatter across {rep['noise']['packing_seeds']} packing seeds "
-             f"{rep['noise']['seed_relative_scatter']:.1%} of the force, measurement "
+             f"{rep['noise']['seed_relative_scatter']:.1%} of the force (by displacement bin, with the "
+             f"measured repeats: {', '.join(f'{x:.0%}' for x in rep['noise']['relative_scatter_used_per_bin'])}), "
+             "measurement "
              f"{rep['noise']['measurement_sigma_N']:.3g} N per sample; RMS noise per bin "
              f"{rep['noise']['noise_rmse_N']:.3g} N.",
              f"- Confidence (Akaike weight of the answer): "

@@ -121,6 +121,7 @@ def test_run_on_worker_thread_shows_progress_answer_report_and_plot(server, tmp_
         panel.friction_range.value = "0.25:0.55"
         panel.noise_seeds.value = 3
         panel.design_seeds.value = 2
+        panel.effect_seeds.value = 2
         assert panel.run() is True
         assert started.wait(10)
         assert panel.run_button.disabled and panel.run() is False  # one run at a time
@@ -134,6 +135,7 @@ def test_run_on_worker_thread_shows_progress_answer_report_and_plot(server, tmp_
         assert call["tests"] == ["A", "B"] and (work / "run_1" / "measured.csv").exists()
         s = call["settings"]
         assert s.friction_range == (0.25, 0.55) and s.noise_seeds == 3 and s.design_seeds == 2
+        assert s.effect_seeds == 2
         from dem.discovery import TINY_LEVELS
         assert s.levels == TINY_LEVELS and call["cfg"] == scene_config("tiny test scene")[0]
         assert call["cfg"].kn == pytest.approx(1e5)

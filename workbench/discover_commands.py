@@ -29,7 +29,8 @@ def settings_from_args(args):
     effects = tuple(e.strip() for e in args.effects.split(",") if e.strip()) if args.effects else tuple(EFFECTS)
     levels = {**DEFAULT_LEVELS, **parse_levels(args.levels)}
     return DiscoverySettings(friction_range=_parse_range(args.friction_range), friction_levels=args.friction_levels,
-                             effects=effects, levels=levels, noise_seeds=args.noise_seeds, bins=args.bins).check()
+                             effects=effects, levels=levels, noise_seeds=args.noise_seeds,
+                             design_seeds=args.design_seeds, effect_seeds=args.effect_seeds, bins=args.bins).check()
 
 
 class _StageBar:
@@ -84,6 +85,10 @@ def register(sub) -> None:
     p.add_argument("--friction-range", default="0.2:0.6", help="LO:HI of the baseline friction (default 0.2:0.6)")
     p.add_argument("--friction-levels", type=int, default=5, help="friction values of the design (default 5)")
     p.add_argument("--noise-seeds", type=int, default=2, help="extra packing seeds for the scatter (default 2)")
+    p.add_argument("--design-seeds", type=int, default=1,
+                   help="packings averaged in the design's baseline, 1 to noise seeds + 1 (default 1)")
+    p.add_argument("--effect-seeds", type=int, default=1,
+                   help="of those, the packings each effect level is pressed on, 1 to design seeds (default 1)")
     p.add_argument("--bins", type=int, default=6, help="residual bins per test (default 6)")
     p.add_argument("--runs", help="folder of cached runs shared between discoveries (default OUT/runs)")
     p.add_argument("--beds", help="folder of settled beds (default OUT/beds)")

@@ -172,6 +172,8 @@ class DiscoverPanel:
                                           hint="extra packing seeds for the simulation's scatter")
         self.design_seeds = gui.add_number("Design seeds", 1, min=1, max=11, step=1,
                                            hint="packings averaged in the design (1 to noise seeds + 1)")
+        self.effect_seeds = gui.add_number("Effect seeds", 1, min=1, max=11, step=1,
+                                           hint="packings each effect level is pressed on (1 to design seeds)")
         self.run_button = gui.add_button("Run discovery", color="green", disabled=True,
                                          hint="the uploaded tests with these settings; one run at a time")
         self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
@@ -231,10 +233,12 @@ class DiscoverPanel:
         cfg, levels = scene_config(self.scene.value)
         try:
             noise, design = int(self.noise_seeds.value), int(self.design_seeds.value)
+            per_effect = int(self.effect_seeds.value)
         except (TypeError, ValueError):
-            raise InputError("noise seeds and design seeds must be whole numbers") from None
+            raise InputError("noise, design and effect seeds must be whole numbers") from None
         s = DiscoverySettings(friction_range=parse_friction_range(self.friction_range.value),
-                              levels=levels, noise_seeds=noise, design_seeds=design)
+                              levels=levels, noise_seeds=noise, design_seeds=design,
+                              effect_seeds=per_effect)
         return cfg, s.check()
 
     def run(self) -> bool:
