@@ -49,7 +49,8 @@ def main() -> None:
             rep = discover(cfg, csv, work / "reports" / tag, settings, runs_dir=work / "runs",
                            beds_dir=work / "beds", log=lambda m: None)
             row = {"hidden": hidden, "true_strength": strength, "seed": "/".join(map(str, seed)), "named": rep["missing_effect"],
-                   "strength": rep["strength"], "gap_before": rep["gap_before"], "gap_after": rep["gap_after"],
+                   "strength": rep["strength"],
+                   "strength_range": rep["strength_range"], "gap_before": rep["gap_before"], "gap_after": rep["gap_after"],
                    "confidence": rep["confidence"], "baseline_p": rep["baseline"]["p_value"],
                    "hidden_detectable_at": next((c["detection"]["detectable"] for c in rep["candidates"]
                                                  if c["effect"] == hidden), None),
@@ -66,14 +67,17 @@ def main() -> None:
         counts = [sum(1 for r in results if r["hidden"] == h and r["named"] == n) for n in names]
         print(f"| {h} | " + " | ".join(str(c) for c in counts) + " |")
     print("\n## Per case\n")
-    print("| hidden | true strength | seeds | named | fitted strength | error | gap before [N] | gap after [N] | confidence | hidden effect detectable at |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("| hidden | true strength | seeds | named | fitted strength | error | range (chi-square + 4) | gap before [N] | "
+          "gap after [N] | confidence | hidden effect detectable at |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
         err = (f"{(r['strength'] - r['true_strength']) / r['true_strength']:+.0%}"
                if r["strength"] is not None and r["true_strength"] else "-")
         ts = "-" if r["true_strength"] is None else f"{r['true_strength']:.3g}"
         fs = "-" if r["strength"] is None else f"{r['strength']:.3g}"
-        print(f"| {r['hidden']} | {ts} | {r['seed']} | {r['named']} | {fs} | {err} | {r['gap_before']:.3g} | "
+        rg = r["strength_range"]
+        rs = "-" if rg is None else f"{rg['low']:.3g}-{rg['high']:.3g}"
+        print(f"| {r['hidden']} | {ts} | {r['seed']} | {r['named']} | {fs} | {err} | {rs} | {r['gap_before']:.3g} | "
               f"{r['gap_after']:.3g} | {'-' if r['confidence'] is None else format(r['confidence'], '.2f')} | "
               f"{r['hidden_detectable_at'] or '-'} |")
     print(f"\n{len(results)} discoveries in {time.perf_counter() - t_start:.0f} s")

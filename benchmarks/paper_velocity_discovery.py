@@ -48,6 +48,10 @@ def main() -> None:
     ap.add_argument("--friction-levels", type=int, default=3)
     ap.add_argument("--friction-range", default="0.3:0.5")
     ap.add_argument("--viscous-levels", default="0.6", help="strengths of viscous_damping's design")
+    ap.add_argument("--force-scale", type=float, default=None,
+                    help="factor on the paper's forces (default: the plate-area ratio). The default bed is "
+                         "weaker than the paper's (2-ball pebbles); a factor that puts the 3 mm/s point at the "
+                         "bed's own force keeps the question to the velocity trend")
     ap.add_argument("--depth-mm", type=float, default=2.0,
                     help="the lines are sampled up to this displacement (they are straight: 2 mm holds the "
                          "same slope as 4 mm at half the pressing)")
@@ -58,7 +62,8 @@ def main() -> None:
     work = Path(args.work)
     cfg = apply_overrides(preset("quick"), list(BED) + args.set).check()
     ratio = cfg.plate_size[0] * cfg.plate_size[1] / (0.1 * 0.1)
-    csv = paper_velocity_csv(work / "paper_velocity.csv", ratio, args.depth_mm)
+    scale = ratio if args.force_scale is None else args.force_scale
+    csv = paper_velocity_csv(work / "paper_velocity.csv", scale, args.depth_mm)
     lo, hi = (float(x) for x in args.friction_range.split(":"))
     settings = DiscoverySettings(friction_range=(lo, hi), friction_levels=args.friction_levels,
                                  effects=tuple(args.effects.split(",")), noise_seeds=args.noise_seeds,
@@ -67,7 +72,8 @@ def main() -> None:
     rep = discover(cfg, csv, work / "report", settings, workers=args.workers, log=lambda m: print(m, file=sys.stderr, flush=True))
     print(json.dumps({k: rep[k] for k in ("missing_effect", "strength", "gap_before", "gap_after", "confidence",
                                           "runs")}, indent=1))
-    print(f"plate-area ratio {ratio:.3g}; {time.perf_counter() - t0:.0f} s; report in {work / 'report'}")
+    print(f"plate-area ratio {ratio:.3g}, force scale {scale:.3g}; {time.perf_counter() - t0:.0f} s; "
+          f"report in {work / 'report'}")
 
 
 if __name__ == "__main__":

@@ -92,7 +92,7 @@ class DiscoverySettings:
     alpha: float = 0.01          # chi-square p-value above which the baseline fits within the noise
     aic_margin: float = 10.0     # AIC drop a candidate needs over the baseline
     verify_ratio: float = 0.7    # the named effect's real runs must bring the gap below this x before
-    tie_aic: float = 2.0         # qualifying candidates this close to the best AIC are decided by real runs
+    tie_aic: float = 2.0         # qualifying candidates this close to the best AIC are reported as a tie
     grid_points: int = 160       # displacement points per test of the surrogate
 
     def check(self) -> "DiscoverySettings":
@@ -554,6 +554,27 @@ class Discovery:
         return {"threshold_chi2": threshold, "strengths": strengths, "delta_chi2": [float(d) for d in delta],
                 "detectable": summary}
 
+    def _interval(self, sur: Surrogate, model, best_chi2: float, delta: float = 4.0, points: int = 31) -> dict:
+        """Profile range of the strength: the strengths whose chi-square, minimised over friction, is
+        within delta (4: about 95 % for one parameter) of the best fit. On the surrogate's grid over
+        the design's range; edge: the range reaches an end of it."""
+        lo, hi = self.s.friction_range
+        mus = np.linspace(lo, hi, points)
+        if model == RIG:
+            grid = np.concatenate([[0.0], self._fit_bounds_rig() * np.geomspace(1e-3, 1.0, points - 1)])
+        elif model == "hertz_contact":
+            grid = np.geomspace(*sur.bounds(model), points)
+        else:
+            grid = np.linspace(*sur.bounds(model), points)
+        profile = np.array([min(self.chi2(sur.predict(model, m, float(p))) for m in mus) for p in grid])
+        best = min(best_chi2, float(profile.min()))
+        inside = np.flatnonzero(profile <= best + delta)
+        a, b = float(grid[inside[0]]), float(grid[inside[-1]])
+        edge = bool(inside[0] == 0 or inside[-1] == len(grid) - 1)
+        if model == RIG:  # compliance -> stiffness
+            a, b = (1.0 / b if b > 0 else math.inf), (1.0 / a if a > 0 else math.inf)
+        return {"low": a, "high": b, "delta_chi2": delta, "reaches_design_edge": edge}
+
     def _fit_bounds_rig(self) -> float:
         """Largest rig compliance [m/N] fitted: the whole last displacement at the largest force."""
         dmax = max(float(t.d[-1]) for t in self.tests) * 1e-3
@@ -607,6 +628,7 @@ class Discovery:
             cands.append({"effect": e, "strength": strength, "strength_unit": EFFECTS[e][1], "friction": m,
                           "chi2": c2, "dof": max(n_bins - 2, 1), "aic": aic, "delta_aic": aic_b - aic,
                           "loo_chi2": loo, "rmse_surrogate_N": self.rmse(sur.predict(e, m, p)),
+                          "strength_range": self._interval(sur, e, c2),
                           "signature": self._signature(sur, e, mu_b), "detection": self._detection(sur, e, mu_b),
                           "_param": p})
             self.log(f"  {e}: strength {strength:.4g}, friction {m:.3f}, chi2 {c2:.1f}, "
@@ -634,25 +656,20 @@ class Discovery:
         rejected = None
         tie = None
         if winner:
-            # AIC differences below tie_aic do not tell models apart: the real runs of every such
-            # contender decide, by their chi-square against the measurements
+            # AIC differences below tie_aic do not tell models apart: the answer stays the lowest
+            # AIC, and the report names the others that are as close (deciding such a tie by real
+            # runs at the surrogate's optima favours the candidate with the more exact surrogate)
             contenders = [c for c in qualified if c["aic"] <= winner["aic"] + s.tie_aic]
-            runs = {}
-            for c in contenders:
-                e, p = c["effect"], c["_param"]
-                fx_strength = (1.0 / p) if e == RIG else p
-                curves = self._verify("improved", round(c["friction"], 4), {e: float(f"{fx_strength:.6g}")})
-                pred = [np.interp(t.d, d, f) for t, (d, f) in zip(tests, curves)]
-                runs[e] = (curves, self.chi2(pred), self.rmse(pred))
             if len(contenders) > 1:
-                winner = min(contenders, key=lambda c: runs[c["effect"]][1])
-                tie = {"contenders": [{"effect": c["effect"], "aic": c["aic"], "real_chi2": runs[c["effect"]][1],
-                                       "real_gap_N": runs[c["effect"]][2]} for c in contenders],
-                       "decided_by": "chi-square of real runs"}
-                self.log("tie within " + f"{s.tie_aic:g} AIC: " + ", ".join(
-                    f"{c['effect']} real chi2 {runs[c['effect']][1]:.1f}" for c in contenders))
-            e = winner["effect"]
-            imp_curves, _, gap_after = runs[e]
+                tie = {"contenders": [{"effect": c["effect"], "aic": c["aic"], "strength": c["strength"]}
+                                      for c in sorted(contenders, key=lambda c: c["aic"])],
+                       "tie_aic": s.tie_aic}
+                self.log("tie within " + f"{s.tie_aic:g} AIC: " + ", ".join(c["effect"] for c in contenders))
+            e, p = winner["effect"], winner["_param"]
+            fx_strength = (1.0 / p) if e == RIG else p
+            imp_curves = self._verify("improved", round(winner["friction"], 4), {e: float(f"{fx_strength:.6g}")})
+            imp_pred = [np.interp(t.d, d, f) for t, (d, f) in zip(tests, imp_curves)]
+            gap_after = self.rmse(imp_pred)
             if gap_after > s.verify_ratio * gap_before:
                 # the surrogate chose it, the real runs do not bear it out
                 rejected = {"effect": e, "gap_after": gap_after}
@@ -670,17 +687,18 @@ class Discovery:
                       "margin and on held-out conditions")
         elif winner is None:
             reason = "no candidate beats the baseline by the AIC margin and on held-out conditions"
-        elif tie:
-            others = ", ".join(c["effect"] for c in tie["contenders"] if c["effect"] != winner["effect"])
-            reason = (f"{winner['effect']} fits the measurements best in real runs among the candidates within "
-                      f"{s.tie_aic:g} of the lowest AIC ({others} too close to tell apart by AIC)")
         else:
             reason = f"{winner['effect']} has the lowest AIC of the candidates that beat the baseline" + (
                 f" (the baseline's chi-square alone, p = {p_b:.2g}, is within the noise)" if within_noise else "")
+            if tie:
+                others = ", ".join(c["effect"] for c in tie["contenders"] if c["effect"] != winner["effect"])
+                reason += (f"; {others} comes within {s.tie_aic:g} of its AIC, too close to tell apart with these "
+                           "tests")
         report = {
             "missing_effect": winner["effect"] if winner else "none",
             "strength": winner["strength"] if winner else None,
             "strength_unit": winner["strength_unit"] if winner else None,
+            "strength_range": winner["strength_range"] if winner else None,
             "friction_baseline": mu_b, "friction_with_effect": winner["friction"] if winner else mu_b,
             "gap_before": gap_before, "gap_after": gap_after,
             "confidence": (winner["akaike_weight"] if winner else None if rejected else baseline["akaike_weight"]),
@@ -802,7 +820,8 @@ def report_markdown(rep: dict) -> str:
     b = rep["baseline"]
     lines = ["# Discovery report", "",
              f"**Missing effect: `{rep['missing_effect']}`**"
-             + (f", strength {rep['strength']:.4g} ({rep['strength_unit']})" if rep["strength"] is not None else "")
+             + (f", strength {rep['strength']:.4g} ({rep['strength_unit']}; {_range(rep['strength_range'])})"
+                if rep["strength"] is not None else "")
              + f". {rep['reason'][0].upper() + rep['reason'][1:]}.", "",
              f"- Gap (RMSE over all tests, real runs): {rep['gap_before']:.4g} N before, "
              f"{rep['gap_after']:.4g} N after.",
@@ -819,12 +838,13 @@ def report_markdown(rep: dict) -> str:
              f"- Confidence (Akaike weight of the answer): "
              f"{'-' if rep['confidence'] is None else format(rep['confidence'], '.2f')}. Simulations used: {rep['runs']}.",
              "", "## Candidates", "",
-             "| effect | strength | friction | chi-square | ΔAIC vs baseline | Akaike weight | held-out chi-square | qualifies | detectable at |",
-             "|---|---|---|---|---|---|---|---|---|",
-             f"| baseline | - | {b['friction']:.3f} | {b['chi2']:.1f} | 0 | {b['akaike_weight']:.3f} | "
+             "| effect | strength | strength range | friction | chi-square | ΔAIC vs baseline | Akaike weight | held-out chi-square | qualifies | detectable at |",
+             "|---|---|---|---|---|---|---|---|---|---|",
+             f"| baseline | - | - | {b['friction']:.3f} | {b['chi2']:.1f} | 0 | {b['akaike_weight']:.3f} | "
              f"{_num(b['loo_chi2'])} | - | - |"]
     for c in rep["candidates"]:
-        lines.append(f"| {c['effect']} | {c['strength']:.4g} | {c['friction']:.3f} | {c['chi2']:.1f} | "
+        r = c["strength_range"]
+        lines.append(f"| {c['effect']} | {c['strength']:.4g} | {r['low']:.3g}-{r['high']:.3g} | {c['friction']:.3f} | {c['chi2']:.1f} | "
                      f"{c['delta_aic']:.1f} | {c['akaike_weight']:.3f} | {_num(c['loo_chi2'])} | "
                      f"{'yes' if c['qualifies'] else 'no'} | {c['detection']['detectable']} |")
     lines += ["", "*Detectable at*: the strengths at which the effect, were it the truth at the baseline's "
@@ -845,6 +865,12 @@ def report_markdown(rep: dict) -> str:
                      f"{t['points']} | {t['max_displacement_mm']:.3g} |")
     lines += ["", "![measured, baseline and improved curves](discovery.png)", ""]
     return "\n".join(lines)
+
+
+def _range(r) -> str:
+    """A strength range as text."""
+    text = f"within 4 of the best chi-square: {r['low']:.3g} to {r['high']:.3g}"
+    return text + (", reaching the end of the design" if r["reaches_design_edge"] else "")
 
 
 def _num(x):

@@ -37,7 +37,9 @@ def fake_report(out, tests) -> dict:
 
     rep = {"missing_effect": "rolling_resistance", "strength": 0.123, "strength_unit": "-",
            "friction_baseline": 0.41, "friction_with_effect": 0.37, "gap_before": 12.5, "gap_after": 3.25,
-           "confidence": 0.97, "reason": "rolling_resistance has the lowest AIC", "runs": 42}
+           "confidence": 0.97, "reason": "rolling_resistance has the lowest AIC", "runs": 42,
+           "strength_range": {"low": 0.1, "high": 0.15, "delta_chi2": 4.0, "reaches_design_edge": False},
+           "tie": {"contenders": [{"effect": "rolling_resistance"}, {"effect": "wall_friction"}], "tie_aic": 2.0}}
     (out / "report.json").write_text(json.dumps(rep))
     (out / "report.md").write_text("# Discovery report\n\n**Missing effect: `rolling_resistance`**\n\n"
                                    "| test | points |\n|---|---|\n"
@@ -149,6 +151,7 @@ def test_run_on_worker_thread_shows_progress_answer_report_and_plot(server, tmp_
         ans = panel.answer.content
         assert panel.answer.visible and "rolling_resistance" in ans and "0.123" in ans
         assert "12.5 N → 3.25 N" in ans and "42 simulations" in ans
+        assert "range 0.1 to 0.15" in ans and "as close: `wall_friction`" in ans
         assert panel.report.visible and "Discovery report" in panel.report.content
         assert "discovery.png" not in panel.report.content and "| A | 8 |" in panel.report.content
         assert panel.figure.visible and panel.figure.image.shape == (150, 200, 3)

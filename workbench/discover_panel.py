@@ -102,8 +102,13 @@ def answer_markdown(rep: dict, out: Path) -> str:
     gap = f"gap (RMSE, real runs) **{rep['gap_before']:.4g} N → {rep['gap_after']:.4g} N**"
     if rep.get("missing_effect", "none") != "none":
         unit = f" {rep['strength_unit']}" if rep.get("strength_unit") else ""
-        head = (f"### Missing effect: `{rep['missing_effect']}`\n\nstrength **{rep['strength']:.4g}{unit}** · "
-                f"friction {rep['friction_with_effect']:.3f} (baseline {rep['friction_baseline']:.3f})  \n")
+        rng = rep.get("strength_range")
+        span = f" (range {rng['low']:.3g} to {rng['high']:.3g})" if rng else ""
+        tie = rep.get("tie")
+        close = (" · as close: " + ", ".join(f"`{c['effect']}`" for c in tie["contenders"]
+                                             if c["effect"] != rep["missing_effect"])) if tie else ""
+        head = (f"### Missing effect: `{rep['missing_effect']}`\n\nstrength **{rep['strength']:.4g}{unit}**{span} · "
+                f"friction {rep['friction_with_effect']:.3f} (baseline {rep['friction_baseline']:.3f}){close}  \n")
     else:
         head = (f"### No missing effect\n\n{rep.get('reason', '')} · friction {rep['friction_baseline']:.3f}  \n")
     conf = rep.get("confidence")
