@@ -400,7 +400,7 @@ class Discovery:
         for k, (t, i) in enumerate(zip(self.tests, self.idx)):
             m = np.array([bin_means(np.interp(t.d, *curves[k]), i, s.bins) for curves in seed_curves])
             mean = np.nanmean(m, axis=0)
-            ok = np.isfinite(mean)
+            ok = np.all(np.isfinite(m), axis=0)
             num[ok] += np.var(m[:, ok], axis=0, ddof=1)
             den[ok] += mean[ok] ** 2
             ok &= np.abs(mean) > 0
