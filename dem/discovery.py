@@ -529,15 +529,7 @@ class Discovery:
         lo, hi = self.s.friction_range
         mus = np.linspace(lo, hi, 41)
         base = [sur.predict(None, m) for m in mus]
-        if model == RIG:
-            top = self._fit_bounds_rig()
-            grid = top * np.geomspace(1e-3, 1.0, points)
-        elif model == "hertz_contact":
-            a, b = sur.bounds(model)
-            grid = np.geomspace(a, b, points)
-        else:
-            a, b = sur.bounds(model)
-            grid = np.linspace(a, b, points)
+        grid = self._strength_grid(sur, model, points)
         threshold = self.s.aic_margin + 2.0
         delta = []
         for p in grid:
@@ -554,18 +546,24 @@ class Discovery:
         return {"threshold_chi2": threshold, "strengths": strengths, "delta_chi2": [float(d) for d in delta],
                 "detectable": summary}
 
+    def _strength_grid(self, sur: Surrogate, model, points: int) -> np.ndarray:
+        """Strengths over the design's range: rig compliance [m/N] and Hertz G geometric (three
+        decades of compliance below the largest fitted), the others linear."""
+        if model == RIG:
+            return self._fit_bounds_rig() * np.geomspace(1e-3, 1.0, points)
+        if model == "hertz_contact":
+            return np.geomspace(*sur.bounds(model), points)
+        return np.linspace(*sur.bounds(model), points)
+
     def _interval(self, sur: Surrogate, model, best_chi2: float, delta: float = 4.0, points: int = 31) -> dict:
         """Profile range of the strength: the strengths whose chi-square, minimised over friction, is
         within delta (4: about 95 % for one parameter) of the best fit. On the surrogate's grid over
         the design's range; edge: the range reaches an end of it."""
         lo, hi = self.s.friction_range
         mus = np.linspace(lo, hi, points)
-        if model == RIG:
-            grid = np.concatenate([[0.0], self._fit_bounds_rig() * np.geomspace(1e-3, 1.0, points - 1)])
-        elif model == "hertz_contact":
-            grid = np.geomspace(*sur.bounds(model), points)
-        else:
-            grid = np.linspace(*sur.bounds(model), points)
+        grid = self._strength_grid(sur, model, points - 1 if model == RIG else points)
+        if model == RIG:  # and a rigid machine
+            grid = np.concatenate([[0.0], grid])
         profile = np.array([min(self.chi2(sur.predict(model, m, float(p))) for m in mus) for p in grid])
         best = min(best_chi2, float(profile.min()))
         inside = np.flatnonzero(profile <= best + delta)
@@ -869,7 +867,7 @@ def report_markdown(rep: dict) -> str:
 
 def _range(r) -> str:
     """A strength range as text."""
-    text = f"within 4 of the best chi-square: {r['low']:.3g} to {r['high']:.3g}"
+    text = f"within {r['delta_chi2']:g} of the best chi-square: {r['low']:.3g} to {r['high']:.3g}"
     return text + (", reaching the end of the design" if r["reaches_design_edge"] else "")
 
 
