@@ -3,7 +3,8 @@ synthetic measurements, each file one repeat of every condition on each packing 
 prints the confusion table (hidden vs named), the strength recovery and the gap before and after,
 as markdown.
 
-    python benchmarks/discovery_confusion.py [--sets "77,78,79;80,81,82;83,84,85"] [--work DIR]
+    python benchmarks/discovery_confusion.py [--sets "77,78,79;80,81,82;83,84,85"] [--design-seeds 3]
+        [--hidden none,wall_friction] [--work DIR]
 
 All cases share one simulation design (cached in DIR/runs), so the first case pays for it
 (about 400 presses of about a second each, plus the beds) and the others cost a few presses each,
@@ -32,15 +33,22 @@ def main() -> None:
                     help="packing seeds of the synthetic measurements: one file per set, one repeat per seed")
     ap.add_argument("--noise", type=float, default=0.02, help="measurement noise, fraction of the largest force")
     ap.add_argument("--work", default="discovery_confusion", help="work folder (runs, beds, reports)")
+    ap.add_argument("--design-seeds", type=int, default=3,
+                    help="packings of the workflow's design (baseline and every effect level); the noise "
+                         "model gets that many minus one more")
+    ap.add_argument("--hidden", default=",".join(HIDDEN),
+                    help=f"hidden cases to run, comma separated (of {', '.join(HIDDEN)})")
     args = ap.parse_args()
     work = Path(args.work)
     cfg = apply_overrides(preset("quick"), list(TINY_SCENE)).check()
-    settings = tiny_settings()
+    n = args.design_seeds
+    settings = tiny_settings(design_seeds=n, effect_seeds=n, noise_seeds=max(2, n - 1))
+    cases = {h: HIDDEN[h] for h in args.hidden.split(",")}
     seeds = [tuple(int(x) for x in part.split(",")) for part in args.sets.split(";")]
     results = []
     t_start = time.perf_counter()
     for seed in seeds:
-        for hidden, strength in HIDDEN.items():
+        for hidden, strength in cases.items():
             t0 = time.perf_counter()
             fx = {hidden: strength} if strength is not None else {}
             tag = f"{hidden}_seeds{'-'.join(map(str, seed))}"

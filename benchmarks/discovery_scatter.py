@@ -37,13 +37,21 @@ def main() -> None:
                     help="plate velocity [m/s]:layer thickness [m], comma separated")
     ap.add_argument("--seeds", default="1,1001,2001,77,78,79")
     ap.add_argument("--work", default="discovery_scatter")
+    ap.add_argument("--models", default="",
+                    help="effect levels instead of the default set, e.g. wall_friction=2.0,hertz_contact=2e7")
     args = ap.parse_args()
+    models = dict(MODELS)
+    if args.models:
+        models = {"base": {}}
+        for item in args.models.split(","):
+            name, value = item.split("=")
+            models[f"{name.split('_')[0]} {value}"] = {name: float(value)}
     cfg = apply_overrides(preset("quick"), list(TINY_SCENE) + args.set).check()
     conds = [tuple(float(x) for x in c.split(":")) for c in args.conditions.split(",")]
     seeds = [int(x) for x in args.seeds.split(",")]
     work = Path(args.work)
     jobs, keys = [], []
-    for (v, h), (name, fx), sd in itertools.product(conds, MODELS.items(), seeds):
+    for (v, h), (name, fx), sd in itertools.product(conds, models.items(), seeds):
         c = replace(cfg, plate_velocity=v, layer_thickness=h, seed=sd, friction=0.4, effects=fx).check()
         jobs.append((run_name(c), c))
         keys.append((v, h, name, sd))
@@ -63,7 +71,7 @@ def main() -> None:
         half = len(grid) // 2
         bshape = base[:, half:].mean(1) / base[:, :half].mean(1)
         print(f"  baseline shape (late/early half) {bshape.mean():.3f}, scatter {bshape.std(ddof=1) / bshape.mean():.1%}")
-        for name in MODELS:
+        for name in models:
             if name == "base":
                 continue
             e = np.array([force[(v, h, name, s)] for s in seeds])

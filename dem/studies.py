@@ -168,12 +168,29 @@ def _bed_job(cfg_dict: dict, bed_path: str, threads: int) -> str:
     return str(ensure_bed(from_mapping(cfg_dict), bed_path))
 
 
+def _exit_with_parent(parent_pid: int, period_s: float = 0.5) -> None:
+    """Pool worker initializer: a daemon thread ends the worker once its parent is gone (killed
+    from outside, so that no pool shutdown ran); the kernels release the GIL, so it gets to run."""
+    import threading
+    import time
+
+    def watch():
+        while os.getppid() == parent_pid:
+            time.sleep(period_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
 def _process_pool(jobs: int, workers: int | None):
-    """(a spawn-context process pool for jobs, numba threads per worker)."""
+    """(a spawn-context process pool for jobs, numba threads per worker). Its workers exit when this
+    process dies, however it dies."""
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
     n = min(jobs, workers or os.cpu_count() or 1)
-    return ProcessPoolExecutor(n, mp_context=mp.get_context("spawn")), max(1, (os.cpu_count() or 1) // n)
+    pool = ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"), initializer=_exit_with_parent,
+                               initargs=(os.getpid(),))
+    return pool, max(1, (os.cpu_count() or 1) // n)
 
 
 def run_presses(runs, out, settle_with: CompressionConfig, scheduler=None, workers: int | None = None,
