@@ -290,7 +290,7 @@ def read_measured(path, long_form: bool = False) -> dict[str, dict]:
     Returns {test: {"displacement_mm", "force_N", "plate_velocity_m_s", "layer_thickness_m", "porosity"}}."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8-sig")  # a spreadsheet's byte-order mark is not a column name
     except FileNotFoundError:
         raise InputError(f"{path}: measured file not found") from None
     except (OSError, UnicodeDecodeError) as exc:
@@ -302,7 +302,10 @@ def read_measured(path, long_form: bool = False) -> dict[str, dict]:
         need = ["test", "plate_velocity_m_s", "layer_thickness_m"] + need
     missing = [c for c in need if c not in cols]
     if missing:
-        raise InputError(f"{path}: missing column(s) {', '.join(missing)}; expected {','.join(need)}")
+        header = text.splitlines()[0] if text.strip() else ""
+        sep = next((name for ch, name in ((";", "semicolons"), ("\t", "tabs")) if ch in header and "," not in header), None)
+        hint = f"; its header is separated by {sep}: save it with commas" if sep else ""
+        raise InputError(f"{path}: missing column(s) {', '.join(missing)}; expected {','.join(need)}{hint}")
     tests: dict[str, dict] = {}
     for row_no, row in enumerate(reader, start=2):
         row = {k.strip(): (v or "").strip() for k, v in row.items() if k}
@@ -346,6 +349,9 @@ def read_measured(path, long_form: bool = False) -> dict[str, dict]:
             h = t["layer_thickness_m"]
             if not 0 < h < 1:
                 raise InputError(f"{where}: layer_thickness_m = {h} is not a thickness in metres")
+        if "porosity" in t and not 0 < t["porosity"] < 1:
+            hint = " (a percentage? give it as a fraction, e.g. 0.373)" if 1 < t["porosity"] < 100 else ""
+            raise InputError(f"{where}: porosity = {t['porosity']:g} is not a fraction between 0 and 1{hint}")
         t["displacement_mm"], t["force_N"] = d, f
         t.pop("row")
     return tests

@@ -37,6 +37,8 @@ def _good_rows(test="A", v=0.005, h=0.03, n=6, scale=1.0):
     (_good_rows()[:2] + ["A,0.005,0.03,0.3,5"] + _good_rows()[3:], HEADER, "does not increase at row 4"),
     (_good_rows(scale=1e-3), HEADER, "the column is in millimetres"),
     (_good_rows(v=3.33), HEADER, "plate_velocity_m_s = 3.33 is not a plate speed in m/s"),
+    ([r.replace(",", ";") for r in _good_rows()], HEADER.replace(",", ";"), "separated by semicolons"),
+    ([r + ",37.3" for r in _good_rows()], HEADER.replace("\n", ",porosity\n"), "porosity = 37.3 is not a fraction"),
 ])
 def test_bad_measured_files_name_the_file_row_and_problem(tmp_path, capsys, rows, header, needle):
     p = _write(tmp_path, rows, header)
@@ -48,6 +50,14 @@ def test_bad_measured_files_name_the_file_row_and_problem(tmp_path, capsys, rows
     err = capsys.readouterr().err
     assert rc == 2 and needle in err and "Traceback" not in err
     assert not (out / "report.json").exists()
+
+
+def test_a_spreadsheet_byte_order_mark_is_not_part_of_the_first_column(tmp_path):
+    p = tmp_path / "bom.csv"
+    p.write_bytes(b"\xef\xbb\xbf" + (HEADER.replace("\n", ",porosity\n")
+                                      + "".join(r + ",0.373\n" for r in _good_rows())).encode())
+    (t,) = load_tests(p)
+    assert t.name == "A" and t.porosity == pytest.approx(0.373) and len(t.d) == 6
 
 
 def test_bad_discovery_settings_are_refused(tmp_path, capsys):
