@@ -4,7 +4,7 @@ prints the confusion table (hidden vs named), the strength recovery and the gap 
 as markdown.
 
     python benchmarks/discovery_confusion.py [--sets "77,78,79;80,81,82;83,84,85"] [--design-seeds 3]
-        [--hidden none,wall_friction] [--work DIR]
+        [--hidden none,wall_friction] [--set key=value ...] [--conditions v:h:depth,...] [--work DIR]
 
 All cases share one simulation design (cached in DIR/runs), so the first case pays for it
 (about 400 presses of about a second each, plus the beds) and the others cost a few presses each,
@@ -36,11 +36,19 @@ def main() -> None:
     ap.add_argument("--design-seeds", type=int, default=3,
                     help="packings of the workflow's design (baseline and every effect level); the noise "
                          "model gets that many minus one more")
+    ap.add_argument("--set", action="append", default=[],
+                    help="override of the tiny scene, key=value (a larger bed: box_size, plate_size, ...)")
+    ap.add_argument("--conditions", default=None,
+                    help="velocity [m/s]:thickness [m]:depth [m],... (default: the tiny scene's "
+                         + ",".join(":".join(f"{x:g}" for x in c) for c in TINY_CONDITIONS) + ")")
+    ap.add_argument("--workers", type=int, default=None, help="parallel presses (default: all cores)")
     ap.add_argument("--hidden", default=",".join(HIDDEN),
                     help=f"hidden cases to run, comma separated (of {', '.join(HIDDEN)})")
     args = ap.parse_args()
     work = Path(args.work)
-    cfg = apply_overrides(preset("quick"), list(TINY_SCENE)).check()
+    cfg = apply_overrides(preset("quick"), list(TINY_SCENE) + args.set).check()
+    conditions = (TINY_CONDITIONS if args.conditions is None else
+                  [tuple(float(x) for x in c.split(":")) for c in args.conditions.split(",")])
     n = args.design_seeds
     settings = tiny_settings(design_seeds=n, effect_seeds=n, noise_seeds=max(2, n - 1))
     cases = {h: HIDDEN[h] for h in args.hidden.split(",")}
@@ -52,10 +60,11 @@ def main() -> None:
             t0 = time.perf_counter()
             fx = {hidden: strength} if strength is not None else {}
             tag = f"{hidden}_seeds{'-'.join(map(str, seed))}"
-            csv = synthesize(cfg, TINY_CONDITIONS, work / "measured" / f"{tag}.csv", effects=fx, seed=seed,
-                             noise=args.noise, runs_dir=work / "runs", beds_dir=work / "beds", log=lambda m: None)
+            csv = synthesize(cfg, conditions, work / "measured" / f"{tag}.csv", effects=fx, seed=seed,
+                             noise=args.noise, runs_dir=work / "runs", beds_dir=work / "beds", workers=args.workers,
+                             log=lambda m: None)
             rep = discover(cfg, csv, work / "reports" / tag, settings, runs_dir=work / "runs",
-                           beds_dir=work / "beds", log=lambda m: None)
+                           beds_dir=work / "beds", workers=args.workers, log=lambda m: None)
             row = {"hidden": hidden, "true_strength": strength, "seed": "/".join(map(str, seed)), "named": rep["missing_effect"],
                    "strength": rep["strength"],
                    "strength_range": rep["strength_range"], "gap_before": rep["gap_before"], "gap_after": rep["gap_after"],
