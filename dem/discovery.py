@@ -468,11 +468,7 @@ class Discovery:
                                 bounds=(max(lo, m0 - step), min(hi, m0 + step)), options={"xatol": 1e-4})
             best = (float(r.x), 0.0, float(r.fun)) if r.fun <= min(vals) else (float(m0), 0.0, float(min(vals)))
             return best
-        if model == RIG:
-            plo, phi, log = 0.0, self._fit_bounds_rig(), False
-        else:
-            plo, phi = sur.bounds(model)
-            log = model == "hertz_contact"
+        plo, phi, log = self._strength_bounds(sur, model)
         to_p = (lambda u: math.exp(u)) if log else (lambda u: u)
         ulo, uhi = (math.log(plo), math.log(phi)) if log else (plo, phi)
         mus = np.linspace(lo, hi, 21)
@@ -492,6 +488,20 @@ class Discovery:
             m, u = min(max(r.x[0], lo), hi), min(max(r.x[1], ulo), uhi)
             return float(m), float(to_p(u)), float(r.fun)
         return float(mus[i]), float(to_p(us[j])), float(vals[i, j])
+
+    def _strength_bounds(self, sur: Surrogate, model) -> tuple[float, float, bool]:
+        """(lowest, highest, fitted in log?) of a candidate's fitted parameter: the design's range of
+        strengths, or for rig_compliance the compliance [m/N] from rigid to the largest plausible."""
+        if model == RIG:
+            return 0.0, self._fit_bounds_rig(), False
+        return (*sur.bounds(model), model == "hertz_contact")
+
+    def _on_design_edge(self, sur: Surrogate, model, param: float) -> bool:
+        """Whether a fitted parameter sits on an end of its range: then the fit is a bound, not an
+        optimum (the data ask for more than the design holds)."""
+        lo, hi, _ = self._strength_bounds(sur, model)
+        tol = 1e-6 * (hi - lo)
+        return param <= lo + tol or param >= hi - tol
 
     def _loo(self, sur: Surrogate, model) -> float | None:
         """Sum over conditions of the chi-square of the condition's tests when it was left out of
@@ -627,6 +637,7 @@ class Discovery:
                           "chi2": c2, "dof": max(n_bins - 2, 1), "aic": aic, "delta_aic": aic_b - aic,
                           "loo_chi2": loo, "rmse_surrogate_N": self.rmse(sur.predict(e, m, p)),
                           "strength_range": self._interval(sur, e, c2),
+                          "fit_on_design_edge": self._on_design_edge(sur, e, p),
                           "signature": self._signature(sur, e, mu_b), "detection": self._detection(sur, e, mu_b),
                           "_param": p})
             self.log(f"  {e}: strength {strength:.4g}, friction {m:.3f}, chi2 {c2:.1f}, "
@@ -646,23 +657,15 @@ class Discovery:
         # chi-square is within the noise.
         for c in cands:
             c["qualifies"] = c in qualified
-        winner = min(qualified, key=lambda c: c["aic"]) if qualified else None
+        winner, tie = choose_effect(qualified, s.tie_aic)
+        if tie:
+            self.log("tie within " + f"{s.tie_aic:g} AIC: " + ", ".join(c["effect"] for c in tie["contenders"]))
         # verification: real runs of the baseline and of the improved model
         base_curves = self._verify("baseline", round(mu_b, 4), {})
         base_pred = [np.interp(t.d, d, f) for t, (d, f) in zip(tests, base_curves)]
         gap_before = self.rmse(base_pred)
         rejected = None
-        tie = None
         if winner:
-            # AIC differences below tie_aic do not tell models apart: the answer stays the lowest
-            # AIC, and the report names the others that are as close (deciding such a tie by real
-            # runs at the surrogate's optima favours the candidate with the more exact surrogate)
-            contenders = [c for c in qualified if c["aic"] <= winner["aic"] + s.tie_aic]
-            if len(contenders) > 1:
-                tie = {"contenders": [{"effect": c["effect"], "aic": c["aic"], "strength": c["strength"]}
-                                      for c in sorted(contenders, key=lambda c: c["aic"])],
-                       "tie_aic": s.tie_aic}
-                self.log("tie within " + f"{s.tie_aic:g} AIC: " + ", ".join(c["effect"] for c in contenders))
             e, p = winner["effect"], winner["_param"]
             fx_strength = (1.0 / p) if e == RIG else p
             imp_curves = self._verify("improved", round(winner["friction"], 4), {e: float(f"{fx_strength:.6g}")})
@@ -688,7 +691,11 @@ class Discovery:
         else:
             reason = f"{winner['effect']} has the lowest AIC of the candidates that beat the baseline" + (
                 f" (the baseline's chi-square alone, p = {p_b:.2g}, is within the noise)" if within_noise else "")
-            if tie:
+            if tie and tie["decided_by_design_edge"]:
+                reason = (f"{tie['edge_fit']} and {winner['effect']} are within {s.tie_aic:g} AIC, too close to "
+                          f"tell apart by it; {tie['edge_fit']}'s fit sits on an end of its design range (a bound, "
+                          f"not an optimum), so {winner['effect']}, whose optimum is inside its range, is named")
+            elif tie:
                 others = ", ".join(c["effect"] for c in tie["contenders"] if c["effect"] != winner["effect"])
                 reason += (f"; {others} comes within {s.tie_aic:g} of its AIC, too close to tell apart with these "
                            "tests")
@@ -744,6 +751,31 @@ class Discovery:
         atomic_write(self.out / "report.json", json.dumps(report, indent=1, default=_json_default))
         plot_discovery(self.out / "discovery.png", self.tests, base_curves, imp_curves, report)
         atomic_write(self.out / "report.md", report_markdown(report))
+
+
+def choose_effect(qualified: list[dict], tie_aic: float) -> tuple[dict | None, dict | None]:
+    """The effect to name among the qualifying candidates (dicts with effect, aic, strength,
+    fit_on_design_edge), and the tie report when others are within tie_aic of the lowest AIC.
+
+    AIC differences below tie_aic do not tell models apart, so the answer stays the lowest AIC and
+    the tie names the others (deciding such a tie by real runs at the surrogate's optima was tried:
+    it favours the candidate with the more exact surrogate). One exception: a contender whose fit
+    sits on an end of its design range only bounds its strength, so the best contender with an
+    optimum inside its range is named instead."""
+    if not qualified:
+        return None, None
+    winner = min(qualified, key=lambda c: c["aic"])
+    contenders = sorted((c for c in qualified if c["aic"] <= winner["aic"] + tie_aic), key=lambda c: c["aic"])
+    if len(contenders) < 2:
+        return winner, None
+    tie = {"contenders": [{k: c[k] for k in ("effect", "aic", "strength", "fit_on_design_edge")} for c in contenders],
+           "tie_aic": tie_aic, "decided_by_design_edge": False}
+    inside = [c for c in contenders if not c["fit_on_design_edge"]]
+    if winner["fit_on_design_edge"] and inside:
+        tie["edge_fit"] = winner["effect"]
+        tie["decided_by_design_edge"] = True
+        winner = inside[0]
+    return winner, tie
 
 
 def _pooled_correlation(rel_dev) -> float:

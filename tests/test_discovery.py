@@ -79,6 +79,25 @@ def test_pooled_correlation_recovers_an_equicorrelated_scatter():
         assert _pooled_correlation(devs) == pytest.approx(rho, abs=0.06)
 
 
+def test_a_tie_names_the_lowest_aic_unless_its_fit_sits_on_the_edge_of_its_design():
+    from dem.discovery import choose_effect
+
+    def cand(effect, aic, edge):
+        return {"effect": effect, "aic": aic, "strength": 1.0, "fit_on_design_edge": edge}
+    assert choose_effect([], 2.0) == (None, None)
+    alone, tie = choose_effect([cand("hertz_contact", 20.0, True), cand("rig_compliance", 25.0, False)], 2.0)
+    assert alone["effect"] == "hertz_contact" and tie is None  # 5 AIC apart: no tie, the edge does not matter
+    w, tie = choose_effect([cand("hertz_contact", 21.3, False), cand("rig_compliance", 21.6, False)], 2.0)
+    assert w["effect"] == "hertz_contact" and not tie["decided_by_design_edge"]
+    assert [c["effect"] for c in tie["contenders"]] == ["hertz_contact", "rig_compliance"]
+    w, tie = choose_effect([cand("wall_friction", 30.0, False), cand("hertz_contact", 21.3, True),
+                            cand("rig_compliance", 21.6, False)], 2.0)
+    assert w["effect"] == "rig_compliance" and tie["decided_by_design_edge"] and tie["edge_fit"] == "hertz_contact"
+    assert len(tie["contenders"]) == 2  # wall_friction is 8.7 AIC away
+    w, tie = choose_effect([cand("hertz_contact", 21.3, True), cand("rig_compliance", 21.6, True)], 2.0)
+    assert w["effect"] == "hertz_contact" and not tie["decided_by_design_edge"]  # both on an edge: lowest AIC
+
+
 def test_surrogate_interpolates_between_design_points_and_maps_rig_compliance_exactly():
     from dem.discovery import MeasuredTest
     d = np.linspace(0.02, 2.0, 100)
