@@ -207,3 +207,16 @@ def test_workbench_has_discover_tab(tmp_path):
     finally:
         app.discover_panel.stop()
         app.server.stop()
+
+
+def test_the_answer_names_a_tie_and_marks_a_fit_on_its_design_edge(tmp_path):
+    from workbench.discover_panel import answer_markdown
+    rep = {"missing_effect": "rig_compliance", "strength": 8.83e4, "strength_unit": "k_rig [N/m]",
+           "strength_range": {"low": 8.63e4, "high": 1.09e5}, "friction_with_effect": 0.41, "friction_baseline": 0.35,
+           "gap_before": 58.2, "gap_after": 4.6, "confidence": 0.47, "runs": 420,
+           "tie": {"contenders": [{"effect": "hertz_contact", "aic": 21.3, "strength": 1e7, "fit_on_design_edge": True},
+                                  {"effect": "rig_compliance", "aic": 21.6, "strength": 8.83e4,
+                                   "fit_on_design_edge": False}], "decided_by_design_edge": True}}
+    text = answer_markdown(rep, tmp_path)
+    assert "Missing effect: `rig_compliance`" in text and "8.83e+04 k_rig [N/m]" in text
+    assert "as close: `hertz_contact` (fit on its design edge)" in text and "`rig_compliance` (fit" not in text

@@ -105,7 +105,8 @@ def answer_markdown(rep: dict, out: Path) -> str:
         rng = rep.get("strength_range")
         span = f" (range {rng['low']:.3g} to {rng['high']:.3g})" if rng else ""
         tie = rep.get("tie")
-        close = (" · as close: " + ", ".join(f"`{c['effect']}`" for c in tie["contenders"]
+        close = (" · as close: " + ", ".join(f"`{c['effect']}`" + (" (fit on its design edge)" if c.get("fit_on_design_edge") else "")
+                                             for c in tie["contenders"]
                                              if c["effect"] != rep["missing_effect"])) if tie else ""
         head = (f"### Missing effect: `{rep['missing_effect']}`\n\nstrength **{rep['strength']:.4g}{unit}**{span} · "
                 f"friction {rep['friction_with_effect']:.3f} (baseline {rep['friction_baseline']:.3f}){close}  \n")
