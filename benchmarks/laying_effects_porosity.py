@@ -1,0 +1,86 @@
+"""Porosity of the tiny discovery scene's beds when an effect acts while they are laid (rainfall and
+settling), not only while they are pressed; prints the porosity and bed height per packing and each
+effect's change of the mean porosity against the packing scatter.
+
+    python benchmarks/laying_effects_porosity.py [--seeds 1,1001,2001] [--set key=value ...]
+        [--models rolling_resistance=1.0,wall_friction=2.0,...] [--workers 2]
+
+The product's beds are laid without effects (dem/effects.py); this script switches them on right
+after the rainfall starts, the way CompressionTest.start_press does for the press. Results are in
+docs/discovery.md ("What the laid bed shows").
+"""
+from __future__ import annotations
+
+import argparse
+import itertools
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+DEFAULT_MODELS = ("rolling_resistance=1.0,wall_friction=0.02,wall_friction=2.0,viscous_damping=0.9,"
+                  "hertz_contact=2e7")
+
+
+def lay(job) -> tuple:
+    """(porosity, bed height [m]) of one bed laid with effects on."""
+    overrides, seed, effects = job
+    import numba
+    numba.set_num_threads(1)
+    from dem.config import apply_overrides, preset
+    from dem.discovery import TINY_SCENE
+    from dem.effects import strength
+    from dem.procedure import CompressionTest
+    cfg = replace(apply_overrides(preset("quick"), list(TINY_SCENE) + overrides), seed=seed, effects=effects).check()
+    test = CompressionTest(cfg)
+    test.start_build()
+    contact = {"viscous_damping": strength(effects, "viscous_damping"),
+               "rolling_friction": strength(effects, "rolling_resistance"),
+               "hertz_shear_modulus": strength(effects, "hertz_contact")}
+    if any(v > 0 for v in contact.values()):
+        test.sim.set_effects(**contact)
+        test.sim.dt = cfg.dt_safety * test.sim.dt_critical
+    while True:
+        test._apply_side_wall_material()  # the settling stages reset the materials of the build
+        if not test.advance(20000):
+            break
+    return test.porosity, test.bed_height
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="1,1001,2001")
+    ap.add_argument("--set", action="append", default=[], help="override of the tiny scene, key=value")
+    ap.add_argument("--models", default=DEFAULT_MODELS, help="effect=strength,... (each alone, against none)")
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args()
+    seeds = [int(s) for s in args.seeds.split(",")]
+    models = {"none": {}}
+    for item in args.models.split(","):
+        name, value = item.split("=")
+        models[f"{name} {value}"] = {name: float(value)}
+    jobs = [(args.set, sd, fx) for (_, fx), sd in itertools.product(models.items(), seeds)]
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(args.workers) as pool:
+        results = list(pool.map(lay, jobs))
+    print(f"{len(jobs)} beds in {time.perf_counter() - t0:.0f} s ({args.workers} workers)\n")
+    print("| effect while laying | porosity per packing | mean | change | bed height [mm] |")
+    print("|---|---|---|---|---|")
+    base = None
+    for k, label in enumerate(models):
+        rows = results[k * len(seeds):(k + 1) * len(seeds)]
+        phi = np.array([r[0] for r in rows])
+        base = phi.mean() if base is None else base
+        heights = ", ".join(f"{r[1] * 1e3:.1f}" for r in rows)
+        sd = f" (sd {phi.std(ddof=1):.4f})" if len(phi) > 1 else ""
+        print(f"| {label} | {', '.join(f'{p:.4f}' for p in phi)} | {phi.mean():.4f}{sd} | "
+              f"{phi.mean() - base:+.4f} | {heights} |")
+
+
+if __name__ == "__main__":
+    main()
