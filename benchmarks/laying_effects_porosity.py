@@ -5,8 +5,8 @@ effect's change of the mean porosity against the packing scatter.
     python benchmarks/laying_effects_porosity.py [--seeds 1,1001,2001] [--set key=value ...]
         [--models rolling_resistance=1.0,wall_friction=2.0,...] [--workers 2]
 
-The product's beds are laid without effects (dem/effects.py); this script switches them on right
-after the rainfall starts, the way CompressionTest.start_press does for the press. Results are in
+By default the product lays its beds without effects (dem/effects.py); this script sets
+``laying_effects = true``, so that they act from the start of the rainfall. Results are in
 docs/discovery.md ("What the laid bed shows").
 """
 from __future__ import annotations
@@ -34,21 +34,10 @@ def lay(job) -> tuple:
     numba.set_num_threads(1)
     from dem.config import apply_overrides, preset
     from dem.discovery import TINY_SCENE
-    from dem.effects import strength
     from dem.procedure import CompressionTest
-    cfg = replace(apply_overrides(preset("quick"), list(TINY_SCENE) + overrides), seed=seed, effects=effects).check()
-    test = CompressionTest(cfg)
-    test.start_build()
-    contact = {"viscous_damping": strength(effects, "viscous_damping"),
-               "rolling_friction": strength(effects, "rolling_resistance"),
-               "hertz_shear_modulus": strength(effects, "hertz_contact")}
-    if any(v > 0 for v in contact.values()):
-        test.sim.set_effects(**contact)
-        test.sim.dt = cfg.dt_safety * test.sim.dt_critical
-    while True:
-        test._apply_side_wall_material()  # the settling stages reset the materials of the build
-        if not test.advance(20000):
-            break
+    cfg = apply_overrides(preset("quick"), list(TINY_SCENE) + ["laying_effects=true"] + overrides)
+    test = CompressionTest(replace(cfg, seed=seed, effects=effects).check())
+    test.build_bed()
     return test.porosity, test.bed_height
 
 

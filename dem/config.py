@@ -61,6 +61,9 @@ class CompressionConfig:
     seating_force: float = 0.0         # displacement zero where the plate first carries this force [N]; 0: at first touch
     porosity_voxel: float = 5e-4       # [m]
     effects: dict = field(default_factory=dict)
+    # the effects act while the bed is laid (rainfall, settling) too, as a material's own would;
+    # rig_compliance acts on the record only. False: beds are laid without them (dem/effects.py)
+    laying_effects: bool = False
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)

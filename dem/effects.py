@@ -2,8 +2,9 @@
 
 Each entry: name -> (description, unit of its strength, allowed range). Strength 0 (or the name
 absent) is off and the engine computes exactly what it computes without the effect. The effects act
-while pressing (CompressionTest.start_press), on a bed built or loaded without them, so a bed never
-depends on them (dem/studies.py's bed keys hold no effects). Equations: docs/engine.md,
+while pressing (CompressionTest.start_press), on a bed built or loaded without them, so a bed does not
+depend on them; with the setting ``laying_effects = true`` they act while the bed is laid as well
+(rainfall and settling; rig_compliance never), and dem/studies.py's bed keys then hold them. Equations: docs/engine.md,
 "Optional effects".
 """
 from __future__ import annotations

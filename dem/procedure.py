@@ -119,6 +119,8 @@ class CompressionTest:
         self.sim.damp_free_flight = False
         self.sim.skin_steps = RAIN_SKIN_STEPS
         self._scale_mass(c.rain_density_scale, keep_weight=False)
+        if c.laying_effects:
+            self._apply_effects()
         self.column_height = column
         self.fall_time = math.sqrt(2 * column / G)
         # Pebbles high above the pile fall alone, undamped and without spin: they wait outside the

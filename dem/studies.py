@@ -35,6 +35,9 @@ SETTLE_KEYS = ("friction", "wall_friction", "rain_friction", "damping")
 def bed_key(cfg: CompressionConfig) -> str:
     d = cfg.to_dict()
     sub = {k: d[k] for k in BED_KEYS + SETTLE_KEYS}
+    laid_with = {k: v for k, v in sorted(cfg.effects.items()) if k != "rig_compliance" and v}
+    if cfg.laying_effects and laid_with:  # a bed laid with effects on depends on them
+        sub["laying_effects"] = laid_with
     return hashlib.sha1(json.dumps(sub, sort_keys=True).encode()).hexdigest()[:12]
 
 

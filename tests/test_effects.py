@@ -270,3 +270,33 @@ def test_hertz_head_on_collision_duration():
     assert steps_in_contact * sim.dt == pytest.approx(expected, rel=0.02)
     # elastic: the spheres leave with their speeds exchanged
     assert sim.c_vel[0, 0] == pytest.approx(-v / 2, rel=1e-3)
+
+
+# ----- effects while the bed is laid --------------------------------------------------------------
+def test_laying_effects_act_while_the_bed_is_laid_and_key_its_bed():
+    """laying_effects: rolling resistance acts during rainfall and settling and loosens the bed;
+    without the switch the bed is laid as without the effect. Bed keys follow."""
+    from dataclasses import replace
+
+    from dem.config import apply_overrides, preset
+    from dem.discovery import TINY_SCENE
+    from dem.procedure import CompressionTest
+    from dem.studies import bed_key
+    cfg = apply_overrides(preset("quick"), list(TINY_SCENE) + ["layer_thickness=0.03"]).check()
+    rolling = {"rolling_resistance": 1.0}
+
+    def porosity(c):
+        t = CompressionTest(c)
+        t.build_bed()
+        return t.porosity
+
+    plain = porosity(cfg)
+    assert porosity(replace(cfg, effects=rolling)) == plain  # laid without the effect: the same bed
+    laid = replace(cfg, effects=rolling, laying_effects=True).check()
+    assert porosity(laid) > plain + 0.04  # 0.418 -> 0.498 on this bed
+    assert bed_key(replace(cfg, effects=rolling)) == bed_key(cfg)
+    assert bed_key(laid) != bed_key(cfg)
+    # the machine's stiffness only changes the record, never the bed
+    machine = replace(laid, effects={**rolling, "rig_compliance": 1e5})
+    assert bed_key(machine) == bed_key(laid)
+    assert bed_key(replace(cfg, laying_effects=True)) == bed_key(cfg)  # nothing to lay with: the same bed
