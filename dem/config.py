@@ -170,7 +170,12 @@ def _coerce(name: str, value, source: str):
                 value = [float(x) for x in value.strip("[]() ").split(",")]
             return tuple(float(x) for x in value)
         if isinstance(default, bool):
-            return value if isinstance(value, bool) else str(value).lower() in ("1", "true", "yes")
+            if isinstance(value, bool):
+                return value
+            word = str(value).strip().lower()
+            if word not in ("true", "false", "1", "0", "yes", "no"):
+                raise ValueError("not true or false")
+            return word in ("true", "1", "yes")
         if isinstance(default, int):
             f = float(value)
             if f != int(f):

@@ -23,6 +23,10 @@ def test_toml_round_trip(tmp_path):
     p = tmp_path / "c.toml"
     p.write_text(cfg.to_toml())
     assert load_config(p) == cfg
+    laid = apply_overrides(cfg, ["laying_effects=true", "effects.rolling_resistance=0.5"])
+    p.write_text(laid.to_toml())
+    assert load_config(p) == laid and laid.laying_effects is True
+    assert apply_overrides(laid, ["laying_effects=no"]).laying_effects is False
     p.write_text('preset = "quick"\nfriction = 0.55\n')
     c = load_config(p)
     assert c.friction == 0.55 and c.box_size == preset("quick").box_size
@@ -38,6 +42,7 @@ def test_toml_round_trip(tmp_path):
     ("n_main=2.5", "n_main"),
     ("library=/no/such/folder", "library"),
     ("effects.warp_drive=1", "effects.warp_drive"),
+    ("laying_effects=maybe", "laying_effects = 'maybe' is not a valid bool"),
 ])
 def test_bad_settings_are_named(item, words):
     with pytest.raises(InputError, match=words.replace("(", r"\(").replace(".", r"\.")):
