@@ -919,8 +919,9 @@ def synthesize(cfg: CompressionConfig, conditions, out_csv, effects: dict | None
                rng_seed: int = 0, log=print) -> Path:
     """Long-form 'measured' curves made by the engine with effects switched on, on packing seed
     seed (or one repeat of every condition per seed of a sequence), plus Gaussian noise of noise x
-    the test's largest force. conditions: list of (plate_velocity [m/s], layer_thickness [m],
-    depth [m]). The file names no effect."""
+    the test's largest force, and each test's bed porosity (which effects change only with
+    cfg.laying_effects). conditions: list of (plate_velocity [m/s], layer_thickness [m], depth [m]).
+    The file names no effect."""
     work = Path(runs_dir or Path(out_csv).parent / "synth_runs")
     seeds = [int(seed)] if np.isscalar(seed) else [int(x) for x in seed]
     configs, labels = [], []
@@ -934,12 +935,13 @@ def synthesize(cfg: CompressionConfig, conditions, out_csv, effects: dict | None
                 beds_dir=beds_dir or work / "beds", plot=False)
     rng = np.random.default_rng(rng_seed)
     buf = io.StringIO()
-    buf.write("test,plate_velocity_m_s,layer_thickness_m,displacement_mm,force_N\n")
+    buf.write("test,plate_velocity_m_s,layer_thickness_m,displacement_mm,force_N,porosity\n")
     for label, name, c in zip(labels, names, configs):
         d, f = read_record(work / name / "force_displacement.csv")
+        porosity = json.loads((work / name / "summary.json").read_text())["porosity"]  # of the laid bed
         keep = np.unique(np.linspace(1, len(d) - 1, min(points, len(d) - 1)).round().astype(int))
         fn = f[keep] + rng.normal(0.0, noise * max(float(np.max(np.abs(f))), 1e-9), len(keep))
         for dd, ff in zip(d[keep], fn):
-            buf.write(f"{label},{c.plate_velocity:.6g},{c.layer_thickness:.6g},{dd:.5f},{ff:.5f}\n")
+            buf.write(f"{label},{c.plate_velocity:.6g},{c.layer_thickness:.6g},{dd:.5f},{ff:.5f},{porosity:.4f}\n")
     atomic_write(out_csv, buf.getvalue())
     return Path(out_csv)

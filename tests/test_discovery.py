@@ -206,6 +206,23 @@ def test_effect_below_the_detection_limit_is_not_misnamed(scene, effect):
         assert det["delta_chi2"][k] < det["threshold_chi2"]
 
 
+def test_synthetic_measurements_carry_the_porosity_of_the_laid_bed(tmp_path):
+    """synthesize writes each test's bed porosity; with laying_effects a hidden rolling resistance
+    loosens the bed, without it the bed (and its porosity) is the plain one."""
+    cfg = apply_overrides(preset("quick"), list(TINY_SCENE) + ["layer_thickness=0.03", "press_depth=0.0005"]).check()
+    cond = [(0.2, 0.03, 0.0005)]
+    kw = dict(seed=(77,), runs_dir=tmp_path / "runs", beds_dir=tmp_path / "beds", log=lambda m: None)
+    porosity = {}
+    for tag, c, fx in (("plain", cfg, {}), ("hidden", cfg, {"rolling_resistance": 1.0}),
+                       ("laid", apply_overrides(cfg, ["laying_effects=true"]), {"rolling_resistance": 1.0})):
+        csv = synthesize(c, cond, tmp_path / f"{tag}.csv", effects=fx, **kw)
+        assert "rolling" not in csv.read_text()
+        (t,) = load_tests(csv)
+        porosity[tag] = t.porosity
+    assert porosity["hidden"] == porosity["plain"] and 0.35 < porosity["plain"] < 0.5
+    assert porosity["laid"] > porosity["plain"] + 0.04
+
+
 def test_rig_compliance_of_the_engine_equals_the_mapped_rigid_curve(scene):
     """The engine's rig_compliance record and the surrogate's exact mapping of a rigid run agree."""
     cfg, root = scene
