@@ -4,7 +4,13 @@ prints the confusion table (hidden vs named), the strength recovery and the gap 
 as markdown.
 
     python benchmarks/discovery_confusion.py [--sets "77,78,79;80,81,82;83,84,85"] [--design-seeds 3]
-        [--hidden none,wall_friction] [--set key=value ...] [--conditions v:h:depth,...] [--work DIR]
+        [--hidden none,wall_friction] [--strengths wall_friction=1.0,...] [--levels EFFECT=V1,V2,...]
+        [--set key=value ...] [--conditions v:h:depth,...] [--work DIR]
+
+With ``--set laying_effects=true`` the hidden effects act while the synthetic beds are laid, so the
+files' porosity column carries them, and the workflow scores it (its design's beds are then laid
+with each effect on; levels default to TINY_LAID_LEVELS). Without it the porosity column is the
+plain bed's and the workflow scores the force curves only, as before.
 
 All cases share one simulation design (cached in DIR/runs), so the first case pays for it
 (about 400 presses of about a second each, plus the beds) and the others cost a few presses each,
@@ -21,10 +27,18 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from dem.config import apply_overrides, preset  # noqa: E402
-from dem.discovery import TINY_CONDITIONS, TINY_SCENE, discover, synthesize, tiny_settings  # noqa: E402
+from dem.discovery import (TINY_CONDITIONS, TINY_LAID_LEVELS, TINY_SCENE, discover, synthesize,  # noqa: E402
+                           tiny_settings)
+from workbench.discover_commands import parse_levels  # noqa: E402
 
 HIDDEN = {"none": None, "rig_compliance": 1e5, "hertz_contact": 2e7, "rolling_resistance": 1.0,
           "wall_friction": 2.0, "viscous_damping": 0.9}
+
+
+def phi_gap(r) -> str:
+    if r["porosity_gap_before"] is None:
+        return "-"
+    return f"{r['porosity_gap_before']:.4f} -> {r['porosity_gap_after']:.4f}"
 
 
 def main() -> None:
@@ -44,14 +58,26 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=None, help="parallel presses (default: all cores)")
     ap.add_argument("--hidden", default=",".join(HIDDEN),
                     help=f"hidden cases to run, comma separated (of {', '.join(HIDDEN)})")
+    ap.add_argument("--strengths", default="",
+                    help="hidden strengths instead of the defaults, effect=value,... (default "
+                         + ",".join(f"{k}={v:g}" for k, v in HIDDEN.items() if v) + ")")
+    ap.add_argument("--levels", action="append", default=[], metavar="EFFECT=V1,V2,...",
+                    help="strength levels of an effect's design instead of the tiny scene's")
     args = ap.parse_args()
     work = Path(args.work)
     cfg = apply_overrides(preset("quick"), list(TINY_SCENE) + args.set).check()
     conditions = (TINY_CONDITIONS if args.conditions is None else
                   [tuple(float(x) for x in c.split(":")) for c in args.conditions.split(",")])
     n = args.design_seeds
-    settings = tiny_settings(design_seeds=n, effect_seeds=n, noise_seeds=max(2, n - 1))
-    cases = {h: HIDDEN[h] for h in args.hidden.split(",")}
+    levels = {**(TINY_LAID_LEVELS if cfg.laying_effects else {}), **parse_levels(args.levels)}
+    settings = tiny_settings(design_seeds=n, effect_seeds=n, noise_seeds=max(2, n - 1),
+                             use_porosity=cfg.laying_effects, **({"levels": {**tiny_settings().levels, **levels}}
+                                                                 if levels else {}))
+    strengths = {**HIDDEN}
+    for item in filter(None, args.strengths.split(",")):
+        name, value = item.split("=")
+        strengths[name] = float(value)
+    cases = {h: strengths[h] for h in args.hidden.split(",")}
     seeds = [tuple(int(x) for x in part.split(",")) for part in args.sets.split(";")]
     results = []
     t_start = time.perf_counter()
@@ -68,6 +94,8 @@ def main() -> None:
             row = {"hidden": hidden, "true_strength": strength, "seed": "/".join(map(str, seed)), "named": rep["missing_effect"],
                    "strength": rep["strength"],
                    "strength_range": rep["strength_range"], "gap_before": rep["gap_before"], "gap_after": rep["gap_after"],
+                   "porosity_gap_before": rep["porosity_gap_before"], "porosity_gap_after": rep["porosity_gap_after"],
+                   "tie": [c["effect"] for c in rep["tie"]["contenders"]] if rep["tie"] else None,
                    "confidence": rep["confidence"], "baseline_p": rep["baseline"]["p_value"],
                    "hidden_detectable_at": next((c["detection"]["detectable"] for c in rep["candidates"]
                                                  if c["effect"] == hidden), None),
@@ -85,8 +113,8 @@ def main() -> None:
         print(f"| {h} | " + " | ".join(str(c) for c in counts) + " |")
     print("\n## Per case\n")
     print("| hidden | true strength | seeds | named | fitted strength | error | range (chi-square + 4) | gap before [N] | "
-          "gap after [N] | confidence | hidden effect detectable at |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+          "gap after [N] | porosity gap before -> after | confidence | hidden effect detectable at |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
         err = (f"{(r['strength'] - r['true_strength']) / r['true_strength']:+.0%}"
                if r["strength"] is not None and r["true_strength"] else "-")
@@ -95,7 +123,7 @@ def main() -> None:
         rg = r["strength_range"]
         rs = "-" if rg is None else f"{rg['low']:.3g}-{rg['high']:.3g}"
         print(f"| {r['hidden']} | {ts} | {r['seed']} | {r['named']} | {fs} | {err} | {rs} | {r['gap_before']:.3g} | "
-              f"{r['gap_after']:.3g} | {'-' if r['confidence'] is None else format(r['confidence'], '.2f')} | "
+              f"{r['gap_after']:.3g} | {phi_gap(r)} | {'-' if r['confidence'] is None else format(r['confidence'], '.2f')} | "
               f"{r['hidden_detectable_at'] or '-'} |")
     print(f"\n{len(results)} discoveries in {time.perf_counter() - t_start:.0f} s")
 

@@ -1,7 +1,8 @@
 """Packing scatter against effect signatures: the tiny discovery scene (or a variant) pressed at
 friction 0.4 on several packings, every effect pressed on the same beds; prints, per condition, the
-scatter of the mean force across packings and each effect's change on the same bed (mean and
-standard deviation over the packings).
+scatter of the mean force and of the bed's porosity across packings and each effect's change on the
+same packing seed (mean and standard deviation over the packings). With ``--set laying_effects=true``
+the effects act while the beds are laid too.
 
     python benchmarks/discovery_scatter.py [--set key=value ...] [--conditions 0.005:0.03,0.05:0.03]
         [--seeds 1,1001,2001,77,78,79] [--work DIR]
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import json
 import sys
 import time
 from dataclasses import replace
@@ -60,10 +62,11 @@ def main() -> None:
     run_presses(jobs, work / "runs", cfg, beds_dir=work / "beds", log=lambda m: None, plot=False)
     print(f"{len(jobs)} presses in {time.perf_counter() - t0:.0f} s (beds included)")
     grid = np.linspace(0, cfg.press_depth * 1e3 * 0.98, 40)
-    force = {}
+    force, porosity = {}, {}
     for (n, _), k in zip(jobs, keys):
         d, f = read_record(work / "runs" / n / "force_displacement.csv")
         force[k] = np.interp(grid, d, f)
+        porosity[k] = json.loads((work / "runs" / n / "summary.json").read_text())["porosity"]
     for v, h in conds:
         base = np.array([force[(v, h, "base", s)] for s in seeds])
         bm = base.mean(axis=1)
@@ -72,6 +75,8 @@ def main() -> None:
         half = len(grid) // 2
         bshape = base[:, half:].mean(1) / base[:, :half].mean(1)
         print(f"  baseline shape (late/early half) {bshape.mean():.3f}, scatter {bshape.std(ddof=1) / bshape.mean():.1%}")
+        bphi = np.array([porosity[(v, h, "base", s)] for s in seeds])
+        print(f"  baseline porosity {bphi.mean():.4f} (sd {bphi.std(ddof=1):.4f})")
         for name in models:
             if name == "base":
                 continue
@@ -79,8 +84,10 @@ def main() -> None:
             level = e.mean(axis=1) / bm - 1
             half = len(grid) // 2
             shape = (e[:, half:].mean(1) / e[:, :half].mean(1)) / (base[:, half:].mean(1) / base[:, :half].mean(1)) - 1
+            dphi = np.array([porosity[(v, h, name, s)] for s in seeds]) - bphi
             print(f"  {name:12s} same packing: level {level.mean():+.1%} ± {level.std(ddof=1):.1%}, "
-                  f"shape (late/early half) {shape.mean():+.1%} ± {shape.std(ddof=1):.1%}")
+                  f"shape (late/early half) {shape.mean():+.1%} ± {shape.std(ddof=1):.1%}, "
+                  f"porosity {dphi.mean():+.4f} ± {dphi.std(ddof=1):.4f}")
 
 
 if __name__ == "__main__":

@@ -62,6 +62,10 @@ TINY_SCENE = ("box_size=0.06,0.06,0.11", "plate_size=0.058,0.058", "layer_thickn
 TINY_CONDITIONS = ((0.2, 0.06, 0.002), (0.5, 0.06, 0.002), (0.2, 0.07, 0.002))
 TINY_LEVELS = {"viscous_damping": (0.3, 0.9), "rolling_resistance": (0.3, 1.0), "wall_friction": (0.02, 2.0),
                "hertz_contact": (1e7, 3e7, 1e8, 3e8)}
+# The design levels when the beds are laid with the effects (measured porosities): wall friction has
+# no off point then (walls of the pebbles' friction during the rainfall are not the baseline's bed)
+# and the laid bed's porosity saturates with it (docs/discovery.md), hence a middle level.
+TINY_LAID_LEVELS = {**TINY_LEVELS, "wall_friction": (0.02, 0.5, 2.0)}
 # Packing seeds of the synthetic measurements: one repeat of every condition on each (the workflow's
 # own packings are 1, 1001, 2001).
 TINY_MEASURED_SEEDS = (77, 78, 79)
@@ -94,6 +98,8 @@ class DiscoverySettings:
     verify_ratio: float = 0.7    # the named effect's real runs must bring the gap below this x before
     tie_aic: float = 2.0         # qualifying candidates this close to the best AIC are reported as a tie
     grid_points: int = 160       # displacement points per test of the surrogate
+    use_porosity: bool = True    # score the measured porosity (when the file has it), beds laid with the effects
+    porosity_floor: float = 0.003  # least porosity noise (absolute): measurement and voxel error
 
     def check(self) -> "DiscoverySettings":
         lo, hi = self.friction_range
@@ -121,6 +127,8 @@ class DiscoverySettings:
             raise InputError(f"effect seeds = {self.effect_seeds}: need 1 to design seeds ({self.design_seeds})")
         if self.bins < 1:
             raise InputError("bins: need at least 1")
+        if not (math.isfinite(self.porosity_floor) and 0 < self.porosity_floor < 0.5):
+            raise InputError(f"porosity floor = {self.porosity_floor}: need an absolute porosity in (0, 0.5)")
         return self
 
     @property
@@ -175,8 +183,12 @@ def condition_config(cfg: CompressionConfig, test: MeasuredTest, seed: int | Non
 
 
 def run_name(c: CompressionConfig) -> str:
-    """A run folder name from every setting (cache key)."""
-    return "run_" + hashlib.sha1(json.dumps(c.to_dict(), sort_keys=True).encode()).hexdigest()[:14]
+    """A run folder name from every setting (cache key); laying_effects counts only when an effect
+    it lays is on (otherwise the run is the same)."""
+    d = c.to_dict()
+    if not any(v for k, v in c.effects.items() if k != RIG):
+        d["laying_effects"] = False
+    return "run_" + hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:14]
 
 
 # ----- noise and residuals --------------------------------------------------------------------
@@ -202,10 +214,12 @@ def point_noise(test: MeasuredTest) -> float:
 
 # ----- surrogate ------------------------------------------------------------------------------
 class Surrogate:
-    """Predicted curves of every model at any (friction, strength), from the design's runs.
+    """Predicted curves and bed porosities of every model at any (friction, strength), from the
+    design's runs.
 
-    rows[model]: list over friction of sorted [(strength, Y)], Y: per test (grid_points,)
-    asinh(F / scale). The baseline is model None with one point per friction row."""
+    rows[model]: list over friction of sorted [(strength, Y, phi)], Y: per test (grid_points,)
+    asinh(F / scale), phi: (n_tests,) porosity of each test's bed (nan where not known). The
+    baseline is model None with one point per friction row."""
 
     def __init__(self, tests: list[MeasuredTest], frictions: np.ndarray, grid_points: int, force_scale: float):
         self.tests = tests
@@ -218,40 +232,47 @@ class Surrogate:
         """asinh(F / scale) on each test's grid; curves: per test (d_mm, F_N)."""
         return [np.arcsinh(np.interp(g, d, f) / self.scale) for g, (d, f) in zip(self.grids, curves)]
 
-    def add(self, model, row: int, strength: float, curves) -> None:
-        """curves: per test (d_mm, F_N) of one run each."""
-        self.add_transformed(model, row, strength, self.transform(curves))
+    def add(self, model, row: int, strength: float, curves, porosity=None) -> None:
+        """curves: per test (d_mm, F_N) of one run each; porosity: per test, of its bed."""
+        self.add_transformed(model, row, strength, self.transform(curves), porosity)
 
-    def add_transformed(self, model, row: int, strength: float, y) -> None:
-        self.rows.setdefault(model, [[] for _ in self.frictions])[row].append((float(strength), list(y)))
+    def add_transformed(self, model, row: int, strength: float, y, porosity=None) -> None:
+        phi = np.full(len(self.tests), np.nan) if porosity is None else np.asarray(porosity, float)
+        self.rows.setdefault(model, [[] for _ in self.frictions])[row].append((float(strength), list(y), phi))
         self.rows[model][row].sort(key=lambda e: e[0])
 
     def bounds(self, model) -> tuple[float, float]:
-        pts = [p for row in self.rows[model] for p, _ in row]
+        pts = [e[0] for row in self.rows[model] for e in row]
         return min(pts), max(pts)
 
-    def _row_value(self, model, row: int, strength: float, log: bool):
+    def _row_value(self, model, row: int, strength: float, log: bool, part: int):
+        """Interpolated part (1: Y, 2: porosity) of one friction row at a strength."""
         pts = self.rows[model][row]
-        xs = np.array([p for p, _ in pts])
+        xs = np.array([e[0] for e in pts])
         if len(xs) == 1:
-            return pts[0][1]
+            return pts[0][part]
         u = np.log(xs) if log else xs
         x = math.log(strength) if log else strength
         x = min(max(x, u[0]), u[-1])
         k = int(np.clip(np.searchsorted(u, x) - 1, 0, len(u) - 2))
         w = (x - u[k]) / (u[k + 1] - u[k]) if u[k + 1] > u[k] else 0.0
+        if part == 2:
+            return (1 - w) * pts[k][2] + w * pts[k + 1][2]
         return [(1 - w) * a + w * b for a, b in zip(pts[k][1], pts[k + 1][1])]
+
+    def _friction_weight(self, friction: float) -> tuple[int, float]:
+        fr = self.frictions
+        x = min(max(friction, fr[0]), fr[-1])
+        k = int(np.clip(np.searchsorted(fr, x) - 1, 0, len(fr) - 2))
+        return k, (x - fr[k]) / (fr[k + 1] - fr[k])
 
     def predict(self, model, friction: float, strength: float = 0.0) -> list[np.ndarray]:
         """Force [N] per test at its measured displacements."""
         key = None if model == RIG else model
-        fr = self.frictions
-        x = min(max(friction, fr[0]), fr[-1])
-        k = int(np.clip(np.searchsorted(fr, x) - 1, 0, len(fr) - 2))
-        w = (x - fr[k]) / (fr[k + 1] - fr[k])
+        k, w = self._friction_weight(friction)
         log = model == "hertz_contact"
-        a = self._row_value(key, k, strength, log)
-        b = self._row_value(key, k + 1, strength, log)
+        a = self._row_value(key, k, strength, log, 1)
+        b = self._row_value(key, k + 1, strength, log, 1)
         out = []
         for t, g, ya, yb in zip(self.tests, self.grids, a, b):
             f = np.sinh((1 - w) * ya + w * yb) * self.scale
@@ -262,6 +283,14 @@ class Surrogate:
             else:
                 out.append(np.interp(t.d, g, f))
         return out
+
+    def predict_porosity(self, model, friction: float, strength: float = 0.0) -> np.ndarray:
+        """Porosity of each test's laid bed, (n_tests,) (the machine's compliance does not lay beds)."""
+        key = None if model == RIG else model
+        k, w = self._friction_weight(friction)
+        log = model == "hertz_contact"
+        return ((1 - w) * self._row_value(key, k, strength, log, 2)
+                + w * self._row_value(key, k + 1, strength, log, 2))
 
 
 # ----- the workflow ---------------------------------------------------------------------------
@@ -286,6 +315,14 @@ class Discovery:
             raise InputError("measured forces are all zero")
         self.conditions = sorted({t.condition for t in tests})
         self.seeds = [cfg.seed] + [cfg.seed + 1000 * (k + 1) for k in range(self.s.noise_seeds)]
+        # The measured porosity: an effect can change how the bed is laid, so the design's beds are
+        # then laid with the effects on (laying_effects) and every bed's porosity is scored.
+        self.phi_tests = [k for k, t in enumerate(tests) if t.porosity is not None] if self.s.use_porosity else []
+        self.use_phi = bool(self.phi_tests)
+        self.phi_meas = np.array([np.nan if t.porosity is None else float(t.porosity) for t in tests])
+        self.sigma_phi = max(0.01, self.s.porosity_floor)  # provisional, until the noise model
+        if self.use_phi and not self.cfg.laying_effects:
+            self.cfg = replace(self.cfg, laying_effects=True)
 
     # -- simulations
     def _config(self, test: MeasuredTest, **kw) -> CompressionConfig:
@@ -293,8 +330,8 @@ class Discovery:
         last = max(float(t.d[-1]) for t in self.tests if t.condition == test.condition)
         return condition_config(self.cfg, test, last_mm=last, **kw)
 
-    def _press(self, stage: str, configs: list[CompressionConfig]) -> list[tuple]:
-        """Run (or reuse) configs; returns their (d_mm, F_N) curves."""
+    def _press(self, stage: str, configs: list[CompressionConfig]) -> tuple[list[tuple], np.ndarray]:
+        """Run (or reuse) configs; returns their (d_mm, F_N) curves and their beds' porosities."""
         names = [run_name(c) for c in configs]
         self.used.update(names)
         unique = list(dict.fromkeys(names))
@@ -306,7 +343,8 @@ class Discovery:
         run_presses([(n, byname[n]) for n in unique], self.runs_dir, self.cfg, self.scheduler, self.workers,
                     log=lambda m: self.log(f"{stage}: {m}"), beds_dir=self.beds_dir, progress=prog, plot=False)
         curves = {n: read_record(self.runs_dir / n / "force_displacement.csv") for n in unique}
-        return [curves[n] for n in names]
+        phi = {n: json.loads((self.runs_dir / n / "summary.json").read_text()).get("porosity") for n in unique}
+        return [curves[n] for n in names], np.array([np.nan if phi[n] is None else phi[n] for n in names], float)
 
     def _design(self) -> Surrogate:
         """The design's runs and their surrogate. The baseline is pressed on design_seeds packings
@@ -326,30 +364,38 @@ class Discovery:
                    for e, row, lv in plan for sd in fx_seeds for t in tests]
         self.log(f"design: baseline {len(s.frictions)} frictions x {len(seeds)} packings x {n} tests, effects "
                  f"{len(plan)} points x {len(fx_seeds)} packings x {n} tests: {len(base_cfgs) + len(fx_cfgs)} presses")
-        curves = self._press("design", base_cfgs + fx_cfgs)
+        curves, phis = self._press("design", base_cfgs + fx_cfgs)
         m = len(seeds) * n
-        own = []  # per row, per effect packing: that packing's baseline, transformed
+        own = []  # per row, per effect packing: that packing's baseline, transformed, and its porosities
         self._baseline_sets = []  # per row: [seed][test] curves, for the noise model
+        self._baseline_phi_sets = []  # per row: (seeds, tests) porosity
         for row in range(len(s.frictions)):
-            chunk = curves[row * m:(row + 1) * m]
+            chunk, pchunk = curves[row * m:(row + 1) * m], phis[row * m:(row + 1) * m].reshape(len(seeds), n)
             self._baseline_sets.append([chunk[k * n:(k + 1) * n] for k in range(len(seeds))])
-            sur.add(None, row, 0.0, [self._mean_curve(t, chunk[j::n]) for j, t in enumerate(tests)])
-            own.append([sur.transform(chunk[k * n:(k + 1) * n]) for k in range(len(fx_seeds))])
-        fx_curves = curves[len(base_cfgs):]
+            self._baseline_phi_sets.append(pchunk)
+            sur.add(None, row, 0.0, [self._mean_curve(t, chunk[j::n]) for j, t in enumerate(tests)],
+                    pchunk.mean(axis=0))
+            own.append([(sur.transform(chunk[k * n:(k + 1) * n]), pchunk[k]) for k in range(len(fx_seeds))])
+        fx_curves, fx_phis = curves[len(base_cfgs):], phis[len(base_cfgs):]
         q = len(fx_seeds) * n
         for k, (e, row, lv) in enumerate(plan):
             block = fx_curves[k * q:(k + 1) * q]
-            changes = [[a - f for a, f in zip(sur.transform(block[j * n:(j + 1) * n]), own[row][j])]
+            pblock = fx_phis[k * q:(k + 1) * q].reshape(len(fx_seeds), n)
+            changes = [[a - f for a, f in zip(sur.transform(block[j * n:(j + 1) * n]), own[row][j][0])]
                        for j in range(len(fx_seeds))]
-            mean = sur.rows[None][row][0][1]
+            phi_change = np.mean([pblock[j] - own[row][j][1] for j in range(len(fx_seeds))], axis=0)
+            _, mean, mean_phi = sur.rows[None][row][0]
             sur.add_transformed(e, row, lv, [b + np.mean([c[t] for c in changes], axis=0)
-                                             for t, b in enumerate(mean)])
+                                             for t, b in enumerate(mean)], mean_phi + phi_change)
         for e in self.candidates:  # the off point of each effect: the baseline of that row
             if e in ANALYTIC or e == "hertz_contact":
                 continue
+            if e == "wall_friction" and self.cfg.laying_effects:
+                continue  # walls of the pebbles' friction during the rainfall are not the baseline's bed
             for row, mu in enumerate(s.frictions):
                 off = float(mu) if e == "wall_friction" else 0.0
-                sur.add_transformed(e, row, off, sur.rows[None][row][0][1])
+                _, mean, mean_phi = sur.rows[None][row][0]
+                sur.add_transformed(e, row, off, mean, mean_phi)
         return sur
 
     @staticmethod
@@ -371,6 +417,21 @@ class Discovery:
             r = bin_means(p - ref, self.idx[k], self.s.bins)[self.ok[k]]
             total += float(r @ self.weights[k] @ r)
         return total
+
+    def chi2_porosity(self, phi, which=None, reference=None) -> float:
+        """Chi-square of predicted bed porosities phi (n_tests,) against the measured ones (or
+        reference), each test its own bed (independent), noise sigma_phi; 0 without porosities."""
+        if not self.use_phi:
+            return 0.0
+        ks = self.phi_tests if which is None else [k for k in self.phi_tests if k in which]
+        ref = self.phi_meas if reference is None else reference
+        r = (np.asarray(phi)[ks] - np.asarray(ref)[ks]) / self.sigma_phi
+        return float(r @ r)
+
+    def score(self, sur: "Surrogate", model, friction: float, strength: float, which=None) -> float:
+        """The chi-square of a model on the surrogate: force bins plus bed porosities."""
+        return (self.chi2(sur.predict(model, friction, strength), which)
+                + self.chi2_porosity(sur.predict_porosity(model, friction, strength), which))
 
     def _set_weights(self, sigma_corr, sigma_free) -> None:
         """weights[k] = inverse covariance of test k's bins: correlated part sigma_corr (rho across
@@ -455,16 +516,36 @@ class Discovery:
                 "noise_rmse_N": float(np.sqrt(np.nanmean(np.concatenate(self.sigma) ** 2))),
                 "packing_seeds": len(sets[0]), "design_seeds": s.design_seeds}
 
+    def _porosity_noise(self, phi_sets: list[np.ndarray]) -> dict:
+        """The noise of a bed's porosity (sets self.sigma_phi): the larger of the simulation's
+        scatter across packings (phi_sets: per friction, (seeds, tests) porosities; tests of one
+        layer thickness share a bed, identical groups count once) and the scatter between measured
+        tests of one thickness (each its own bed), times sqrt(1 + 1/design_seeds) as for the
+        force, and at least porosity_floor."""
+        thick = {}
+        for k, t in enumerate(self.tests):
+            thick.setdefault(round(t.layer_thickness, 9), []).append(k)
+        groups = {tuple(np.round(arr[:, ks[0]], 7)) for arr in phi_sets for ks in thick.values()}
+        groups = [np.array(g) for g in groups if len(g) > 1 and np.all(np.isfinite(g))]
+        sim = math.sqrt(np.mean([np.var(g, ddof=1) for g in groups])) if groups else 0.0
+        reps = [self.phi_meas[[k for k in ks if k in self.phi_tests]] for ks in thick.values()]
+        reps = [r for r in reps if len(r) > 1]
+        rep = math.sqrt(np.mean([np.var(r, ddof=1) for r in reps])) if reps else None
+        factor = math.sqrt(1.0 + 1.0 / self.s.design_seeds)
+        self.sigma_phi = max(factor * max(sim, rep or 0.0), self.s.porosity_floor)
+        return {"packing_sd": sim, "repeat_sd": rep, "sigma": self.sigma_phi, "floor": self.s.porosity_floor,
+                "tests": len(self.phi_tests)}
+
     def _fit(self, sur: Surrogate, model, which=None) -> tuple[float, float, float]:
         """Least chi-square (friction, strength, chi2) of a model on the tests in which."""
         from scipy.optimize import minimize, minimize_scalar
         lo, hi = self.s.friction_range
         if model is None:
             grid = np.linspace(lo, hi, 81)
-            vals = [self.chi2(sur.predict(None, m), which) for m in grid]
+            vals = [self.score(sur, None, m, 0.0, which) for m in grid]
             m0 = grid[int(np.argmin(vals))]
             step = grid[1] - grid[0]
-            r = minimize_scalar(lambda m: self.chi2(sur.predict(None, m), which), method="bounded",
+            r = minimize_scalar(lambda m: self.score(sur, None, m, 0.0, which), method="bounded",
                                 bounds=(max(lo, m0 - step), min(hi, m0 + step)), options={"xatol": 1e-4})
             best = (float(r.x), 0.0, float(r.fun)) if r.fun <= min(vals) else (float(m0), 0.0, float(min(vals)))
             return best
@@ -473,13 +554,13 @@ class Discovery:
         ulo, uhi = (math.log(plo), math.log(phi)) if log else (plo, phi)
         mus = np.linspace(lo, hi, 21)
         us = np.linspace(ulo, uhi, 21)
-        vals = np.array([[self.chi2(sur.predict(model, m, to_p(u)), which) for u in us] for m in mus])
+        vals = np.array([[self.score(sur, model, m, to_p(u), which) for u in us] for m in mus])
         i, j = np.unravel_index(int(np.argmin(vals)), vals.shape)
 
         def obj(x):
             m = min(max(x[0], lo), hi)
             u = min(max(x[1], ulo), uhi)
-            return self.chi2(sur.predict(model, m, to_p(u)), which)
+            return self.score(sur, model, m, to_p(u), which)
         x0 = np.array([mus[i], us[j]])
         r = minimize(obj, x0, method="Nelder-Mead",
                      options={"xatol": 1e-4, "fatol": 1e-6, "maxiter": 400,
@@ -513,7 +594,7 @@ class Discovery:
             held = {k for k, t in enumerate(self.tests) if t.condition == cond}
             train = set(range(len(self.tests))) - held
             m, p, _ = self._fit(sur, model, train)
-            total += self.chi2(sur.predict(model, m, p), held)
+            total += self.score(sur, model, m, p, held)
         return total
 
     def _signature(self, sur: Surrogate, model, friction: float) -> dict:
@@ -528,8 +609,12 @@ class Discovery:
             lo, hi = sur.bounds(model)
             mid = 0.5 * (lo + hi)
         eff = sur.predict(model, friction, mid)
-        return {"strength": mid, "relative_change": {t.name: float(np.mean(e - b) / max(np.mean(np.abs(b)), 1e-9))
-                                                     for t, b, e in zip(self.tests, base, eff)}}
+        sig = {"strength": mid, "relative_change": {t.name: float(np.mean(e - b) / max(np.mean(np.abs(b)), 1e-9))
+                                                    for t, b, e in zip(self.tests, base, eff)}}
+        if self.use_phi:
+            dphi = sur.predict_porosity(model, friction, mid) - sur.predict_porosity(None, friction)
+            sig["porosity_change"] = {self.tests[k].name: float(dphi[k]) for k in self.phi_tests}
+        return sig
 
     def _detection(self, sur: Surrogate, model, friction: float, points: int = 13) -> dict:
         """How strong the effect must be to be seen in these tests with this noise: if the truth were
@@ -538,13 +623,14 @@ class Discovery:
         margin plus the penalty of its extra parameter. Strengths over the design's range."""
         lo, hi = self.s.friction_range
         mus = np.linspace(lo, hi, 41)
-        base = [sur.predict(None, m) for m in mus]
+        base = [(sur.predict(None, m), sur.predict_porosity(None, m)) for m in mus]
         grid = self._strength_grid(sur, model, points)
         threshold = self.s.aic_margin + 2.0
         delta = []
         for p in grid:
-            truth = sur.predict(model, friction, float(p))
-            delta.append(min(self.chi2(b_, reference=truth) for b_ in base))
+            truth, truth_phi = sur.predict(model, friction, float(p)), sur.predict_porosity(model, friction, float(p))
+            delta.append(min(self.chi2(bc, reference=truth) + self.chi2_porosity(bp, reference=truth_phi)
+                             for bc, bp in base))
         strengths = [(1.0 / p if p > 0 else math.inf) if model == RIG else float(p) for p in grid]
         seen = [st for st, d in zip(strengths, delta) if d >= threshold]
         if model == RIG:
@@ -574,7 +660,7 @@ class Discovery:
         grid = self._strength_grid(sur, model, points - 1 if model == RIG else points)
         if model == RIG:  # and a rigid machine
             grid = np.concatenate([[0.0], grid])
-        profile = np.array([min(self.chi2(sur.predict(model, m, float(p))) for m in mus) for p in grid])
+        profile = np.array([min(self.score(sur, model, m, float(p)) for m in mus) for p in grid])
         best = min(best_chi2, float(profile.min()))
         inside = np.flatnonzero(profile <= best + delta)
         a, b = float(grid[inside[0]]), float(grid[inside[-1]])
@@ -598,9 +684,11 @@ class Discovery:
         from scipy.stats import chi2 as chi2_dist
         s, tests, cfg = self.s, self.tests, self.cfg
         sur = self._design()
-        n_bins = int(sum(np.isfinite(b).sum() for b in self.meas_bins))
+        # observations: the force bins and the measured porosities
+        n_bins = int(sum(np.isfinite(b).sum() for b in self.meas_bins)) + len(self.phi_tests)
         n = len(tests)
         sets = list(self._baseline_sets) if s.design_seeds >= 2 else []
+        phi_sets = list(self._baseline_phi_sets) if s.design_seeds >= 2 else []
         if s.design_seeds < len(self.seeds):
             # more packings than the design's: the baseline at a provisional friction (weights 10 %
             # of the measured level, independent bins) on all of them
@@ -609,9 +697,14 @@ class Discovery:
                               [np.full(s.bins, point_noise(t) + 1e-3 * self.force_scale) for t in tests])
             mu0 = round(self._fit(sur, None)[0], 3)
             configs = [self._config(t, seed=sd, friction=mu0) for sd in self.seeds for t in tests]
-            flat = self._press("noise", configs)
+            flat, flat_phi = self._press("noise", configs)
             sets.append([flat[k * n:(k + 1) * n] for k in range(len(self.seeds))])
+            phi_sets.append(flat_phi.reshape(len(self.seeds), n))
         noise = self._noise(sets)
+        porosity_noise = self._porosity_noise(phi_sets) if self.use_phi else None
+        if porosity_noise:
+            self.log(f"porosity: noise {self.sigma_phi:.4f} (packings {porosity_noise['packing_sd']:.4f}, "
+                     f"measured repeats {_num4(porosity_noise['repeat_sd'])})")
         self.log(f"noise: seed scatter {noise['seed_relative_scatter']:.1%}, measurement "
                  f"{noise['measurement_sigma_N']:.3g} N per sample")
         # baseline
@@ -661,23 +754,24 @@ class Discovery:
         if tie:
             self.log("tie within " + f"{s.tie_aic:g} AIC: " + ", ".join(c["effect"] for c in tie["contenders"]))
         # verification: real runs of the baseline and of the improved model
-        base_curves = self._verify("baseline", round(mu_b, 4), {})
+        base_curves, base_phi = self._verify("baseline", round(mu_b, 4), {})
         base_pred = [np.interp(t.d, d, f) for t, (d, f) in zip(tests, base_curves)]
-        gap_before = self.rmse(base_pred)
-        rejected = None
+        gap_before, phi_gap_before = self.rmse(base_pred), self.rmse_porosity(base_phi)
+        rejected, imp_phi = None, None
         if winner:
             e, p = winner["effect"], winner["_param"]
             fx_strength = (1.0 / p) if e == RIG else p
-            imp_curves = self._verify("improved", round(winner["friction"], 4), {e: float(f"{fx_strength:.6g}")})
+            imp_curves, imp_phi = self._verify("improved", round(winner["friction"], 4),
+                                               {e: float(f"{fx_strength:.6g}")})
             imp_pred = [np.interp(t.d, d, f) for t, (d, f) in zip(tests, imp_curves)]
-            gap_after = self.rmse(imp_pred)
-            if gap_after > s.verify_ratio * gap_before:
+            gap_after, phi_gap_after = self.rmse(imp_pred), self.rmse_porosity(imp_phi)
+            if not self._bears_out(gap_before, gap_after, phi_gap_before, phi_gap_after):
                 # the surrogate chose it, the real runs do not bear it out
-                rejected = {"effect": e, "gap_after": gap_after}
+                rejected = {"effect": e, "gap_after": gap_after, "porosity_gap_after": phi_gap_after}
                 self.log(f"{e} does not shrink the gap in real runs ({gap_before:.3g} -> {gap_after:.3g} N); none")
-                winner, imp_curves, gap_after = None, None, gap_before
+                winner, imp_curves, imp_phi, gap_after, phi_gap_after = None, None, None, gap_before, phi_gap_before
         else:
-            imp_curves, gap_after = None, gap_before
+            imp_curves, gap_after, phi_gap_after = None, gap_before, phi_gap_before
         for c in cands:
             c.pop("_param")
         if rejected:
@@ -706,15 +800,22 @@ class Discovery:
             "strength_range": winner["strength_range"] if winner else None,
             "friction_baseline": mu_b, "friction_with_effect": winner["friction"] if winner else mu_b,
             "gap_before": gap_before, "gap_after": gap_after,
+            "porosity_gap_before": phi_gap_before, "porosity_gap_after": phi_gap_after,
             "confidence": (winner["akaike_weight"] if winner else None if rejected else baseline["akaike_weight"]),
             "reason": reason, "rejected_after_verification": rejected, "tie": tie, "noise": noise,
+            "porosity": ({**porosity_noise, "laying_effects": True,
+                          "baseline_surrogate": float(np.mean(sur.predict_porosity(None, mu_b)[self.phi_tests])),
+                          "measured_mean": float(np.mean(self.phi_meas[self.phi_tests]))}
+                         if self.use_phi else None),
             "baseline": baseline,
             "candidates": sorted(cands, key=lambda c: c["aic"]),
             "residuals": self._residual_table(base_pred),
             "tests": [{"test": t.name, "plate_velocity_m_s": t.plate_velocity,
                        "layer_thickness_m": t.layer_thickness, "points": len(t.d),
-                       "max_displacement_mm": float(t.d[-1]), "porosity_measured": t.porosity}
-                      for t in tests],
+                       "max_displacement_mm": float(t.d[-1]), "porosity_measured": t.porosity,
+                       "porosity_baseline": _float(base_phi[k]),
+                       "porosity_improved": None if imp_phi is None else _float(imp_phi[k])}
+                      for k, t in enumerate(tests)],
             "runs": len(self.used),
             "settings": {"friction_range": list(s.friction_range), "friction_levels": s.friction_levels,
                          "effects": list(self.candidates), "levels": {k: list(v) for k, v in s.levels.items()
@@ -722,19 +823,38 @@ class Discovery:
                          "noise_seeds": s.noise_seeds, "design_seeds": s.design_seeds,
                          "effect_seeds": s.effect_seeds, "bins": s.bins,
                          "alpha": s.alpha, "aic_margin": s.aic_margin, "verify_ratio": s.verify_ratio,
-                         "tie_aic": s.tie_aic},
+                         "tie_aic": s.tie_aic, "use_porosity": s.use_porosity,
+                         "porosity_floor": s.porosity_floor},
             "config": cfg.to_dict(),
         }
         self._write(report, base_curves, imp_curves)
         return report
 
-    def _verify(self, stage: str, friction: float, effects: dict) -> list[tuple]:
-        """Real runs of a model at its fitted settings: per test, the mean over the design seeds."""
+    def _verify(self, stage: str, friction: float, effects: dict) -> tuple[list[tuple], np.ndarray]:
+        """Real runs of a model at its fitted settings: per test, the mean curve over the design seeds
+        and the mean porosity of their beds, (n_tests,)."""
         seeds = self.seeds[:self.s.design_seeds]
         n = len(self.tests)
-        curves = self._press(stage, [self._config(t, seed=sd, friction=friction, effects=effects)
-                                     for sd in seeds for t in self.tests])
-        return [self._mean_curve(t, curves[j::n]) for j, t in enumerate(self.tests)]
+        curves, phi = self._press(stage, [self._config(t, seed=sd, friction=friction, effects=effects)
+                                          for sd in seeds for t in self.tests])
+        return [self._mean_curve(t, curves[j::n]) for j, t in enumerate(self.tests)], phi.reshape(-1, n).mean(axis=0)
+
+    def _bears_out(self, gap_before, gap_after, phi_gap_before, phi_gap_after) -> bool:
+        """Whether the real runs bear out the named effect: the force gap falls below verify_ratio x
+        before, or (with measured porosities) the porosity gap does while the force gap grows by no
+        more than 1 / verify_ratio."""
+        r = self.s.verify_ratio
+        if gap_after <= r * gap_before:
+            return True
+        return (self.use_phi and phi_gap_after is not None and phi_gap_after <= r * phi_gap_before
+                and gap_after <= gap_before / r)
+
+    def rmse_porosity(self, phi) -> float | None:
+        """RMSE of bed porosities (n_tests,) against the measured ones; None without them."""
+        if not self.use_phi:
+            return None
+        r = np.asarray(phi)[self.phi_tests] - self.phi_meas[self.phi_tests]
+        return float(np.sqrt(np.mean(r ** 2)))
 
     def _residual_table(self, preds) -> list[dict]:
         rows = []
@@ -794,6 +914,18 @@ def _pooled_correlation(rel_dev) -> float:
     return float(np.clip(num / den, 0.0, 0.95))
 
 
+def _float(x) -> float | None:
+    return float(x) if x is not None and np.isfinite(x) else None
+
+
+def _num3(x) -> str:
+    return "-" if x is None else f"{x:.3f}"
+
+
+def _num4(x) -> str:
+    return "-" if x is None else f"{x:.4f}"
+
+
 def _json_default(x):
     if isinstance(x, (np.floating, np.integer)):
         return x.item()
@@ -818,7 +950,13 @@ def plot_discovery(path, tests, base_curves, imp_curves, report) -> None:
         if imp_curves is not None:
             d, f = imp_curves[k]
             ax.plot(d, f, "C3-", lw=1.3, label=f"+ {name}")
-        ax.set_title(f"{t.name}: {t.plate_velocity * 1e3:.3g} mm/s, {t.layer_thickness * 1e3:.3g} mm", fontsize=9)
+        title = f"{t.name}: {t.plate_velocity * 1e3:.3g} mm/s, {t.layer_thickness * 1e3:.3g} mm"
+        row = report["tests"][k]
+        if report.get("porosity") and row["porosity_measured"] is not None:
+            title += f"\nporosity {row['porosity_measured']:.3f}, baseline {_num3(row['porosity_baseline'])}"
+            if row.get("porosity_improved") is not None:
+                title += f", + {name} {row['porosity_improved']:.3f}"
+        ax.set_title(title, fontsize=9)
         ax.set_xlabel("displacement [mm]")
         ax.set_ylabel("force [N]")
         ax.grid(alpha=0.3)
@@ -865,6 +1003,13 @@ def report_markdown(rep: dict) -> str:
              "measurement "
              f"{rep['noise']['measurement_sigma_N']:.3g} N per sample; RMS noise per bin "
              f"{rep['noise']['noise_rmse_N']:.3g} N.",
+             *([] if not rep.get("porosity") else [
+                 f"- Porosity of the laid beds (measured on {rep['porosity']['tests']} tests; the design's beds are "
+                 f"laid with each effect on): measured mean {rep['porosity']['measured_mean']:.4f}, baseline "
+                 f"{rep['porosity']['baseline_surrogate']:.4f}; noise {rep['porosity']['sigma']:.4f} per bed "
+                 f"(packings {rep['porosity']['packing_sd']:.4f}, measured repeats "
+                 f"{_num4(rep['porosity']['repeat_sd'])}, floor {rep['porosity']['floor']:g}). Porosity gap "
+                 f"(RMSE, real runs): {rep['porosity_gap_before']:.4f} before, {rep['porosity_gap_after']:.4f} after."]),
              f"- Confidence (Akaike weight of the answer): "
              f"{'-' if rep['confidence'] is None else format(rep['confidence'], '.2f')}. Simulations used: {rep['runs']}.",
              "", "## Candidates", "",
@@ -880,14 +1025,18 @@ def report_markdown(rep: dict) -> str:
     lines += ["", "*Detectable at*: the strengths at which the effect, were it the truth at the baseline's "
               "friction, would leave the best baseline a chi-square above the AIC margin plus its extra "
               "parameter, with this noise: weaker effects cannot be told from the scatter of these tests."]
+    phi = bool(rep.get("porosity"))
     lines += ["", "## Signatures", "",
-              "Relative change of each test's mean force with the effect at mid-range, at the baseline friction.", "",
-              "| effect | " + " | ".join(t["test"] for t in rep["tests"]) + " |",
-              "|---|" + "---|" * len(rep["tests"])]
+              "Relative change of each test's mean force with the effect at mid-range, at the baseline friction"
+              + ("; last column: the mean change of the laid bed's porosity." if phi else "."), "",
+              "| effect | " + " | ".join(t["test"] for t in rep["tests"]) + (" | porosity |" if phi else " |"),
+              "|---|" + "---|" * (len(rep["tests"]) + phi)]
     for c in rep["candidates"]:
         sig = c["signature"]["relative_change"]
+        dphi = c["signature"].get("porosity_change")
         lines.append(f"| {c['effect']} ({c['signature']['strength']:.3g}) | "
-                     + " | ".join(f"{sig[t['test']]:+.1%}" for t in rep["tests"]) + " |")
+                     + " | ".join(f"{sig[t['test']]:+.1%}" for t in rep["tests"])
+                     + (f" | {np.mean(list(dphi.values())):+.4f} |" if phi and dphi else " | - |" if phi else " |"))
     lines += ["", "## Tests", "", "| test | velocity [mm/s] | thickness [mm] | points | max displacement [mm] |",
               "|---|---|---|---|---|"]
     for t in rep["tests"]:

@@ -116,8 +116,54 @@ def test_surrogate_interpolates_between_design_points_and_maps_rig_compliance_ex
     assert np.allclose(rig, 10 * d / 1.2, rtol=2e-3)
 
 
+def test_surrogate_interpolates_the_bed_porosity_over_friction_and_strength():
+    from dem.discovery import MeasuredTest
+    d = np.linspace(0.02, 2.0, 50)
+    tests = [MeasuredTest("A", 0.2, 0.06, d, 20 * d, 0.42), MeasuredTest("B", 0.2, 0.07, d, 20 * d, 0.41)]
+    sur = Surrogate(tests, np.array([0.2, 0.6]), 100, force_scale=0.05)
+    grid = np.linspace(0, 2.2, 50)
+    for row, shift in ((0, 0.0), (1, 0.01)):
+        sur.add(None, row, 0.0, [(grid, grid)] * 2, [0.42 + shift, 0.40 + shift])
+        sur.add("rolling_resistance", row, 0.0, [(grid, grid)] * 2, [0.42 + shift, 0.40 + shift])
+        sur.add("rolling_resistance", row, 1.0, [(grid, grid)] * 2, [0.48 + shift, 0.46 + shift])
+    assert np.allclose(sur.predict_porosity(None, 0.4), [0.425, 0.405])
+    assert np.allclose(sur.predict_porosity("rolling_resistance", 0.2, 0.25), [0.435, 0.415])
+    assert np.allclose(sur.predict_porosity("rig_compliance", 0.6, 1e-5), [0.43, 0.41])  # a machine lays no bed
+
+
+def test_measured_porosity_lays_the_design_with_the_effects_and_enters_the_chi_square(tmp_path):
+    """With porosities in the file the design's beds are laid with the effects on; the porosity noise
+    is the larger of the packing scatter (tests of one thickness share a bed) and the scatter between
+    measured tests of one thickness, times sqrt(1 + 1/design seeds), at least the floor."""
+    from dem.discovery import Discovery, MeasuredTest
+    cfg = apply_overrides(preset("quick"), list(TINY_SCENE)).check()
+    d = np.linspace(0.05, 2.0, 40)
+    phi = (0.41, 0.43, 0.42, 0.40)
+    tests = [MeasuredTest(n, v, h, d, 50 * d, p) for n, v, h, p in
+             zip("ABCD", (0.2, 0.5, 0.2, 0.2), (0.06, 0.06, 0.07, 0.07), phi)]
+    plain = Discovery(cfg, tests, tiny_settings(use_porosity=False), tmp_path / "p", log=lambda m: None)
+    assert not plain.use_phi and not plain.cfg.laying_effects and plain.chi2_porosity(np.zeros(4)) == 0.0
+    disc = Discovery(cfg, tests, tiny_settings(), tmp_path / "o", log=lambda m: None)
+    assert disc.use_phi and disc.cfg.laying_effects and not cfg.laying_effects
+    assert disc._config(tests[0], seed=1, friction=0.4, effects={"rolling_resistance": 0.3}).laying_effects
+    # packings: per friction row (seeds, tests); A and B are one bed (same thickness), rows 0 and 1 equal
+    row = np.array([[0.410, 0.410, 0.400, 0.400], [0.420, 0.420, 0.404, 0.404], [0.430, 0.430, 0.408, 0.408]])
+    noise = disc._porosity_noise([row, row.copy()])
+    packing = np.sqrt(np.mean([np.var([0.41, 0.42, 0.43], ddof=1), np.var([0.400, 0.404, 0.408], ddof=1)]))
+    repeat = np.sqrt(np.mean([np.var(phi[:2], ddof=1), np.var(phi[2:], ddof=1)]))
+    assert noise["packing_sd"] == pytest.approx(packing) and noise["repeat_sd"] == pytest.approx(repeat)
+    assert disc.sigma_phi == pytest.approx(np.sqrt(1 + 1 / 3) * max(packing, repeat))
+    pred = np.array(phi) + np.array([0.01, 0.0, -0.02, 0.0])
+    assert disc.chi2_porosity(pred) == pytest.approx((0.01 ** 2 + 0.02 ** 2) / disc.sigma_phi ** 2)
+    assert disc.chi2_porosity(pred, which={0, 1}) == pytest.approx(0.01 ** 2 / disc.sigma_phi ** 2)
+    flat = [MeasuredTest(t.name, t.plate_velocity, t.layer_thickness, d, 50 * d, 0.42) for t in tests]
+    quiet = Discovery(cfg, flat, tiny_settings(), tmp_path / "q", log=lambda m: None)
+    quiet._porosity_noise([np.full((3, 4), 0.42)])
+    assert quiet.sigma_phi == pytest.approx(quiet.s.porosity_floor)  # no scatter at all: the floor
+
+
 # ----- hidden effects on the tiny scene ---------------------------------------------------------
-SETTINGS = tiny_settings()
+SETTINGS = tiny_settings(use_porosity=False)
 # Hidden effects the tiny scene shows (docs/discovery.md): a machine of 1e5 N/m and soft Hertz
 # contacts (G 2e7 Pa: a softer, more curved response). Strength tolerance: 30 % for the machine; for
 # Hertz the fitted G is 1.1e7 (-44 %): the measured packings are softer than the design's, and real

@@ -220,3 +220,6 @@ def test_the_answer_names_a_tie_and_marks_a_fit_on_its_design_edge(tmp_path):
     text = answer_markdown(rep, tmp_path)
     assert "Missing effect: `rig_compliance`" in text and "8.83e+04 k_rig [N/m]" in text
     assert "as close: `hertz_contact` (fit on its design edge)" in text and "`rig_compliance` (fit" not in text
+    assert "porosity gap" not in text  # a file without porosities
+    text = answer_markdown({**rep, "porosity_gap_before": 0.0362, "porosity_gap_after": 0.0041}, tmp_path)
+    assert "porosity gap **0.0362 → 0.0041**" in text

@@ -30,7 +30,8 @@ def settings_from_args(args):
     levels = {**DEFAULT_LEVELS, **parse_levels(args.levels)}
     return DiscoverySettings(friction_range=_parse_range(args.friction_range), friction_levels=args.friction_levels,
                              effects=effects, levels=levels, noise_seeds=args.noise_seeds,
-                             design_seeds=args.design_seeds, effect_seeds=args.effect_seeds, bins=args.bins).check()
+                             design_seeds=args.design_seeds, effect_seeds=args.effect_seeds, bins=args.bins,
+                             use_porosity=not args.ignore_porosity).check()
 
 
 class _StageBar:
@@ -89,6 +90,9 @@ def register(sub) -> None:
                    help="packings averaged in the design's baseline, 1 to noise seeds + 1 (default 1)")
     p.add_argument("--effect-seeds", type=int, default=1,
                    help="of those, the packings each effect level is pressed on, 1 to design seeds (default 1)")
+    p.add_argument("--ignore-porosity", action="store_true",
+                   help="score the force curves only, even when the file has a porosity column (beds are then "
+                        "laid without the effects)")
     p.add_argument("--bins", type=int, default=6, help="residual bins per test (default 6)")
     p.add_argument("--runs", help="folder of cached runs shared between discoveries (default OUT/runs)")
     p.add_argument("--beds", help="folder of settled beds (default OUT/beds)")
