@@ -9,7 +9,7 @@ as markdown.
 
 With ``--set laying_effects=true`` the hidden effects act while the synthetic beds are laid, so the
 files' porosity column carries them, and the workflow scores it (its design's beds are then laid
-with each effect on; levels default to TINY_LAID_LEVELS). Without it the porosity column is the
+with each effect on; dem.discovery.tiny_laid_settings: the laid levels and frictions 0.1-0.6). Without it the porosity column is the
 plain bed's and the workflow scores the force curves only, as before.
 
 All cases share one simulation design (cached in DIR/runs), so the first case pays for it
@@ -27,7 +27,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from dem.config import apply_overrides, preset  # noqa: E402
-from dem.discovery import (TINY_CONDITIONS, TINY_LAID_LEVELS, TINY_SCENE, discover, synthesize,  # noqa: E402
+from dem.discovery import (TINY_CONDITIONS, TINY_SCENE, discover, synthesize, tiny_laid_settings,  # noqa: E402
                            tiny_settings)
 from workbench.discover_commands import parse_levels  # noqa: E402
 
@@ -69,10 +69,10 @@ def main() -> None:
     conditions = (TINY_CONDITIONS if args.conditions is None else
                   [tuple(float(x) for x in c.split(":")) for c in args.conditions.split(",")])
     n = args.design_seeds
-    levels = {**(TINY_LAID_LEVELS if cfg.laying_effects else {}), **parse_levels(args.levels)}
-    settings = tiny_settings(design_seeds=n, effect_seeds=n, noise_seeds=max(2, n - 1),
-                             use_porosity=cfg.laying_effects, **({"levels": {**tiny_settings().levels, **levels}}
-                                                                 if levels else {}))
+    make = tiny_laid_settings if cfg.laying_effects else tiny_settings
+    levels = {**make().levels, **parse_levels(args.levels)}
+    settings = make(design_seeds=n, effect_seeds=n, noise_seeds=max(2, n - 1), use_porosity=cfg.laying_effects,
+                    levels=levels)
     strengths = {**HIDDEN}
     for item in filter(None, args.strengths.split(",")):
         name, value = item.split("=")

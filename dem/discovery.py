@@ -66,6 +66,9 @@ TINY_LEVELS = {"viscous_damping": (0.3, 0.9), "rolling_resistance": (0.3, 1.0), 
 # no off point then (walls of the pebbles' friction during the rainfall are not the baseline's bed)
 # and the laid bed's porosity saturates with it (docs/discovery.md), hence a middle level.
 TINY_LAID_LEVELS = {**TINY_LEVELS, "wall_friction": (0.02, 0.5, 2.0)}
+# The laid hidden-effect scene (CI): one layer thickness, so that every effect level costs one bed per
+# packing (beds do not depend on the friction: the rainfall is frictionless), and two plate speeds.
+TINY_LAID_CONDITIONS = ((0.2, 0.06, 0.002), (0.5, 0.06, 0.002))
 # Packing seeds of the synthetic measurements: one repeat of every condition on each (the workflow's
 # own packings are 1, 1001, 2001).
 TINY_MEASURED_SEEDS = (77, 78, 79)
@@ -77,6 +80,14 @@ def tiny_settings(**kw) -> "DiscoverySettings":
     3 packings."""
     return DiscoverySettings(**{"friction_levels": 4, "levels": dict(TINY_LEVELS), "design_seeds": 3,
                                 "effect_seeds": 3, "noise_seeds": 2, **kw})
+
+
+def tiny_laid_settings(**kw) -> "DiscoverySettings":
+    """tiny_settings for beds laid with the effects (measured porosities): the laid design levels and a
+    wider friction range (5 frictions over 0.1-0.6): a bed laid with an effect can press softer than any
+    plain bed at friction 0.2."""
+    return tiny_settings(**{"levels": dict(TINY_LAID_LEVELS), "friction_range": (0.1, 0.6), "friction_levels": 5,
+                            **kw})
 
 
 @dataclass(frozen=True)
@@ -365,25 +376,38 @@ class Discovery:
         self.log(f"design: baseline {len(s.frictions)} frictions x {len(seeds)} packings x {n} tests, effects "
                  f"{len(plan)} points x {len(fx_seeds)} packings x {n} tests: {len(base_cfgs) + len(fx_cfgs)} presses")
         curves, phis = self._press("design", base_cfgs + fx_cfgs)
+        self._raw = {"curves": curves, "phis": phis, "plan": plan, "seeds": len(seeds), "fx_seeds": len(fx_seeds),
+                     "base": len(base_cfgs)}
         m = len(seeds) * n
-        own = []  # per row, per effect packing: that packing's baseline, transformed, and its porosities
         self._baseline_sets = []  # per row: [seed][test] curves, for the noise model
         self._baseline_phi_sets = []  # per row: (seeds, tests) porosity
         for row in range(len(s.frictions)):
-            chunk, pchunk = curves[row * m:(row + 1) * m], phis[row * m:(row + 1) * m].reshape(len(seeds), n)
+            chunk = curves[row * m:(row + 1) * m]
             self._baseline_sets.append([chunk[k * n:(k + 1) * n] for k in range(len(seeds))])
-            self._baseline_phi_sets.append(pchunk)
-            sur.add(None, row, 0.0, [self._mean_curve(t, chunk[j::n]) for j, t in enumerate(tests)],
-                    pchunk.mean(axis=0))
-            own.append([(sur.transform(chunk[k * n:(k + 1) * n]), pchunk[k]) for k in range(len(fx_seeds))])
-        fx_curves, fx_phis = curves[len(base_cfgs):], phis[len(base_cfgs):]
-        q = len(fx_seeds) * n
-        for k, (e, row, lv) in enumerate(plan):
+            self._baseline_phi_sets.append(phis[row * m:(row + 1) * m].reshape(len(seeds), n))
+        return self._surrogate()
+
+    def _surrogate(self) -> Surrogate:
+        """The surrogate of the design's runs (self._raw)."""
+        s, tests, raw = self.s, self.tests, self._raw
+        sur = Surrogate(tests, s.frictions, s.grid_points, self.force_scale)
+        n, curves, phis = len(tests), raw["curves"], raw["phis"]
+        keep, keep_fx = range(raw["seeds"]), range(raw["fx_seeds"])
+        m = raw["seeds"] * n
+        own = []  # per row, per effect packing: that packing's baseline, transformed, and its porosities
+        for row in range(len(s.frictions)):
+            chunk, pchunk = curves[row * m:(row + 1) * m], phis[row * m:(row + 1) * m].reshape(raw["seeds"], n)
+            sur.add(None, row, 0.0, [self._mean_curve(t, [chunk[k * n + j] for k in keep]) for j, t in enumerate(tests)],
+                    pchunk[keep].mean(axis=0))
+            own.append({k: (sur.transform(chunk[k * n:(k + 1) * n]), pchunk[k]) for k in keep_fx})
+        fx_curves, fx_phis = curves[raw["base"]:], phis[raw["base"]:]
+        q = raw["fx_seeds"] * n
+        for k, (e, row, lv) in enumerate(raw["plan"]):
             block = fx_curves[k * q:(k + 1) * q]
-            pblock = fx_phis[k * q:(k + 1) * q].reshape(len(fx_seeds), n)
+            pblock = fx_phis[k * q:(k + 1) * q].reshape(raw["fx_seeds"], n)
             changes = [[a - f for a, f in zip(sur.transform(block[j * n:(j + 1) * n]), own[row][j][0])]
-                       for j in range(len(fx_seeds))]
-            phi_change = np.mean([pblock[j] - own[row][j][1] for j in range(len(fx_seeds))], axis=0)
+                       for j in keep_fx]
+            phi_change = np.mean([pblock[j] - own[row][j][1] for j in keep_fx], axis=0)
             _, mean, mean_phi = sur.rows[None][row][0]
             sur.add_transformed(e, row, lv, [b + np.mean([c[t] for c in changes], axis=0)
                                              for t, b in enumerate(mean)], mean_phi + phi_change)
@@ -428,10 +452,12 @@ class Discovery:
         r = (np.asarray(phi)[ks] - np.asarray(ref)[ks]) / self.sigma_phi
         return float(r @ r)
 
-    def score(self, sur: "Surrogate", model, friction: float, strength: float, which=None) -> float:
-        """The chi-square of a model on the surrogate: force bins plus bed porosities."""
-        return (self.chi2(sur.predict(model, friction, strength), which)
-                + self.chi2_porosity(sur.predict_porosity(model, friction, strength), which))
+    def score(self, sur: "Surrogate", model, friction: float, strength: float, which=None, reference=None) -> float:
+        """The chi-square of a model on the surrogate: force bins plus bed porosities, against the
+        measurements or reference = (curves per test at the measured displacements, porosities)."""
+        ref_f, ref_phi = reference if reference is not None else (None, None)
+        return (self.chi2(sur.predict(model, friction, strength), which, ref_f)
+                + self.chi2_porosity(sur.predict_porosity(model, friction, strength), which, ref_phi))
 
     def _set_weights(self, sigma_corr, sigma_free) -> None:
         """weights[k] = inverse covariance of test k's bins: correlated part sigma_corr (rho across
@@ -536,16 +562,17 @@ class Discovery:
         return {"packing_sd": sim, "repeat_sd": rep, "sigma": self.sigma_phi, "floor": self.s.porosity_floor,
                 "tests": len(self.phi_tests)}
 
-    def _fit(self, sur: Surrogate, model, which=None) -> tuple[float, float, float]:
-        """Least chi-square (friction, strength, chi2) of a model on the tests in which."""
+    def _fit(self, sur: Surrogate, model, which=None, reference=None) -> tuple[float, float, float]:
+        """Least chi-square (friction, strength, chi2) of a model on the tests in which (against the
+        measurements, or a reference prediction: see score)."""
         from scipy.optimize import minimize, minimize_scalar
         lo, hi = self.s.friction_range
         if model is None:
             grid = np.linspace(lo, hi, 81)
-            vals = [self.score(sur, None, m, 0.0, which) for m in grid]
+            vals = [self.score(sur, None, m, 0.0, which, reference) for m in grid]
             m0 = grid[int(np.argmin(vals))]
             step = grid[1] - grid[0]
-            r = minimize_scalar(lambda m: self.score(sur, None, m, 0.0, which), method="bounded",
+            r = minimize_scalar(lambda m: self.score(sur, None, m, 0.0, which, reference), method="bounded",
                                 bounds=(max(lo, m0 - step), min(hi, m0 + step)), options={"xatol": 1e-4})
             best = (float(r.x), 0.0, float(r.fun)) if r.fun <= min(vals) else (float(m0), 0.0, float(min(vals)))
             return best
@@ -554,13 +581,13 @@ class Discovery:
         ulo, uhi = (math.log(plo), math.log(phi)) if log else (plo, phi)
         mus = np.linspace(lo, hi, 21)
         us = np.linspace(ulo, uhi, 21)
-        vals = np.array([[self.score(sur, model, m, to_p(u), which) for u in us] for m in mus])
+        vals = np.array([[self.score(sur, model, m, to_p(u), which, reference) for u in us] for m in mus])
         i, j = np.unravel_index(int(np.argmin(vals)), vals.shape)
 
         def obj(x):
             m = min(max(x[0], lo), hi)
             u = min(max(x[1], ulo), uhi)
-            return self.score(sur, model, m, to_p(u), which)
+            return self.score(sur, model, m, to_p(u), which, reference)
         x0 = np.array([mus[i], us[j]])
         r = minimize(obj, x0, method="Nelder-Mead",
                      options={"xatol": 1e-4, "fatol": 1e-6, "maxiter": 400,
@@ -751,6 +778,15 @@ class Discovery:
         for c in cands:
             c["qualifies"] = c in qualified
         winner, tie = choose_effect(qualified, s.tie_aic)
+        alike = self._alike(sur, winner, qualified) if winner else []
+        if alike:
+            tie = tie or {"contenders": [{k: winner[k] for k in ("effect", "aic", "strength", "fit_on_design_edge")}],
+                          "tie_aic": s.tie_aic, "decided_by_design_edge": False}
+            have = {c["effect"] for c in tie["contenders"]}
+            tie["contenders"] += [{k: c[k] for k in ("effect", "aic", "strength", "fit_on_design_edge")}
+                                  for c in alike if c["effect"] not in have]
+            tie["contenders"].sort(key=lambda c: c["aic"])
+            tie["indistinguishable"] = [c["effect"] for c in alike]
         if tie:
             self.log("tie within " + f"{s.tie_aic:g} AIC: " + ", ".join(c["effect"] for c in tie["contenders"]))
         # verification: real runs of the baseline and of the improved model
@@ -789,6 +825,11 @@ class Discovery:
                 reason = (f"{tie['edge_fit']} and {winner['effect']} are within {s.tie_aic:g} AIC, too close to "
                           f"tell apart by it; {tie['edge_fit']}'s fit sits on an end of its design range (a bound, "
                           f"not an optimum), so {winner['effect']}, whose optimum is inside its range, is named")
+            elif tie and tie.get("indistinguishable"):
+                others = ", ".join(tie["indistinguishable"])
+                reason += (f"; but {others} can reproduce its fitted curves and porosities within a chi-square of "
+                           f"{s.aic_margin:g}, so these tests cannot tell them apart: either may be the missing "
+                           "effect")
             elif tie:
                 others = ", ".join(c["effect"] for c in tie["contenders"] if c["effect"] != winner["effect"])
                 reason += (f"; {others} comes within {s.tie_aic:g} of its AIC, too close to tell apart with these "
@@ -829,6 +870,23 @@ class Discovery:
         }
         self._write(report, base_curves, imp_curves)
         return report
+
+    def _alike(self, sur: Surrogate, winner: dict, qualified: list[dict]) -> list[dict]:
+        """The qualifying candidates these tests cannot tell from the winner: fitted to the winner's
+        own prediction (its fitted curves and porosities on the surrogate, no noise), they leave a
+        chi-square below the AIC margin. Then the data's AIC difference between the two is the noise's
+        and the design's scatter, not evidence. Each candidate gets its distance as
+        delta_chi2_to_named."""
+        mu, p = winner["friction"], winner["_param"]
+        ref = (sur.predict(winner["effect"], mu, p), sur.predict_porosity(winner["effect"], mu, p))
+        alike = []
+        for c in qualified:
+            if c is winner:
+                continue
+            c["delta_chi2_to_named"] = self._fit(sur, c["effect"], reference=ref)[2]
+            if c["delta_chi2_to_named"] < self.s.aic_margin:
+                alike.append(c)
+        return alike
 
     def _verify(self, stage: str, friction: float, effects: dict) -> tuple[list[tuple], np.ndarray]:
         """Real runs of a model at its fitted settings: per test, the mean curve over the design seeds

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from dem.config import apply_overrides, preset
-from dem.discovery import (TINY_CONDITIONS, TINY_MEASURED_SEEDS, TINY_SCENE, Surrogate, _pooled_correlation,
-                           condition_config, discover, load_tests, run_name, synthesize, tiny_settings)
+from dem.discovery import (TINY_CONDITIONS, TINY_LAID_CONDITIONS, TINY_MEASURED_SEEDS, TINY_SCENE, Surrogate,
+                           _pooled_correlation, condition_config, discover, load_tests, run_name, synthesize,
+                           tiny_laid_settings, tiny_settings)
 from dem.effects import EFFECTS
 from dem.errors import InputError
 from dem.studies import read_record
@@ -182,14 +183,14 @@ def scene(tmp_path_factory):
     return apply_overrides(preset("quick"), list(TINY_SCENE)).check(), tmp_path_factory.mktemp("discovery")
 
 
-def _discover(scene, effects, tag):
+def _discover(scene, effects, tag, conditions=TINY_CONDITIONS, settings=SETTINGS):
     cfg, root = scene
-    csv = synthesize(cfg, TINY_CONDITIONS, root / f"measured_{tag}.csv", effects=effects, seed=TINY_MEASURED_SEEDS,
+    csv = synthesize(cfg, conditions, root / f"measured_{tag}.csv", effects=effects, seed=TINY_MEASURED_SEEDS,
                      noise=0.02, runs_dir=root / "runs", beds_dir=root / "beds", log=lambda m: None)
     text = csv.read_text()
     for name in EFFECTS:
         assert name not in text
-    rep = discover(cfg, csv, root / f"out_{tag}", SETTINGS, runs_dir=root / "runs", beds_dir=root / "beds",
+    rep = discover(cfg, csv, root / f"out_{tag}", settings, runs_dir=root / "runs", beds_dir=root / "beds",
                    log=lambda m: None)
     saved = json.loads((root / f"out_{tag}" / "report.json").read_text())
     assert saved["missing_effect"] == rep["missing_effect"]
@@ -250,6 +251,71 @@ def test_effect_below_the_detection_limit_is_not_misnamed(scene, effect):
         det = next(c for c in rep["candidates"] if c["effect"] == effect)["detection"]
         k = int(np.argmin([abs(st - strength) for st in det["strengths"]]))
         assert det["delta_chi2"][k] < det["threshold_chi2"]
+
+
+# ----- hidden effects that act while the bed is laid (the porosity column) -----------------------
+# The same tiny scene with laying_effects: the synthetic beds are laid with the hidden effect on, so
+# the files' porosities carry it, and the workflow lays its design's beds with each effect on and
+# scores the porosity beside the force (docs/discovery.md, "Porosity: effects that act while the bed
+# is laid"). One layer thickness and two plate speeds (every effect level costs one bed per
+# packing). Rolling resistance and wall friction both loosen the bed and, pressed, soften it within
+# the packing scatter: in this narrow box they are confounded, and the workflow must say so (a tie
+# whose contenders reproduce each other's fitted prediction within the AIC margin) rather than name one
+# of them with false confidence.
+LAID_SETTINGS = tiny_laid_settings()
+LAID_HIDDEN = {"wall_friction": 1.0, "rolling_resistance": 0.6}
+
+
+@pytest.fixture(scope="module")
+def laid_scene(scene):
+    cfg, root = scene  # the same folder: the plain beds of both designs are shared
+    return apply_overrides(cfg, ["laying_effects=true"]).check(), root
+
+
+def _discover_laid(laid_scene, effects, tag):
+    rep = _discover(laid_scene, effects, f"laid_{tag}", TINY_LAID_CONDITIONS, LAID_SETTINGS)
+    assert rep["porosity"]["laying_effects"] and rep["config"]["laying_effects"]
+    assert rep["porosity"]["tests"] == len(TINY_LAID_CONDITIONS) * len(TINY_MEASURED_SEEDS)
+    text = (laid_scene[1] / f"out_laid_{tag}" / "report.md").read_text()
+    assert "Porosity of the laid beds" in text
+    return rep
+
+
+def test_laid_negative_control_answers_none(laid_scene):
+    rep = _discover_laid(laid_scene, {}, "none")
+    assert rep["missing_effect"] == "none", json.dumps(rep["candidates"], indent=1)[:2000]
+    assert rep["porosity_gap_after"] == rep["porosity_gap_before"] < 0.015
+    assert rep["porosity"]["sigma"] < 0.01  # the packings' porosity scatter (about 0.005 on this scene)
+
+
+@pytest.mark.parametrize("effect", list(LAID_HIDDEN))
+def test_an_effect_that_loosens_the_laid_bed_is_found_through_its_porosity(laid_scene, effect):
+    strength = LAID_HIDDEN[effect]
+    rep = _discover_laid(laid_scene, {effect: strength}, effect)
+    mine = next(c for c in rep["candidates"] if c["effect"] == effect)
+    assert mine["qualifies"] and mine["delta_aic"] > 100  # the porosity alone rules the baseline out
+    assert mine["signature"]["porosity_change"] and all(v > 0.02 for v in mine["signature"]["porosity_change"].values())
+    named = rep["missing_effect"]
+    if named != effect:
+        # the other loosening effect: only with the tie the report declares (it reproduces this
+        # effect's fitted curves and porosities within the AIC margin)
+        assert rep["tie"] and effect in rep["tie"].get("indistinguishable", []), rep["tie"]
+        assert mine["delta_chi2_to_named"] < LAID_SETTINGS.aic_margin and "cannot tell them apart" in rep["reason"]
+    else:
+        assert rep["strength"] == pytest.approx(strength, rel=0.3)
+        assert rep["strength_range"]["low"] <= strength <= rep["strength_range"]["high"]
+    assert named in ("wall_friction", "rolling_resistance")
+    assert mine["strength"] == pytest.approx(strength, rel=0.3)  # its own fit recovers the strength
+    # the real runs close the porosity gap; the force gap is the packing scatter of laid beds
+    assert rep["porosity_gap_after"] <= 0.5 * rep["porosity_gap_before"]
+    assert rep["gap_after"] <= rep["gap_before"] / LAID_SETTINGS.verify_ratio
+
+
+def test_laid_viscous_damping_is_not_misnamed(laid_scene):
+    """Dashpots leave the laid bed's porosity within about 0.01 of the plain bed's: answered none
+    (or found), never as another effect."""
+    rep = _discover_laid(laid_scene, {"viscous_damping": 0.6}, "viscous_damping")
+    assert rep["missing_effect"] in ("none", "viscous_damping"), json.dumps(rep["candidates"], indent=1)[:2000]
 
 
 def test_synthetic_measurements_carry_the_porosity_of_the_laid_bed(tmp_path):
