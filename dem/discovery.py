@@ -64,8 +64,9 @@ TINY_LEVELS = {"viscous_damping": (0.3, 0.9), "rolling_resistance": (0.3, 1.0), 
                "hertz_contact": (1e7, 3e7, 1e8, 3e8)}
 # The design levels when the beds are laid with the effects (measured porosities): wall friction has
 # no off point then (walls of the pebbles' friction during the rainfall are not the baseline's bed)
-# and the laid bed's porosity saturates with it (docs/discovery.md), hence a middle level.
-TINY_LAID_LEVELS = {**TINY_LEVELS, "wall_friction": (0.02, 0.5, 2.0)}
+# and the laid bed's porosity saturates with it (docs/discovery.md), hence a middle level; rolling
+# resistance loosens the bed from about 0.2 on, steadily above (hence three levels).
+TINY_LAID_LEVELS = {**TINY_LEVELS, "wall_friction": (0.02, 0.5, 2.0), "rolling_resistance": (0.2, 0.5, 1.0)}
 # The laid hidden-effect scene (CI): one layer thickness, so that every effect level costs one bed per
 # packing (beds do not depend on the friction: the rainfall is frictionless), and two plate speeds.
 TINY_LAID_CONDITIONS = ((0.2, 0.06, 0.002), (0.5, 0.06, 0.002))
@@ -331,7 +332,15 @@ class Discovery:
         self.phi_tests = [k for k, t in enumerate(tests) if t.porosity is not None] if self.s.use_porosity else []
         self.use_phi = bool(self.phi_tests)
         self.phi_meas = np.array([np.nan if t.porosity is None else float(t.porosity) for t in tests])
-        self.sigma_phi = max(0.01, self.s.porosity_floor)  # provisional, until the noise model
+        # one bed per distinct (layer thickness, porosity): tests that report the same porosity at
+        # the same thickness are taken as pressed on one bed (counted once; safe if by chance)
+        beds: dict = {}
+        for k in self.phi_tests:
+            beds.setdefault((round(tests[k].layer_thickness, 9), round(float(tests[k].porosity), 9)), []).append(k)
+        self.phi_beds = list(beds.values())  # per bed: its tests
+        self.phi_thick = [key[0] for key in beds]
+        self.sigma_phi, self.sigma_phi_design = max(0.01, self.s.porosity_floor), 0.0  # provisional
+        self._phi_inv: dict = {}
         if self.use_phi and not self.cfg.laying_effects:
             self.cfg = replace(self.cfg, laying_effects=True)
 
@@ -444,13 +453,24 @@ class Discovery:
 
     def chi2_porosity(self, phi, which=None, reference=None) -> float:
         """Chi-square of predicted bed porosities phi (n_tests,) against the measured ones (or
-        reference), each test its own bed (independent), noise sigma_phi; 0 without porosities."""
+        reference), one term per measured bed (phi_beds; a bed counts when one of its tests is in
+        which). Covariance: sigma_phi^2 per bed (its own packing and measurement) plus
+        sigma_phi_design^2 shared by the beds of one layer thickness (their prediction is the mean
+        of the same design beds). 0 without porosities."""
         if not self.use_phi:
             return 0.0
-        ks = self.phi_tests if which is None else [k for k in self.phi_tests if k in which]
+        ix = tuple(b for b, ks in enumerate(self.phi_beds) if which is None or any(k in which for k in ks))
+        if not ix:
+            return 0.0
+        inv = self._phi_inv.get(ix)
+        if inv is None:
+            th = np.array([self.phi_thick[b] for b in ix])
+            cov = self.sigma_phi ** 2 * np.eye(len(ix)) + self.sigma_phi_design ** 2 * (th[:, None] == th[None, :])
+            inv = self._phi_inv[ix] = np.linalg.inv(cov)
+        rep_k = [self.phi_beds[b][0] for b in ix]
         ref = self.phi_meas if reference is None else reference
-        r = (np.asarray(phi)[ks] - np.asarray(ref)[ks]) / self.sigma_phi
-        return float(r @ r)
+        r = np.asarray(phi)[rep_k] - np.asarray(ref)[rep_k]
+        return float(r @ inv @ r)
 
     def score(self, sur: "Surrogate", model, friction: float, strength: float, which=None, reference=None) -> float:
         """The chi-square of a model on the surrogate: force bins plus bed porosities, against the
@@ -543,24 +563,27 @@ class Discovery:
                 "packing_seeds": len(sets[0]), "design_seeds": s.design_seeds}
 
     def _porosity_noise(self, phi_sets: list[np.ndarray]) -> dict:
-        """The noise of a bed's porosity (sets self.sigma_phi): the larger of the simulation's
-        scatter across packings (phi_sets: per friction, (seeds, tests) porosities; tests of one
-        layer thickness share a bed, identical groups count once) and the scatter between measured
-        tests of one thickness (each its own bed), times sqrt(1 + 1/design_seeds) as for the
-        force, and at least porosity_floor."""
+        """The noise of a bed's porosity (sets sigma_phi, sigma_phi_design): a measured bed scatters
+        by the larger of the simulation's scatter across packings (phi_sets: per friction, (seeds,
+        tests) porosities; tests of one layer thickness share a bed, identical groups count once)
+        and the scatter between the measured beds of one thickness, at least porosity_floor; the
+        prediction, a mean over design_seeds packings, adds the packing variance / design_seeds,
+        shared by the beds of one thickness."""
         thick = {}
         for k, t in enumerate(self.tests):
             thick.setdefault(round(t.layer_thickness, 9), []).append(k)
         groups = {tuple(np.round(arr[:, ks[0]], 7)) for arr in phi_sets for ks in thick.values()}
         groups = [np.array(g) for g in groups if len(g) > 1 and np.all(np.isfinite(g))]
         sim = math.sqrt(np.mean([np.var(g, ddof=1) for g in groups])) if groups else 0.0
-        reps = [self.phi_meas[[k for k in ks if k in self.phi_tests]] for ks in thick.values()]
+        reps = [self.phi_meas[[ks[0] for b, ks in enumerate(self.phi_beds) if self.phi_thick[b] == h]]
+                for h in sorted(set(self.phi_thick))]
         reps = [r for r in reps if len(r) > 1]
         rep = math.sqrt(np.mean([np.var(r, ddof=1) for r in reps])) if reps else None
-        factor = math.sqrt(1.0 + 1.0 / self.s.design_seeds)
-        self.sigma_phi = max(factor * max(sim, rep or 0.0), self.s.porosity_floor)
-        return {"packing_sd": sim, "repeat_sd": rep, "sigma": self.sigma_phi, "floor": self.s.porosity_floor,
-                "tests": len(self.phi_tests)}
+        self.sigma_phi = max(sim, rep or 0.0, self.s.porosity_floor)
+        self.sigma_phi_design = sim / math.sqrt(self.s.design_seeds)
+        self._phi_inv = {}
+        return {"packing_sd": sim, "repeat_sd": rep, "sigma": self.sigma_phi, "design_sigma": self.sigma_phi_design,
+                "floor": self.s.porosity_floor, "tests": len(self.phi_tests), "beds": len(self.phi_beds)}
 
     def _fit(self, sur: Surrogate, model, which=None, reference=None) -> tuple[float, float, float]:
         """Least chi-square (friction, strength, chi2) of a model on the tests in which (against the
@@ -712,7 +735,7 @@ class Discovery:
         s, tests, cfg = self.s, self.tests, self.cfg
         sur = self._design()
         # observations: the force bins and the measured porosities
-        n_bins = int(sum(np.isfinite(b).sum() for b in self.meas_bins)) + len(self.phi_tests)
+        n_bins = int(sum(np.isfinite(b).sum() for b in self.meas_bins)) + (len(self.phi_beds) if self.use_phi else 0)
         n = len(tests)
         sets = list(self._baseline_sets) if s.design_seeds >= 2 else []
         phi_sets = list(self._baseline_phi_sets) if s.design_seeds >= 2 else []
@@ -793,6 +816,7 @@ class Discovery:
         base_curves, base_phi = self._verify("baseline", round(mu_b, 4), {})
         base_pred = [np.interp(t.d, d, f) for t, (d, f) in zip(tests, base_curves)]
         gap_before, phi_gap_before = self.rmse(base_pred), self.rmse_porosity(base_phi)
+        real_chi2 = {"baseline": self.chi2(base_pred) + self.chi2_porosity(base_phi), "improved": None}
         rejected, imp_phi = None, None
         if winner:
             e, p = winner["effect"], winner["_param"]
@@ -801,7 +825,8 @@ class Discovery:
                                                {e: float(f"{fx_strength:.6g}")})
             imp_pred = [np.interp(t.d, d, f) for t, (d, f) in zip(tests, imp_curves)]
             gap_after, phi_gap_after = self.rmse(imp_pred), self.rmse_porosity(imp_phi)
-            if not self._bears_out(gap_before, gap_after, phi_gap_before, phi_gap_after):
+            real_chi2["improved"] = self.chi2(imp_pred) + self.chi2_porosity(imp_phi)
+            if not self._bears_out(gap_before, gap_after, real_chi2["baseline"], real_chi2["improved"]):
                 # the surrogate chose it, the real runs do not bear it out
                 rejected = {"effect": e, "gap_after": gap_after, "porosity_gap_after": phi_gap_after}
                 self.log(f"{e} does not shrink the gap in real runs ({gap_before:.3g} -> {gap_after:.3g} N); none")
@@ -842,6 +867,7 @@ class Discovery:
             "friction_baseline": mu_b, "friction_with_effect": winner["friction"] if winner else mu_b,
             "gap_before": gap_before, "gap_after": gap_after,
             "porosity_gap_before": phi_gap_before, "porosity_gap_after": phi_gap_after,
+            "real_runs_chi2": real_chi2,
             "confidence": (winner["akaike_weight"] if winner else None if rejected else baseline["akaike_weight"]),
             "reason": reason, "rejected_after_verification": rejected, "tie": tie, "noise": noise,
             "porosity": ({**porosity_noise, "laying_effects": True,
@@ -897,15 +923,13 @@ class Discovery:
                                           for sd in seeds for t in self.tests])
         return [self._mean_curve(t, curves[j::n]) for j, t in enumerate(self.tests)], phi.reshape(-1, n).mean(axis=0)
 
-    def _bears_out(self, gap_before, gap_after, phi_gap_before, phi_gap_after) -> bool:
+    def _bears_out(self, gap_before, gap_after, chi2_before, chi2_after) -> bool:
         """Whether the real runs bear out the named effect: the force gap falls below verify_ratio x
-        before, or (with measured porosities) the porosity gap does while the force gap grows by no
-        more than 1 / verify_ratio."""
-        r = self.s.verify_ratio
-        if gap_after <= r * gap_before:
+        before, or (with measured porosities) their chi-square, force and porosity with the same
+        noise, falls by at least the AIC margin (the evidence the surrogate was asked for)."""
+        if gap_after <= self.s.verify_ratio * gap_before:
             return True
-        return (self.use_phi and phi_gap_after is not None and phi_gap_after <= r * phi_gap_before
-                and gap_after <= gap_before / r)
+        return self.use_phi and chi2_before - chi2_after >= self.s.aic_margin
 
     def rmse_porosity(self, phi) -> float | None:
         """RMSE of bed porosities (n_tests,) against the measured ones; None without them."""
@@ -1024,7 +1048,8 @@ def plot_discovery(path, tests, base_curves, imp_curves, report) -> None:
     gs = axes[-1][0].get_gridspec()
     for ax in axes[-1]:
         ax.remove()
-    ax = fig.add_subplot(gs[-1, :])
+    porosity = report.get("porosity")
+    ax = fig.add_subplot(gs[-1, :-1] if porosity and cols > 1 else gs[-1, :])
     for k, t in enumerate(tests):
         rs = [r for r in report["residuals"] if r["test"] == t.name]
         ax.plot([r["displacement_mm"] for r in rs], [r["z"] for r in rs], "o-", ms=4, label=t.name)
@@ -1035,6 +1060,23 @@ def plot_discovery(path, tests, base_curves, imp_curves, report) -> None:
     ax.legend(fontsize=7, ncol=min(n + 1, 6))
     ax.set_title(f"missing effect: {name} (gap {report['gap_before']:.3g} N -> {report['gap_after']:.3g} N)",
                  fontsize=10)
+    if porosity and cols > 1:
+        ax = fig.add_subplot(gs[-1, -1])
+        rows_ = report["tests"]
+        x = np.arange(n)
+        ax.errorbar(x, [r["porosity_measured"] if r["porosity_measured"] is not None else np.nan for r in rows_],
+                    yerr=porosity["sigma"], fmt="ko", ms=4, capsize=2, label="measured (± noise)")
+        ax.plot(x, [np.nan if r["porosity_baseline"] is None else r["porosity_baseline"] for r in rows_], "C0s",
+                ms=5, label="baseline")
+        if any(r.get("porosity_improved") is not None for r in rows_):
+            ax.plot(x, [np.nan if r["porosity_improved"] is None else r["porosity_improved"] for r in rows_], "C3^",
+                    ms=5, label=f"+ {name}")
+        ax.set_xticks(x, [t.name for t in tests], fontsize=7, rotation=90 if n > 6 else 0)
+        ax.set_ylabel("porosity of the laid bed")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        ax.set_title(f"porosity gap {report['porosity_gap_before']:.3g} -> {report['porosity_gap_after']:.3g}",
+                     fontsize=10)
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
