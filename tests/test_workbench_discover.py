@@ -100,6 +100,28 @@ def test_upload_checks_and_errors_shown_in_page(server, tmp_path):
         panel.stop()
 
 
+def test_a_file_with_porosities_is_designed_with_laid_beds_unless_unticked(server, tmp_path):
+    from dem.discovery import TINY_LAID_LEVELS, TINY_LEVELS
+    panel = DiscoverPanel(server, tmp_path / "work", discover_fn=lambda *a, **k: pytest.fail("must not run"))
+    try:
+        panel.scene.value = "tiny test scene"
+        assert panel.receive("m.csv", measured_csv()) is not None  # no porosity column
+        assert "porosity" not in panel.tests_box.content
+        _, s = panel.settings()
+        assert s.levels == TINY_LEVELS
+        rows = measured_csv(header=HEADER.replace("\n", ",porosity\n")).decode().splitlines()
+        with_phi = "\n".join([rows[0]] + [r + ",0.4123" for r in rows[1:]]) + "\n"
+        assert panel.receive("m.csv", with_phi.encode()) is not None
+        assert "porosity |" in panel.tests_box.content and "| 0.4123 |" in panel.tests_box.content
+        _, s = panel.settings()
+        assert s.use_porosity and s.levels == TINY_LAID_LEVELS
+        panel.use_porosity.value = False
+        _, s = panel.settings()
+        assert not s.use_porosity and s.levels == TINY_LEVELS
+    finally:
+        panel.stop()
+
+
 def test_run_on_worker_thread_shows_progress_answer_report_and_plot(server, tmp_path):
     seen, started, release = [], threading.Event(), threading.Event()
 

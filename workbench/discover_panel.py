@@ -68,13 +68,15 @@ def parse_friction_range(text: str) -> tuple[float, float]:
     return lo, hi
 
 
-def scene_config(scene: str):
-    """(config, strength levels) of a scene choice."""
+def scene_config(scene: str, laid: bool = False):
+    """(config, strength levels) of a scene choice; laid: the design's beds are laid with the effects
+    (measured porosities scored), which the tiny scene designs with its own levels."""
     from dem.config import apply_overrides, preset
-    from dem.discovery import DEFAULT_LEVELS, TINY_LEVELS, TINY_SCENE
+    from dem.discovery import DEFAULT_LEVELS, TINY_LAID_LEVELS, TINY_LEVELS, TINY_SCENE
 
     if scene == "tiny test scene":
-        return apply_overrides(preset("quick"), list(TINY_SCENE)).check(), dict(TINY_LEVELS)
+        return (apply_overrides(preset("quick"), list(TINY_SCENE)).check(),
+                dict(TINY_LAID_LEVELS if laid else TINY_LEVELS))
     if scene == "quick preset":
         return preset("quick").check(), dict(DEFAULT_LEVELS)
     if scene == "paper preset":
@@ -89,12 +91,15 @@ def shown_name(name: str) -> str:
 
 
 def tests_markdown(tests) -> str:
+    phi = any(t.porosity is not None for t in tests)
     lines = [f"**{len(tests)} test{'s' if len(tests) != 1 else ''}** in the file:", "",
-             "| test | velocity [mm/s] | layer [mm] | points | to [mm] | peak [N] |", "|---|---|---|---|---|---|"]
+             "| test | velocity [mm/s] | layer [mm] | points | to [mm] | peak [N] |" + (" porosity |" if phi else ""),
+             "|---|---|---|---|---|---|" + ("---|" if phi else "")]
     for t in tests:
         name = _escape(t.name).replace("|", "/")
         lines.append(f"| {name} | {t.plate_velocity * 1e3:.3g} | {t.layer_thickness * 1e3:.3g} | {len(t.d)} | "
-                     f"{float(t.d[-1]):.3g} | {float(np.max(t.f)):.4g} |")
+                     f"{float(t.d[-1]):.3g} | {float(np.max(t.f)):.4g} |"
+                     + ((" - |" if t.porosity is None else f" {t.porosity:.4f} |") if phi else ""))
     return "\n".join(lines)
 
 
@@ -182,6 +187,10 @@ class DiscoverPanel:
                                            hint="packings averaged in the design (1 to noise seeds + 1)")
         self.effect_seeds = gui.add_number("Effect seeds", 1, min=1, max=11, step=1,
                                            hint="packings each effect level is pressed on (1 to design seeds)")
+        self.use_porosity = gui.add_checkbox("Score porosity", True,
+                                             hint="when the file gives porosities: lay the design's beds with "
+                                                  "each effect on and score every bed's porosity (a bed per "
+                                                  "effect level and packing: slower)")
         self.run_button = gui.add_button("Run discovery", color="green", disabled=True,
                                          hint="the uploaded tests with these settings; one run at a time")
         self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
@@ -238,7 +247,10 @@ class DiscoverPanel:
     def settings(self):
         """(config, DiscoverySettings) from the controls; raises InputError."""
         from dem.discovery import DiscoverySettings
-        cfg, levels = scene_config(self.scene.value)
+        with self._lock:
+            has_phi = bool(self.tests) and any(t.porosity is not None for t in self.tests)
+        use_phi = bool(self.use_porosity.value)
+        cfg, levels = scene_config(self.scene.value, laid=use_phi and has_phi)
         try:
             noise, design = int(self.noise_seeds.value), int(self.design_seeds.value)
             per_effect = int(self.effect_seeds.value)
@@ -246,7 +258,7 @@ class DiscoverPanel:
             raise InputError("noise, design and effect seeds must be whole numbers") from None
         s = DiscoverySettings(friction_range=parse_friction_range(self.friction_range.value),
                               levels=levels, noise_seeds=noise, design_seeds=design,
-                              effect_seeds=per_effect)
+                              effect_seeds=per_effect, use_porosity=use_phi)
         return cfg, s.check()
 
     def run(self) -> bool:
