@@ -810,7 +810,10 @@ class Discovery:
                                   for c in alike if c["effect"] not in have]
             tie["contenders"].sort(key=lambda c: c["aic"])
             tie["indistinguishable"] = [c["effect"] for c in alike]
-        if tie:
+        if tie and tie.get("indistinguishable"):
+            self.log(f"tie: {', '.join(tie['indistinguishable'])} reproduce(s) {winner['effect']}'s fitted "
+                     f"prediction within a chi-square of {s.aic_margin:g}: indistinguishable with these tests")
+        elif tie:
             self.log("tie within " + f"{s.tie_aic:g} AIC: " + ", ".join(c["effect"] for c in tie["contenders"]))
         # verification: real runs of the baseline and of the improved model
         base_curves, base_phi = self._verify("baseline", round(mu_b, 4), {})

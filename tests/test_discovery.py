@@ -74,6 +74,17 @@ def test_bad_discovery_settings_are_refused(tmp_path, capsys):
         assert rc == 2 and needle in err, (extra, err)
 
 
+def test_ignore_porosity_flag_reaches_the_settings():
+    import argparse
+
+    from workbench.discover_commands import register, settings_from_args
+    ap = argparse.ArgumentParser()
+    register(ap.add_subparsers())
+    base = ["discover", "--measured", "m.csv", "--preset", "quick", "--out", "o"]
+    assert settings_from_args(ap.parse_args(base)).use_porosity is True
+    assert settings_from_args(ap.parse_args(base + ["--ignore-porosity"])).use_porosity is False
+
+
 def test_pooled_correlation_recovers_an_equicorrelated_scatter():
     rng = np.random.default_rng(3)
     for rho in (0.0, 0.5, 0.8):
