@@ -401,22 +401,20 @@ class Discovery:
         s, tests, raw = self.s, self.tests, self._raw
         sur = Surrogate(tests, s.frictions, s.grid_points, self.force_scale)
         n, curves, phis = len(tests), raw["curves"], raw["phis"]
-        keep, keep_fx = range(raw["seeds"]), range(raw["fx_seeds"])
-        m = raw["seeds"] * n
+        m, n_fx = raw["seeds"] * n, raw["fx_seeds"]
         own = []  # per row, per effect packing: that packing's baseline, transformed, and its porosities
         for row in range(len(s.frictions)):
             chunk, pchunk = curves[row * m:(row + 1) * m], phis[row * m:(row + 1) * m].reshape(raw["seeds"], n)
-            sur.add(None, row, 0.0, [self._mean_curve(t, [chunk[k * n + j] for k in keep]) for j, t in enumerate(tests)],
-                    pchunk[keep].mean(axis=0))
-            own.append({k: (sur.transform(chunk[k * n:(k + 1) * n]), pchunk[k]) for k in keep_fx})
+            sur.add(None, row, 0.0, [self._mean_curve(t, chunk[j::n]) for j, t in enumerate(tests)], pchunk.mean(axis=0))
+            own.append([(sur.transform(chunk[k * n:(k + 1) * n]), pchunk[k]) for k in range(n_fx)])
         fx_curves, fx_phis = curves[raw["base"]:], phis[raw["base"]:]
-        q = raw["fx_seeds"] * n
+        q = n_fx * n
         for k, (e, row, lv) in enumerate(raw["plan"]):
             block = fx_curves[k * q:(k + 1) * q]
-            pblock = fx_phis[k * q:(k + 1) * q].reshape(raw["fx_seeds"], n)
+            pblock = fx_phis[k * q:(k + 1) * q].reshape(n_fx, n)
             changes = [[a - f for a, f in zip(sur.transform(block[j * n:(j + 1) * n]), own[row][j][0])]
-                       for j in keep_fx]
-            phi_change = np.mean([pblock[j] - own[row][j][1] for j in keep_fx], axis=0)
+                       for j in range(n_fx)]
+            phi_change = np.mean([pblock[j] - own[row][j][1] for j in range(n_fx)], axis=0)
             _, mean, mean_phi = sur.rows[None][row][0]
             sur.add_transformed(e, row, lv, [b + np.mean([c[t] for c in changes], axis=0)
                                              for t, b in enumerate(mean)], mean_phi + phi_change)
