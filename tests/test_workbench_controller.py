@@ -65,9 +65,11 @@ def test_plate_speed_slider_reaches_simulation_at_step_boundary(app):
     ctl.wait_for(lambda f: abs(f.settings["plate_velocity"] - 7.5e-3) < 1e-12, 10)
     name, value, step = ctl.applied_log[-1]
     assert name == "plate_velocity" and value == pytest.approx(7.5e-3) and isinstance(step, int)
-    wall_v, cfg_v = sim_state(ctl, lambda t: (float(t.sim.w_vel[t.sim.wall_names.index("plate"), 2]),
-                                              t.cfg.plate_velocity))
-    assert wall_v == pytest.approx(-7.5e-3) and cfg_v == pytest.approx(7.5e-3)
+    wall_v, cfg_v, phase = sim_state(ctl, lambda t: (float(t.sim.w_vel[t.sim.wall_names.index("plate"), 2]),
+                                                     t.cfg.plate_velocity, t.phase))
+    assert cfg_v == pytest.approx(7.5e-3)
+    # the tiny bed's press can reach its depth before this check runs: the plate then stands still
+    assert wall_v == pytest.approx(-7.5e-3) if phase == "pressing" else (phase == "done" and wall_v == 0.0)
 
 
 def test_friction_and_damping_apply_live(app):
