@@ -869,7 +869,7 @@ class Discovery:
             "gap_before": gap_before, "gap_after": gap_after,
             "porosity_gap_before": phi_gap_before, "porosity_gap_after": phi_gap_after,
             "real_runs_chi2": real_chi2,
-            "confidence": (winner["akaike_weight"] if winner else None if rejected else baseline["akaike_weight"]),
+            "confidence": self._confidence(winner, tie, cands, baseline, rejected),
             "reason": reason, "rejected_after_verification": rejected, "tie": tie, "noise": noise,
             "porosity": ({**porosity_noise, "laying_effects": True,
                           "baseline_surrogate": float(np.mean(sur.predict_porosity(None, mu_b)[self.phi_tests])),
@@ -897,6 +897,18 @@ class Discovery:
         }
         self._write(report, base_curves, imp_curves)
         return report
+
+    @staticmethod
+    def _confidence(winner, tie, cands, baseline, rejected) -> float | None:
+        """The Akaike weight of the answer: of the named effect, or of every contender together when
+        the tie declares them indistinguishable (the answer is then one of them); of the baseline
+        for none (None when the surrogate's choice was rejected by the real runs)."""
+        if winner is None:
+            return None if rejected else baseline["akaike_weight"]
+        if tie and tie.get("indistinguishable"):
+            names = {c["effect"] for c in tie["contenders"]}
+            return float(sum(c["akaike_weight"] for c in cands if c["effect"] in names))
+        return winner["akaike_weight"]
 
     def _alike(self, sur: Surrogate, winner: dict, qualified: list[dict]) -> list[dict]:
         """The qualifying candidates these tests cannot tell from the winner: fitted to the winner's
@@ -1111,7 +1123,8 @@ def report_markdown(rep: dict) -> str:
                  f"(packings {rep['porosity']['packing_sd']:.4f}, measured repeats "
                  f"{_num4(rep['porosity']['repeat_sd'])}, floor {rep['porosity']['floor']:g}). Porosity gap "
                  f"(RMSE, real runs): {rep['porosity_gap_before']:.4f} before, {rep['porosity_gap_after']:.4f} after."]),
-             f"- Confidence (Akaike weight of the answer): "
+             f"- Confidence (Akaike weight of the answer; of all the contenders together when a tie "
+             f"declares them indistinguishable): "
              f"{'-' if rep['confidence'] is None else format(rep['confidence'], '.2f')}. Simulations used: {rep['runs']}.",
              "", "## Candidates", "",
              "| effect | strength | strength range | friction | chi-square | ΔAIC vs baseline | Akaike weight | held-out chi-square | qualifies | detectable at |",

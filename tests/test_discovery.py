@@ -330,6 +330,9 @@ def test_an_effect_that_loosens_the_laid_bed_is_found_through_its_porosity(laid_
         # curves and porosities within the AIC margin
         assert rep["tie"] and effect in rep["tie"].get("indistinguishable", []), rep["tie"]
         assert mine["delta_chi2_to_named"] < LAID_SETTINGS.aic_margin and "cannot tell them apart" in rep["reason"]
+    if rep["tie"] and rep["tie"].get("indistinguishable"):  # the confidence is that of the pair
+        weights = {c["effect"]: c["akaike_weight"] for c in rep["candidates"]}
+        assert rep["confidence"] == pytest.approx(sum(weights[c["effect"]] for c in rep["tie"]["contenders"]))
     assert strength / 2 <= mine["strength"] <= strength * 2
     # the real runs close the porosity gap and lower the chi-square by the AIC margin
     assert rep["porosity_gap_after"] <= 0.5 * rep["porosity_gap_before"]
