@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from dem.config import apply_overrides, preset  # noqa: E402
 from dem.discovery import (TINY_CONDITIONS, TINY_SCENE, discover, synthesize, tiny_laid_settings,  # noqa: E402
                            tiny_settings)
-from workbench.discover_commands import parse_levels  # noqa: E402
+from workbench.discover_commands import parse_levels, parse_strengths  # noqa: E402
 
 HIDDEN = {"none": None, "rig_compliance": 1e5, "hertz_contact": 2e7, "rolling_resistance": 1.0,
           "wall_friction": 2.0, "viscous_damping": 0.9}
@@ -74,9 +74,7 @@ def main() -> None:
     settings = make(design_seeds=n, effect_seeds=n, noise_seeds=max(2, n - 1), use_porosity=cfg.laying_effects,
                     levels=levels)
     strengths = {**HIDDEN}
-    for item in filter(None, args.strengths.split(",")):
-        name, value = item.split("=")
-        strengths[name] = float(value)
+    strengths.update(parse_strengths(args.strengths))
     cases = {h: strengths[h] for h in args.hidden.split(",")}
     seeds = [tuple(int(x) for x in part.split(",")) for part in args.sets.split(";")]
     results = []

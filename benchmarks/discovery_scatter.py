@@ -27,6 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from dem.config import apply_overrides, preset  # noqa: E402
 from dem.discovery import TINY_SCENE, run_name  # noqa: E402
 from dem.studies import read_record, run_presses  # noqa: E402
+from workbench.discover_commands import parse_strengths  # noqa: E402
 
 MODELS = {"base": {}, "viscous 0.9": {"viscous_damping": 0.9}, "rolling 0.6": {"rolling_resistance": 0.6},
           "walls 0.02": {"wall_friction": 0.02}, "walls 1.5": {"wall_friction": 1.5},
@@ -46,9 +47,8 @@ def main() -> None:
     models = dict(MODELS)
     if args.models:
         models = {"base": {}}
-        for item in args.models.split(","):
-            name, value = item.split("=")
-            models[f"{name.split('_')[0]} {value}"] = {name: float(value)}
+        for name, value in parse_strengths(args.models):
+            models[f"{name.split('_')[0]} {value:g}"] = {name: value}
     cfg = apply_overrides(preset("quick"), list(TINY_SCENE) + args.set).check()
     conds = [tuple(float(x) for x in c.split(":")) for c in args.conditions.split(",")]
     seeds = [int(x) for x in args.seeds.split(",")]

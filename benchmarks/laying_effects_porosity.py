@@ -23,6 +23,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from workbench.discover_commands import parse_strengths  # noqa: E402
+
 DEFAULT_MODELS = ("rolling_resistance=1.0,wall_friction=0.02,wall_friction=2.0,viscous_damping=0.9,"
                   "hertz_contact=2e7")
 
@@ -50,9 +52,8 @@ def main() -> None:
     args = ap.parse_args()
     seeds = [int(s) for s in args.seeds.split(",")]
     models = {"none": {}}
-    for item in args.models.split(","):
-        name, value = item.split("=")
-        models[f"{name} {value}"] = {name: float(value)}
+    for name, value in parse_strengths(args.models):
+        models[f"{name} {value:g}"] = {name: value}
     jobs = [(args.set, sd, fx) for (_, fx), sd in itertools.product(models.items(), seeds)]
     t0 = time.perf_counter()
     with ProcessPoolExecutor(args.workers) as pool:

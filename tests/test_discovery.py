@@ -85,6 +85,16 @@ def test_ignore_porosity_flag_reaches_the_settings():
     assert settings_from_args(ap.parse_args(base + ["--ignore-porosity"])).use_porosity is False
 
 
+def test_effect_strength_lists_parse_and_refuse_what_is_not_one():
+    from workbench.discover_commands import parse_strengths
+    assert parse_strengths("rolling_resistance=0.6, wall_friction=1,wall_friction=2e-2") == [
+        ("rolling_resistance", 0.6), ("wall_friction", 1.0), ("wall_friction", 0.02)]
+    assert parse_strengths("") == []
+    for bad in ("rolling_resistance", "wall_friction=abc"):
+        with pytest.raises(InputError, match="expected effect=strength"):
+            parse_strengths(bad)
+
+
 def test_pooled_correlation_recovers_an_equicorrelated_scatter():
     rng = np.random.default_rng(3)
     for rho in (0.0, 0.5, 0.8):

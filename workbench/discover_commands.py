@@ -23,6 +23,20 @@ def parse_levels(items) -> dict:
     return out
 
 
+def parse_strengths(text: str) -> list[tuple[str, float]]:
+    """'effect=value,effect=value' -> [(effect, value), ...] (an effect may repeat)."""
+    out = []
+    for item in filter(None, (x.strip() for x in (text or "").split(","))):
+        name, sep, value = item.partition("=")
+        try:
+            out.append((name.strip(), float(value)))
+        except ValueError:
+            raise InputError(f"{item!r}: expected effect=strength, e.g. rolling_resistance=0.6") from None
+        if not sep:
+            raise InputError(f"{item!r}: expected effect=strength, e.g. rolling_resistance=0.6")
+    return out
+
+
 def settings_from_args(args):
     from dem.discovery import DEFAULT_LEVELS, DiscoverySettings
     from dem.effects import EFFECTS
