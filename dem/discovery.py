@@ -338,6 +338,12 @@ class Discovery:
         for k in self.phi_tests:
             beds.setdefault((round(tests[k].layer_thickness, 9), round(float(tests[k].porosity), 9)), []).append(k)
         self.phi_beds = list(beds.values())  # per bed: its tests
+        # The bed each measured test was pressed on, for the force's noise: a bed of its own (a lab lays a
+        # fresh bed per test). Sharing the packing error between tests that report one porosity (as
+        # the porosity term does) was tried: with the correlation of two speeds on one bed estimated
+        # from 3 packings, the difference between the speeds looked more certain than the packings show,
+        # and controls were named dashpots (docs/discovery.md).
+        self.force_bed = list(range(len(tests)))
         self.phi_thick = [key[0] for key in beds]
         self.sigma_phi, self.sigma_phi_design = max(0.01, self.s.porosity_floor), 0.0  # provisional
         self._phi_inv: dict = {}
@@ -437,17 +443,18 @@ class Discovery:
 
     # -- statistics
     def chi2(self, preds, which=None, reference=None) -> float:
-        """Generalised chi-square of binned residuals against the measurements (or against the
-        curves of reference, per test at the measured displacements), bins of one test correlated
-        (self.weights)."""
-        total = 0.0
-        for k, (t, p) in enumerate(zip(self.tests, preds)):
-            if which is not None and k not in which:
-                continue
-            ref = t.f if reference is None else reference[k]
-            r = bin_means(p - ref, self.idx[k], self.s.bins)[self.ok[k]]
-            total += float(r @ self.weights[k] @ r)
-        return total
+        """Generalised chi-square of the binned residuals of the tests in which (all: None) against
+        the measurements (or against the curves of reference, per test at the measured
+        displacements), with the covariance of _set_weights."""
+        key = None if which is None else tuple(sorted(which))
+        ks = range(len(self.tests)) if key is None else key
+        r = np.concatenate([bin_means(preds[k] - (self.tests[k].f if reference is None else reference[k]),
+                                      self.idx[k], self.s.bins)[self.ok[k]] for k in ks])
+        inv = self._inv.get(key)
+        if inv is None:
+            sel = np.flatnonzero(np.isin(self._test_of, list(ks)))
+            inv = self._inv[key] = np.linalg.inv(self._cov[np.ix_(sel, sel)])
+        return float(r @ inv @ r)
 
     def chi2_porosity(self, phi, which=None, reference=None) -> float:
         """Chi-square of predicted bed porosities phi (n_tests,) against the measured ones (or
@@ -477,43 +484,72 @@ class Discovery:
         return (self.chi2(sur.predict(model, friction, strength), which, ref_f)
                 + self.chi2_porosity(sur.predict_porosity(model, friction, strength), which, ref_phi))
 
-    def _set_weights(self, sigma_corr, sigma_free) -> None:
-        """weights[k] = inverse covariance of test k's bins: correlated part sigma_corr (rho across
-        bins) plus independent part sigma_free."""
+    def _set_weights(self, sigma_pack, sigma_free, design_fraction: float = 0.0, c_same: float = 0.0,
+                     c_diff: float = 0.0) -> None:
+        """The covariance of the force bins of all tests (self._cov; chi2 inverts it per subset of
+        tests). sigma_pack[k] (bins,) [N]: the scatter of test k's bed, correlated rho between the
+        bins of a curve; the measured tests pressed on one bed (force_bed) share it with correlation
+        c_same. The prediction, a mean over the design's packings, adds design_fraction x that
+        variance, shared by all tests: with c_same between tests of one layer thickness (the design
+        presses them on the same beds), c_diff between thicknesses (the same rainfall seeds).
+        sigma_free[k] (bins,) [N]: independent (the measurement's sample noise)."""
         self.ok = [np.isfinite(b) for b in self.meas_bins]
-        self.weights, self.sigma = [], []
+        test_of = np.concatenate([np.full(int(ok.sum()), k) for k, ok in enumerate(self.ok)])
+        rank = np.concatenate([np.flatnonzero(ok) for ok in self.ok])
+        a = np.concatenate([np.asarray(sp)[ok] for sp, ok in zip(sigma_pack, self.ok)])
+        b = np.concatenate([np.asarray(sf)[ok] for sf, ok in zip(sigma_free, self.ok)])
+        one = test_of[:, None] == test_of[None, :]
+        bed = np.array(self.force_bed)[test_of]
+        thick = np.array([t.layer_thickness for t in self.tests])[test_of]
+        meas = np.where(one, 1.0, np.where(bed[:, None] == bed[None, :], c_same, 0.0))
+        design = np.where(one, 1.0, np.where(thick[:, None] == thick[None, :], c_same, c_diff))
+        bins = self.rho + (1.0 - self.rho) * (rank[:, None] == rank[None, :])
+        self._cov = (meas + design_fraction * design) * bins * np.outer(a, a) + np.diag(b ** 2)
+        self._test_of = test_of
+        self._inv: dict = {}
+        self.sigma = []
+        sd = np.sqrt(np.diag(self._cov))
         for k in range(len(self.tests)):
-            a, b = sigma_corr[k][self.ok[k]], sigma_free[k][self.ok[k]]
-            rho = self.rho
-            cov = rho * np.outer(a, a) + np.diag((1 - rho) * a ** 2 + b ** 2)
-            self.weights.append(np.linalg.inv(cov))
             sig = np.full(self.s.bins, np.nan)
-            sig[self.ok[k]] = np.sqrt(np.diag(cov))
+            sig[self.ok[k]] = sd[test_of == k]
             self.sigma.append(sig)
 
     def rmse(self, preds) -> float:
         r = np.concatenate([p - t.f for t, p in zip(self.tests, preds)])
         return float(np.sqrt(np.mean(r ** 2)))
 
-    def _scatter(self, seed_curves: list[list[tuple]]) -> tuple[float, np.ndarray, float]:
-        """(relative scatter, relative scatter per bin (bins,), bin correlation) of one model's
-        curves on several packings: seed_curves[seed][test] = (d_mm, F_N). The scatter is pooled
-        over tests (per bin: over the tests' bins of the same rank) and bins."""
+    def _scatter(self, seed_curves: list[list[tuple]]) -> dict:
+        """One model's scatter over several packings, seed_curves[seed][test] = (d_mm, F_N): relative
+        scatter ("total", pooled over tests and bins), per bin ("per_bin" (bins,): pooled over the
+        tests' bins of the same rank), per test ("per_test" (n_tests,): pooled over its bins), the
+        correlation between the bins of a curve ("rho") and between tests on the same packing seed,
+        which share its bed at one layer thickness and its rainfall at others ("same_thickness",
+        "other_thickness"; None without such pairs)."""
         s = self.s
         num, den = np.zeros(s.bins), np.zeros(s.bins)
-        rel_dev = []
+        rel_dev, aligned, per_test = [], [], []
         for k, (t, i) in enumerate(zip(self.tests, self.idx)):
             m = np.array([bin_means(np.interp(t.d, *curves[k]), i, s.bins) for curves in seed_curves])
             mean = np.nanmean(m, axis=0)
             ok = np.all(np.isfinite(m), axis=0)
-            num[ok] += np.var(m[:, ok], axis=0, ddof=1)
+            var = np.var(m[:, ok], axis=0, ddof=1)
+            num[ok] += var
             den[ok] += mean[ok] ** 2
+            per_test.append(math.sqrt(var.sum() / (mean[ok] ** 2).sum()) if np.any(mean[ok] != 0) else np.nan)
             ok &= np.abs(mean) > 0
+            dev = np.full(m.shape, np.nan)
+            dev[:, ok] = (m[:, ok] - mean[ok]) / np.abs(mean[ok])
+            aligned.append(dev)
             if ok.sum() >= 2:
-                rel_dev.append((m[:, ok] - mean[ok]) / np.abs(mean[ok]))
+                rel_dev.append(dev[:, ok])
         total = math.sqrt(num.sum() / den.sum()) if den.sum() > 0 else 0.0
         per_bin = np.where(den > 0, np.sqrt(num / np.maximum(den, 1e-300)), total)
-        return total, per_bin, _pooled_correlation(rel_dev)
+        thick = [t.layer_thickness for t in self.tests]
+        n = len(self.tests)
+        same = [(k, l) for k in range(n) for l in range(k + 1, n) if thick[k] == thick[l]]
+        other = [(k, l) for k in range(n) for l in range(k + 1, n) if thick[k] != thick[l]]
+        return {"total": total, "per_bin": per_bin, "per_test": np.array(per_test), "rho": _pooled_correlation(rel_dev),
+                "same_thickness": _cross_correlation(aligned, same), "other_thickness": _cross_correlation(aligned, other)}
 
     def _noise(self, sets: list[list[list[tuple]]]) -> dict:
         """The noise model. sets: the baseline on several packings, at one or more frictions
@@ -525,9 +561,23 @@ class Discovery:
         of design_seeds packings."""
         s = self.s
         scat = [self._scatter(sc) for sc in sets]
-        rel_seed = float(np.median([r for r, _, _ in scat]))
-        rel_seed_bins = np.median([b for _, b, _ in scat], axis=0)
-        self.rho = float(np.median([c for _, _, c in scat]))
+        rel_seed = float(np.median([x["total"] for x in scat]))
+        rel_seed_bins = np.median([x["per_bin"] for x in scat], axis=0)
+        # a test's own level of scatter against the pooled one (tests of one bed scatter unequally, and
+        # the variance of their difference grows with that inequality)
+        per_test = np.nanmedian([x["per_test"] / x["total"] if x["total"] > 0 else np.ones(len(self.tests))
+                                 for x in scat], axis=0)
+        per_test = np.where(np.isfinite(per_test), per_test, 1.0)
+        self.rho = float(np.median([x["rho"] for x in scat]))
+        c_same = [x["same_thickness"] for x in scat if x["same_thickness"] is not None]
+        c_diff = [x["other_thickness"] for x in scat if x["other_thickness"] is not None]
+        # Their lower 95 % bounds (Fisher z, one packing's deviations from the mean of a set count
+        # as seeds - 1 samples): an overestimated correlation makes the differences between tests of
+        # one bed look more certain than the packings show, and names a rate effect for the scatter.
+        n_eff = sum(len(sc) - 1 for sc in sets)
+        c_est = (float(np.median(c_same)) if c_same else 0.0, float(np.median(c_diff)) if c_diff else 0.0)
+        c_same, c_diff = (_lower_bound(c, n_eff) for c in c_est)
+        c_diff = min(c_diff, c_same)
         rn, rd = np.zeros(s.bins), np.zeros(s.bins)
         groups = {}
         for k, t in enumerate(self.tests):
@@ -543,19 +593,22 @@ class Discovery:
         # per bin: the larger of the simulation's scatter and that between measured repeats
         rel_bins = np.maximum(rel_seed_bins, rel_rep_bins)
         rel = max(rel_seed, rel_rep or 0.0)
-        factor = math.sqrt(1.0 + 1.0 / s.design_seeds)
-        corr, free, point = [], [], []
+        pack, free, point = [], [], []
         for k, t in enumerate(self.tests):
             n_in = np.bincount(self.idx[k], minlength=s.bins)
             sp = point_noise(t)
             point.append(sp)
-            corr.append(factor * rel_bins * np.abs(self.meas_bins[k]))
+            pack.append(np.maximum(rel_seed_bins * per_test[k], rel_rep_bins) * np.abs(self.meas_bins[k]))
             free.append(np.sqrt(sp ** 2 / np.maximum(n_in, 1) + (1e-3 * self.force_scale) ** 2))
-        self._set_weights(corr, free)
-        return {"seed_relative_scatter": rel_seed, "seed_relative_scatter_per_set": [r for r, _, _ in scat],
+        self._set_weights(pack, free, 1.0 / s.design_seeds, c_same, c_diff)
+        return {"seed_relative_scatter": rel_seed, "seed_relative_scatter_per_set": [x["total"] for x in scat],
+                "seed_relative_scatter_per_test": {t.name: float(g * rel_seed) for t, g in zip(self.tests, per_test)},
                 "seed_relative_scatter_per_bin": [float(x) for x in rel_seed_bins],
                 "repeat_relative_scatter": rel_rep, "relative_scatter_used": rel,
                 "relative_scatter_used_per_bin": [float(x) for x in rel_bins], "bin_correlation": self.rho,
+                "test_correlation_same_thickness": c_same, "test_correlation_other_thickness": c_diff,
+                "test_correlation_estimates": list(c_est),
+                "measured_beds": len(set(self.force_bed)),
                 "measurement_sigma_N": float(np.median(point)),
                 "noise_rmse_N": float(np.sqrt(np.nanmean(np.concatenate(self.sigma) ** 2))),
                 "packing_seeds": len(sets[0]), "design_seeds": s.design_seeds}
@@ -699,20 +752,42 @@ class Discovery:
             return np.geomspace(*sur.bounds(model), points)
         return np.linspace(*sur.bounds(model), points)
 
-    def _interval(self, sur: Surrogate, model, best_chi2: float, delta: float = 4.0, points: int = 31) -> dict:
+    def _profile(self, sur: Surrogate, model, param: float, mus: np.ndarray) -> float:
+        """The chi-square at strength param, minimised over friction: the best of the friction grid
+        mus, refined by a bounded search between its neighbours."""
+        from scipy.optimize import minimize_scalar
+        vals = [self.score(sur, model, m, param) for m in mus]
+        i = int(np.argmin(vals))
+        lo, hi = mus[max(i - 1, 0)], mus[min(i + 1, len(mus) - 1)]
+        r = minimize_scalar(lambda m: self.score(sur, model, m, param), method="bounded", bounds=(lo, hi),
+                            options={"xatol": 1e-4})
+        return float(min(r.fun, vals[i]))
+
+    def _interval(self, sur: Surrogate, model, best_chi2: float, best_param: float, delta: float = 4.0,
+                  points: int = 31) -> dict:
         """Profile range of the strength: the strengths whose chi-square, minimised over friction, is
-        within delta (4: about 95 % for one parameter) of the best fit. On the surrogate's grid over
-        the design's range; edge: the range reaches an end of it."""
+        within delta (4: about 95 % for one parameter) of the best fit (best_param: its fitted
+        parameter, compliance for the machine). A grid over the design's range holding the fit, its
+        ends refined between grid points by root finding; edge: the range reaches an end of it."""
+        from scipy.optimize import brentq
         lo, hi = self.s.friction_range
         mus = np.linspace(lo, hi, points)
         grid = self._strength_grid(sur, model, points - 1 if model == RIG else points)
         if model == RIG:  # and a rigid machine
             grid = np.concatenate([[0.0], grid])
-        profile = np.array([min(self.score(sur, model, m, float(p)) for m in mus) for p in grid])
+        grid = np.unique(np.concatenate([grid, [best_param]]))
+        profile = np.array([self._profile(sur, model, float(p), mus) for p in grid])
         best = min(best_chi2, float(profile.min()))
-        inside = np.flatnonzero(profile <= best + delta)
-        a, b = float(grid[inside[0]]), float(grid[inside[-1]])
-        edge = bool(inside[0] == 0 or inside[-1] == len(grid) - 1)
+        level = best + delta
+        inside = np.flatnonzero(profile <= level)
+        i0, i1 = int(inside[0]), int(inside[-1])
+
+        def edge_root(a_idx, b_idx):  # the strength between two grid points where the profile crosses level
+            f = lambda p: self._profile(sur, model, p, mus) - level  # noqa: E731
+            return float(brentq(f, float(grid[a_idx]), float(grid[b_idx]), xtol=1e-6 * abs(grid[-1] - grid[0])))
+        a = edge_root(i0 - 1, i0) if i0 > 0 else float(grid[0])
+        b = edge_root(i1, i1 + 1) if i1 < len(grid) - 1 else float(grid[-1])
+        edge = bool(i0 == 0 or i1 == len(grid) - 1)
         if model == RIG:  # compliance -> stiffness
             a, b = (1.0 / b if b > 0 else math.inf), (1.0 / a if a > 0 else math.inf)
         return {"low": a, "high": b, "delta_chi2": delta, "reaches_design_edge": edge}
@@ -777,7 +852,7 @@ class Discovery:
             cands.append({"effect": e, "strength": strength, "strength_unit": EFFECTS[e][1], "friction": m,
                           "chi2": c2, "dof": max(n_bins - 2, 1), "aic": aic, "delta_aic": aic_b - aic,
                           "loo_chi2": loo, "rmse_surrogate_N": self.rmse(sur.predict(e, m, p)),
-                          "strength_range": self._interval(sur, e, c2),
+                          "strength_range": self._interval(sur, e, c2, p),
                           "fit_on_design_edge": self._on_design_edge(sur, e, p),
                           "signature": self._signature(sur, e, mu_b), "detection": self._detection(sur, e, mu_b),
                           "_param": p})
@@ -818,27 +893,41 @@ class Discovery:
         base_pred = [np.interp(t.d, d, f) for t, (d, f) in zip(tests, base_curves)]
         gap_before, phi_gap_before = self.rmse(base_pred), self.rmse_porosity(base_phi)
         real_chi2 = {"baseline": self.chi2(base_pred) + self.chi2_porosity(base_phi), "improved": None}
-        rejected, imp_phi = None, None
-        if winner:
-            e, p = winner["effect"], winner["_param"]
+        rejected, imp_phi, imp_curves = [], None, None
+        gap_after, phi_gap_after = gap_before, phi_gap_before
+        # the surrogate's choice first; if its real runs do not bear it out, the contenders the tie
+        # declares indistinguishable from it (the surrogate cannot choose between them) in AIC order
+        order = ([winner] + [c for c in sorted(alike, key=lambda c: c["aic"])]) if winner else []
+        first = winner
+        winner = None
+        for cand in order:
+            e, p = cand["effect"], cand["_param"]
             fx_strength = (1.0 / p) if e == RIG else p
-            imp_curves, imp_phi = self._verify("improved", round(winner["friction"], 4),
-                                               {e: float(f"{fx_strength:.6g}")})
-            imp_pred = [np.interp(t.d, d, f) for t, (d, f) in zip(tests, imp_curves)]
-            gap_after, phi_gap_after = self.rmse(imp_pred), self.rmse_porosity(imp_phi)
-            real_chi2["improved"] = self.chi2(imp_pred) + self.chi2_porosity(imp_phi)
-            if not self._bears_out(gap_before, gap_after, real_chi2["baseline"], real_chi2["improved"]):
-                # the surrogate chose it, the real runs do not bear it out
-                rejected = {"effect": e, "gap_after": gap_after, "porosity_gap_after": phi_gap_after}
-                self.log(f"{e} does not shrink the gap in real runs ({gap_before:.3g} -> {gap_after:.3g} N); none")
-                winner, imp_curves, imp_phi, gap_after, phi_gap_after = None, None, None, gap_before, phi_gap_before
-        else:
-            imp_curves, gap_after, phi_gap_after = None, gap_before, phi_gap_before
+            curves, phi = self._verify("improved", round(cand["friction"], 4), {e: float(f"{fx_strength:.6g}")})
+            pred = [np.interp(t.d, d, f) for t, (d, f) in zip(tests, curves)]
+            gap, phi_gap = self.rmse(pred), self.rmse_porosity(phi)
+            chi = self.chi2(pred) + self.chi2_porosity(phi)
+            if self._bears_out(gap_before, gap, real_chi2["baseline"], chi):
+                winner, imp_curves, imp_phi, gap_after, phi_gap_after = cand, curves, phi, gap, phi_gap
+                real_chi2["improved"] = chi
+                break
+            # the surrogate chose it, the real runs do not bear it out
+            rejected.append({"effect": e, "gap_after": gap, "porosity_gap_after": phi_gap, "real_runs_chi2": chi})
+            self.log(f"{e} does not shrink the gap in real runs ({gap_before:.3g} -> {gap:.3g} N)")
+        if winner is not None and winner is not first:
+            tie["indistinguishable"] = [c["effect"] for c in [first] + alike if c is not winner]
+            tie["verified"] = winner["effect"]
         for c in cands:
             c.pop("_param")
-        if rejected:
-            reason = (f"{rejected['effect']} scored best on the surrogate but did not shrink the gap in real "
-                      f"runs ({gap_before:.3g} -> {rejected['gap_after']:.3g} N)")
+        if rejected and winner is None:
+            gaps = ", ".join(f"{r['gap_after']:.3g}" for r in rejected)
+            if len(rejected) == 1:
+                reason = (f"{rejected[0]['effect']} scored best on the surrogate but did not shrink the gap in "
+                          f"real runs ({gap_before:.3g} -> {gaps} N)")
+            else:
+                others = ", ".join(r["effect"] for r in rejected[1:])
+                reason = (f"{rejected[0]['effect']} scored best on the surrogate and {others} could not be told "
+                          f"from it, but none of them shrank the gap in real runs ({gap_before:.3g} -> {gaps} N)")
         elif winner is None and within_noise:
             reason = (f"the baseline fits within the noise (p = {p_b:.2g}) and no candidate beats it by the AIC "
                       "margin and on held-out conditions")
@@ -851,6 +940,12 @@ class Discovery:
                 reason = (f"{tie['edge_fit']} and {winner['effect']} are within {s.tie_aic:g} AIC, too close to "
                           f"tell apart by it; {tie['edge_fit']}'s fit sits on an end of its design range (a bound, "
                           f"not an optimum), so {winner['effect']}, whose optimum is inside its range, is named")
+            elif tie and tie.get("verified"):
+                gone = ", ".join(r["effect"] for r in rejected)
+                reason = (f"{gone} scored best on the surrogate, but {winner['effect']} reproduces its fitted "
+                          f"curves and porosities within a chi-square of {s.aic_margin:g}, so these tests cannot "
+                          f"tell them apart; the real runs did not bear out {gone} and bore out "
+                          f"{winner['effect']}")
             elif tie and tie.get("indistinguishable"):
                 others = ", ".join(tie["indistinguishable"])
                 reason += (f"; but {others} can reproduce its fitted curves and porosities within a chi-square of "
@@ -870,7 +965,7 @@ class Discovery:
             "porosity_gap_before": phi_gap_before, "porosity_gap_after": phi_gap_after,
             "real_runs_chi2": real_chi2,
             "confidence": self._confidence(winner, tie, cands, baseline, rejected),
-            "reason": reason, "rejected_after_verification": rejected, "tie": tie, "noise": noise,
+            "reason": reason, "rejected_after_verification": rejected or None, "tie": tie, "noise": noise,
             "porosity": ({**porosity_noise, "laying_effects": True,
                           "baseline_surrogate": float(np.mean(sur.predict_porosity(None, mu_b)[self.phi_tests])),
                           "measured_mean": float(np.mean(self.phi_meas[self.phi_tests]))}
@@ -1009,6 +1104,32 @@ def _pooled_correlation(rel_dev) -> float:
     return float(np.clip(num / den, 0.0, 0.95))
 
 
+def _cross_correlation(devs, pairs) -> float | None:
+    """Pooled correlation between two tests' relative deviations on the same packings, bin by bin:
+    devs[k] (seeds, bins) (nan where not known), pairs [(k, l)]; clipped to [0, 0.95] like the bins'
+    (a correlation of 1 would let the model's differences between tests carry no noise). None
+    without pairs."""
+    num = den = 0.0
+    for k, l in pairs:
+        ok = np.all(np.isfinite(devs[k]), axis=0) & np.all(np.isfinite(devs[l]), axis=0)
+        if devs[k].shape[0] < 2 or not ok.any():
+            continue
+        x, y = devs[k][:, ok], devs[l][:, ok]
+        num += float(np.sum(x * y))
+        den += math.sqrt(float(np.sum(x * x)) * float(np.sum(y * y)))
+    if den <= 0:
+        return None
+    return float(np.clip(num / den, 0.0, 0.95))
+
+
+def _lower_bound(c: float, n: int, z: float = 1.645) -> float:
+    """One-sided lower confidence bound (z: 95 %) of a correlation c estimated from n samples
+    (Fisher z transform), at least 0."""
+    if n <= 3 or c <= 0:
+        return 0.0
+    return max(0.0, math.tanh(math.atanh(min(c, 0.999)) - z / math.sqrt(n - 3)))
+
+
 def _float(x) -> float | None:
     return float(x) if x is not None and np.isfinite(x) else None
 
@@ -1115,7 +1236,10 @@ def report_markdown(rep: dict) -> str:
              f"measured repeats: {', '.join(f'{x:.0%}' for x in rep['noise']['relative_scatter_used_per_bin'])}), "
              "measurement "
              f"{rep['noise']['measurement_sigma_N']:.3g} N per sample; RMS noise per bin "
-             f"{rep['noise']['noise_rmse_N']:.3g} N.",
+             f"{rep['noise']['noise_rmse_N']:.3g} N; the prediction's own error (the mean of "
+             f"{rep['noise']['design_seeds']} packings) is shared by the tests of one layer thickness "
+             f"(correlation {rep['noise'].get('test_correlation_same_thickness', 0.0):.2f}) and of different "
+             f"thicknesses ({rep['noise'].get('test_correlation_other_thickness', 0.0):.2f}).",
              *([] if not rep.get("porosity") else [
                  f"- Porosity of the laid beds (measured on {rep['porosity']['tests']} tests; the design's beds are "
                  f"laid with each effect on): measured mean {rep['porosity']['measured_mean']:.4f}, baseline "

@@ -13,7 +13,7 @@ import pytest
 
 from dem.config import apply_overrides, preset
 from dem.discovery import (TINY_CONDITIONS, TINY_LAID_CONDITIONS, TINY_MEASURED_SEEDS, TINY_SCENE, Surrogate,
-                           _pooled_correlation, condition_config, discover, load_tests, run_name, synthesize,
+                           _cross_correlation, _lower_bound, _pooled_correlation, condition_config, discover, load_tests, run_name, synthesize,
                            tiny_laid_settings, tiny_settings)
 from dem.effects import EFFECTS
 from dem.errors import InputError
@@ -197,6 +197,73 @@ def test_measured_porosity_lays_the_design_with_the_effects_and_enters_the_chi_s
     assert quiet.sigma_phi == pytest.approx(quiet.s.porosity_floor) and quiet.sigma_phi_design == 0.0
 
 
+def _three_tests(tmp_path):
+    from dem.discovery import Discovery, MeasuredTest
+    cfg = apply_overrides(preset("quick"), list(TINY_SCENE)).check()
+    d = np.linspace(0.05, 2.0, 40)
+    tests = [MeasuredTest(n, v, h, d, 50 * d) for n, v, h in zip("ABC", (0.2, 0.5, 0.2), (0.06, 0.06, 0.07))]
+    return Discovery(cfg, tests, tiny_settings(use_porosity=False, bins=4), tmp_path, log=lambda m: None), d
+
+
+def test_force_chi_square_shares_the_design_error_between_the_tests_of_one_thickness(tmp_path):
+    """The force bins' covariance: a test's packing part (correlated rho between its bins) plus the
+    design's part (1 / design_seeds of it) shared c_same between tests of one thickness and c_diff
+    between thicknesses, plus independent sample noise; chi2 inverts it, a subset of tests its block."""
+    disc, d = _three_tests(tmp_path)
+    assert disc.force_bed == [0, 1, 2]  # each measured test its own bed
+    disc.rho = 0.5
+    pack = [np.array([1.0, 2.0, 3.0, 4.0]) * (k + 1) for k in range(3)]
+    free = [np.full(4, 0.3)] * 3
+    disc._set_weights(pack, free, 1 / 3, 0.8, 0.2)
+    a, cov = np.concatenate(pack), np.zeros((12, 12))
+    for i in range(12):
+        for j in range(12):
+            ti, tj, bi, bj = i // 4, j // 4, i % 4, j % 4
+            c_test = 1.0 if ti == tj else (0.8 if {ti, tj} == {0, 1} else 0.2)
+            share = (ti == tj) + c_test / 3
+            cov[i, j] = share * (0.5 + 0.5 * (bi == bj)) * a[i] * a[j] + (i == j) * 0.09
+    assert np.allclose(disc._cov, cov)
+    offset = np.array([1.0, -0.5, 2.0, 0.5, 1.5, 1.0, -1.0, 0.0, 0.5, 0.5, 1.0, 1.0])
+    preds = [t.f + np.repeat(offset[4 * k:4 * k + 4], 10) for k, t in enumerate(disc.tests)]
+    assert disc.chi2(preds) == pytest.approx(offset @ np.linalg.solve(cov, offset))
+    sel = np.r_[0:4, 8:12]
+    assert disc.chi2(preds, which={0, 2}) == pytest.approx(offset[sel] @ np.linalg.solve(cov[np.ix_(sel, sel)], offset[sel]))
+    # an offset common to A and B is partly the shared design error: cheaper than two independent ones
+    both = [t.f + 2.0 for t in disc.tests[:2]] + [disc.tests[2].f]
+    alone = disc.chi2(both, which={0}) + disc.chi2(both, which={1})
+    assert disc.chi2(both, which={0, 1}) < 0.9 * alone
+    assert np.allclose(np.concatenate(disc.sigma), np.sqrt(np.diag(cov)))
+
+
+def test_scatter_measures_each_tests_level_and_the_correlation_between_tests(tmp_path):
+    """Tests pressed on the same packing move together: A and B (one thickness) by the same relative
+    deviation, B twice as far; C (another thickness) independently."""
+    disc, d = _three_tests(tmp_path)
+    rng = np.random.default_rng(5)
+    curves = []
+    for _ in range(6):
+        e, e2 = rng.normal(0, 0.05, 2)
+        curves.append([(d, 50 * d * (1 + e)), (d, 50 * d * (1 + 2 * e)), (d, 50 * d * (1 + e2))])
+    sc = disc._scatter(curves)
+    assert sc["per_test"][1] == pytest.approx(2 * sc["per_test"][0], rel=0.02)  # relative to its own mean
+    assert sc["same_thickness"] == pytest.approx(0.95)  # perfectly correlated, clipped
+    assert sc["rho"] == pytest.approx(0.95)  # every bin of a curve by the same factor
+    assert sc["other_thickness"] < 0.9
+
+
+def test_cross_correlation_and_its_lower_bound():
+    rng = np.random.default_rng(4)
+    for c in (0.0, 0.4, 0.8):
+        cov = np.array([[1.0, c], [c, 1.0]])
+        xy = rng.multivariate_normal(np.zeros(2), 0.01 * cov, size=(4000, 3))  # (samples, bins, 2)
+        devs = [xy[:, :, 0], xy[:, :, 1]]
+        assert _cross_correlation(devs, [(0, 1)]) == pytest.approx(c, abs=0.05)
+    assert _cross_correlation([np.ones((3, 2))], []) is None
+    assert _lower_bound(0.9, 3) == 0.0 and _lower_bound(-0.2, 50) == 0.0
+    assert 0.0 < _lower_bound(0.9, 8) < _lower_bound(0.9, 40) < 0.9
+    assert _lower_bound(0.9, 8) == pytest.approx(np.tanh(np.arctanh(0.9) - 1.645 / np.sqrt(5)))
+
+
 # ----- hidden effects on the tiny scene ---------------------------------------------------------
 SETTINGS = tiny_settings(use_porosity=False)
 # Hidden effects the tiny scene shows (docs/discovery.md): a machine of 1e5 N/m and soft Hertz
@@ -261,8 +328,9 @@ def test_hidden_effect_is_named_recovered_and_closes_the_gap(scene, effect):
         assert rep["missing_effect"] == effect, json.dumps(rep["candidates"], indent=1)[:2000]
         assert rep["strength"] == pytest.approx(strength, rel=tol)
     assert mine["qualifies"] and mine["strength"] == pytest.approx(strength, rel=tol)
-    rng = mine["strength_range"]  # the profile range the report gives holds the truth
+    rng = mine["strength_range"]  # the profile range the report gives holds the truth and the fit
     assert rng["low"] <= strength <= rng["high"], rng
+    assert rng["low"] <= mine["strength"] <= rng["high"], rng
     assert rep["gap_after"] <= 0.5 * rep["gap_before"]
     # the detection limit agrees: the hidden strength is within what these tests can show
     det = mine["detection"]
@@ -344,6 +412,7 @@ def test_an_effect_that_loosens_the_laid_bed_is_found_through_its_porosity(laid_
         weights = {c["effect"]: c["akaike_weight"] for c in rep["candidates"]}
         assert rep["confidence"] == pytest.approx(sum(weights[c["effect"]] for c in rep["tie"]["contenders"]))
     assert strength / 2 <= mine["strength"] <= strength * 2
+    assert mine["strength_range"]["low"] <= mine["strength"] <= mine["strength_range"]["high"]
     # the real runs close the porosity gap and lower the chi-square by the AIC margin
     assert rep["porosity_gap_after"] <= 0.5 * rep["porosity_gap_before"]
     chi = rep["real_runs_chi2"]
