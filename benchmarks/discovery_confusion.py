@@ -83,7 +83,9 @@ def main() -> None:
         for hidden, strength in cases.items():
             t0 = time.perf_counter()
             fx = {hidden: strength} if strength is not None else {}
-            tag = f"{hidden}_seeds{'-'.join(map(str, seed))}"
+            # the measured file and report of a laid study do not overwrite the press-only study's
+            tag = (f"{'laid_' if cfg.laying_effects else ''}{hidden}{'' if strength is None else f'-{strength:g}'}"
+                   f"_seeds{'-'.join(map(str, seed))}")
             csv = synthesize(cfg, conditions, work / "measured" / f"{tag}.csv", effects=fx, seed=seed,
                              noise=args.noise, runs_dir=work / "runs", beds_dir=work / "beds", workers=args.workers,
                              log=lambda m: None)

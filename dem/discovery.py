@@ -74,6 +74,9 @@ TINY_LAID_CONDITIONS = ((0.2, 0.06, 0.002), (0.5, 0.06, 0.002))
 # own packings are 1, 1001, 2001).
 TINY_MEASURED_SEEDS = (77, 78, 79)
 ANALYTIC = (RIG,)
+# Packing deviations (packings less one, summed over the noise's sets) from which each test's own level of
+# scatter is estimated; with fewer, every test has the pooled level.
+MIN_LEVEL_SAMPLES = 4
 
 
 def tiny_settings(**kw) -> "DiscoverySettings":
@@ -108,6 +111,7 @@ class DiscoverySettings:
     alpha: float = 0.01          # chi-square p-value above which the baseline fits within the noise
     aic_margin: float = 10.0     # AIC drop a candidate needs over the baseline
     verify_ratio: float = 0.7    # the named effect's real runs must bring the gap below this x before
+    porosity_verify_ratio: float = 0.5  # or (porosities) the porosity gap below this x before, and the chi-square down
     tie_aic: float = 2.0         # qualifying candidates this close to the best AIC are reported as a tie
     grid_points: int = 160       # displacement points per test of the surrogate
     use_porosity: bool = True    # score the measured porosity (when the file has it), beds laid with the effects
@@ -139,6 +143,9 @@ class DiscoverySettings:
             raise InputError(f"effect seeds = {self.effect_seeds}: need 1 to design seeds ({self.design_seeds})")
         if self.bins < 1:
             raise InputError("bins: need at least 1")
+        for name in ("verify_ratio", "porosity_verify_ratio"):
+            if not 0 < getattr(self, name) <= 1:
+                raise InputError(f"{name.replace('_', ' ')} = {getattr(self, name)}: need a ratio in (0, 1]")
         if not (math.isfinite(self.porosity_floor) and 0 < self.porosity_floor < 0.5):
             raise InputError(f"porosity floor = {self.porosity_floor}: need an absolute porosity in (0, 0.5)")
         return self
@@ -564,17 +571,18 @@ class Discovery:
         rel_seed = float(np.median([x["total"] for x in scat]))
         rel_seed_bins = np.median([x["per_bin"] for x in scat], axis=0)
         # a test's own level of scatter against the pooled one (tests of one bed scatter unequally, and
-        # the variance of their difference grows with that inequality)
+        # the variance of their difference grows with that inequality); from fewer than MIN_LEVEL_SAMPLES
+        # packing deviations it is noise, and the pooled level stands
+        n_eff = sum(len(sc) - 1 for sc in sets)
         per_test = np.nanmedian([x["per_test"] / x["total"] if x["total"] > 0 else np.ones(len(self.tests))
                                  for x in scat], axis=0)
-        per_test = np.where(np.isfinite(per_test), per_test, 1.0)
+        per_test = np.where(np.isfinite(per_test) & (n_eff >= MIN_LEVEL_SAMPLES), per_test, 1.0)
         self.rho = float(np.median([x["rho"] for x in scat]))
         c_same = [x["same_thickness"] for x in scat if x["same_thickness"] is not None]
         c_diff = [x["other_thickness"] for x in scat if x["other_thickness"] is not None]
         # Their lower 95 % bounds (Fisher z, one packing's deviations from the mean of a set count
         # as seeds - 1 samples): an overestimated correlation makes the differences between tests of
         # one bed look more certain than the packings show, and names a rate effect for the scatter.
-        n_eff = sum(len(sc) - 1 for sc in sets)
         c_est = (float(np.median(c_same)) if c_same else 0.0, float(np.median(c_diff)) if c_diff else 0.0)
         c_same, c_diff = (_lower_bound(c, n_eff) for c in c_est)
         c_diff = min(c_diff, c_same)
@@ -907,7 +915,7 @@ class Discovery:
             pred = [np.interp(t.d, d, f) for t, (d, f) in zip(tests, curves)]
             gap, phi_gap = self.rmse(pred), self.rmse_porosity(phi)
             chi = self.chi2(pred) + self.chi2_porosity(phi)
-            if self._bears_out(gap_before, gap, real_chi2["baseline"], chi):
+            if self._bears_out(gap_before, gap, real_chi2["baseline"], chi, phi_gap_before, phi_gap):
                 winner, imp_curves, imp_phi, gap_after, phi_gap_after = cand, curves, phi, gap, phi_gap
                 real_chi2["improved"] = chi
                 break
@@ -986,6 +994,7 @@ class Discovery:
                          "noise_seeds": s.noise_seeds, "design_seeds": s.design_seeds,
                          "effect_seeds": s.effect_seeds, "bins": s.bins,
                          "alpha": s.alpha, "aic_margin": s.aic_margin, "verify_ratio": s.verify_ratio,
+                         "porosity_verify_ratio": s.porosity_verify_ratio,
                          "tie_aic": s.tie_aic, "use_porosity": s.use_porosity,
                          "porosity_floor": s.porosity_floor},
             "config": cfg.to_dict(),
@@ -1031,13 +1040,18 @@ class Discovery:
                                           for sd in seeds for t in self.tests])
         return [self._mean_curve(t, curves[j::n]) for j, t in enumerate(self.tests)], phi.reshape(-1, n).mean(axis=0)
 
-    def _bears_out(self, gap_before, gap_after, chi2_before, chi2_after) -> bool:
+    def _bears_out(self, gap_before, gap_after, chi2_before, chi2_after, phi_gap_before=None,
+                   phi_gap_after=None) -> bool:
         """Whether the real runs bear out the named effect: the force gap falls below verify_ratio x
-        before, or (with measured porosities) their chi-square, force and porosity with the same
-        noise, falls by at least the AIC margin (the evidence the surrogate was asked for)."""
+        before, or (with measured porosities) they close the porosity gap to porosity_verify_ratio
+        x before and lower their chi-square, force and porosity with the same noise, by at least the
+        AIC margin (the evidence the surrogate was asked for)."""
         if gap_after <= self.s.verify_ratio * gap_before:
             return True
-        return self.use_phi and chi2_before - chi2_after >= self.s.aic_margin
+        if not self.use_phi or phi_gap_before is None or phi_gap_after is None:
+            return False
+        return (phi_gap_after <= self.s.porosity_verify_ratio * phi_gap_before
+                and chi2_before - chi2_after >= self.s.aic_margin)
 
     def rmse_porosity(self, phi) -> float | None:
         """RMSE of bed porosities (n_tests,) against the measured ones; None without them."""

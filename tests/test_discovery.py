@@ -251,6 +251,46 @@ def test_scatter_measures_each_tests_level_and_the_correlation_between_tests(tmp
     assert sc["other_thickness"] < 0.9
 
 
+def test_noise_gives_each_test_its_own_scatter_level_only_from_enough_packings(tmp_path):
+    from dem.discovery import MIN_LEVEL_SAMPLES
+    disc, d = _three_tests(tmp_path)
+    rng = np.random.default_rng(6)
+
+    def packings(n):
+        out = []
+        for _ in range(n):
+            e, e2 = rng.normal(0, 0.05, 2)
+            out.append([(d, 50 * d * (1 + e)), (d, 50 * d * (1 + 2 * e)), (d, 50 * d * (1 + e2))])
+        return out
+    few = disc._noise([packings(MIN_LEVEL_SAMPLES)])  # MIN_LEVEL_SAMPLES - 1 deviations
+    assert len(set(few["seed_relative_scatter_per_test"].values())) == 1
+    many = disc._noise([packings(8), packings(8)])
+    level = many["seed_relative_scatter_per_test"]
+    assert level["B"] == pytest.approx(2 * level["A"], rel=0.1)
+    assert many["test_correlation_estimates"][0] == pytest.approx(0.95)
+    assert 0.5 < many["test_correlation_same_thickness"] < 0.95  # its lower bound from 14 deviations
+    # B's bins carry twice A's packing scatter in the covariance (A and B have the same forces)
+    sd = np.sqrt(np.diag(disc._cov))
+    assert sd[4:8][-1] > 1.5 * sd[:4][-1]
+
+
+def test_real_runs_bear_out_an_effect_by_the_force_gap_or_by_closing_the_porosity_gap(tmp_path):
+    from dem.discovery import Discovery, MeasuredTest
+    cfg = apply_overrides(preset("quick"), list(TINY_SCENE)).check()
+    d = np.linspace(0.05, 2.0, 40)
+    tests = [MeasuredTest(n, 0.2, 0.06, d, 50 * d, p) for n, p in zip("AB", (0.41, 0.43))]
+    laid = Discovery(cfg, tests, tiny_settings(), tmp_path / "l", log=lambda m: None)
+    plain = Discovery(cfg, tests, tiny_settings(use_porosity=False), tmp_path / "p", log=lambda m: None)
+    for disc in (laid, plain):
+        assert disc._bears_out(20.0, 13.9, 50.0, 49.0, 0.04, 0.04)  # force gap below 0.7 x
+        assert not disc._bears_out(20.0, 14.1, 50.0, 49.0, 0.04, 0.01)
+    # porosity gap halved and the chi-square down by the margin (10); the force gap may grow
+    assert laid._bears_out(20.0, 26.0, 50.0, 39.0, 0.04, 0.019)
+    assert not laid._bears_out(20.0, 26.0, 50.0, 41.0, 0.04, 0.019)  # chi-square down by 9 only
+    assert not laid._bears_out(20.0, 26.0, 50.0, 20.0, 0.04, 0.021)  # porosity gap not halved
+    assert not plain._bears_out(20.0, 26.0, 50.0, 20.0, 0.04, 0.01)  # porosities not scored
+
+
 def test_cross_correlation_and_its_lower_bound():
     rng = np.random.default_rng(4)
     for c in (0.0, 0.4, 0.8):
