@@ -707,7 +707,9 @@ class Discovery:
         return total
 
     def _signature(self, sur: Surrogate, model, friction: float) -> dict:
-        """Relative change of each test's mean force when the effect is at the middle of its range."""
+        """Relative change of each test's mean force when the effect is at the middle of its range
+        (strength: in the effect's unit, k_rig [N/m] for the machine, whose middle is that of its
+        compliance)."""
         base = sur.predict(None, friction)
         if model == RIG:
             mid = 0.5 * self._fit_bounds_rig()
@@ -718,7 +720,7 @@ class Discovery:
             lo, hi = sur.bounds(model)
             mid = 0.5 * (lo + hi)
         eff = sur.predict(model, friction, mid)
-        sig = {"strength": mid, "relative_change": {t.name: float(np.mean(e - b) / max(np.mean(np.abs(b)), 1e-9))
+        sig = {"strength": 1.0 / mid if model == RIG else mid, "relative_change": {t.name: float(np.mean(e - b) / max(np.mean(np.abs(b)), 1e-9))
                                                     for t, b, e in zip(self.tests, base, eff)}}
         if self.use_phi:
             dphi = sur.predict_porosity(model, friction, mid) - sur.predict_porosity(None, friction)
@@ -901,7 +903,7 @@ class Discovery:
         base_pred = [np.interp(t.d, d, f) for t, (d, f) in zip(tests, base_curves)]
         gap_before, phi_gap_before = self.rmse(base_pred), self.rmse_porosity(base_phi)
         real_chi2 = {"baseline": self.chi2(base_pred) + self.chi2_porosity(base_phi), "improved": None}
-        rejected, imp_phi, imp_curves = [], None, None
+        rejected, imp_phi, imp_curves, verification = [], None, None, []
         gap_after, phi_gap_after = gap_before, phi_gap_before
         # the surrogate's choice first; if its real runs do not bear it out, the contenders the tie
         # declares indistinguishable from it (the surrogate cannot choose between them) in AIC order
@@ -915,7 +917,11 @@ class Discovery:
             pred = [np.interp(t.d, d, f) for t, (d, f) in zip(tests, curves)]
             gap, phi_gap = self.rmse(pred), self.rmse_porosity(phi)
             chi = self.chi2(pred) + self.chi2_porosity(phi)
-            if self._bears_out(gap_before, gap, real_chi2["baseline"], chi, phi_gap_before, phi_gap):
+            ok = self._bears_out(gap_before, gap, real_chi2["baseline"], chi, phi_gap_before, phi_gap)
+            verification.append({"effect": e, "strength": cand["strength"], "friction": round(cand["friction"], 4),
+                                 "gap_after": gap, "porosity_gap_after": phi_gap, "real_runs_chi2": chi,
+                                 "borne_out": ok})
+            if ok:
                 winner, imp_curves, imp_phi, gap_after, phi_gap_after = cand, curves, phi, gap, phi_gap
                 real_chi2["improved"] = chi
                 break
@@ -972,6 +978,7 @@ class Discovery:
             "gap_before": gap_before, "gap_after": gap_after,
             "porosity_gap_before": phi_gap_before, "porosity_gap_after": phi_gap_after,
             "real_runs_chi2": real_chi2,
+            "verification": verification,
             "confidence": self._confidence(winner, tie, cands, baseline, rejected),
             "reason": reason, "rejected_after_verification": rejected or None, "tie": tie, "noise": noise,
             "porosity": ({**porosity_noise, "laying_effects": True,
@@ -1278,6 +1285,24 @@ def report_markdown(rep: dict) -> str:
               "friction, would leave the best baseline a chi-square above the AIC margin plus its extra "
               "parameter, with this noise: weaker effects cannot be told from the scatter of these tests."]
     phi = bool(rep.get("porosity"))
+    lines += ["", "## Verification (real runs on the design's packings)", ""]
+    if rep.get("verification"):
+        rc = rep["real_runs_chi2"]
+        lines += ["| model | strength | friction | gap [N] | porosity gap | chi-square | borne out |",
+                  "|---|---|---|---|---|---|---|",
+                  f"| baseline | - | {b['friction']:.3f} | {rep['gap_before']:.4g} | {_num4(rep['porosity_gap_before'])} | "
+                  f"{rc['baseline']:.1f} | - |"]
+        for v in rep["verification"]:
+            lines.append(f"| {v['effect']} | {v['strength']:.4g} | {v['friction']:.3f} | {v['gap_after']:.4g} | "
+                         f"{_num4(v['porosity_gap_after'])} | {v['real_runs_chi2']:.1f} | "
+                         f"{'yes' if v['borne_out'] else 'no'} |")
+        st = rep["settings"]
+        lines += ["", f"Borne out: the gap falls below {st['verify_ratio']:g} x the baseline's, or (porosities "
+                  f"scored) the porosity gap below {st.get('porosity_verify_ratio', 0.5):g} x and the chi-square by "
+                  f"{st['aic_margin']:g}. Candidates after the first are those a tie declares indistinguishable "
+                  "from it."]
+    else:
+        lines += ["No candidate qualified; only the baseline was run."]
     lines += ["", "## Signatures", "",
               "Relative change of each test's mean force with the effect at mid-range, at the baseline friction"
               + ("; last column: the mean change of the laid bed's porosity." if phi else "."), "",

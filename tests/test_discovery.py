@@ -338,6 +338,14 @@ def _discover(scene, effects, tag, conditions=TINY_CONDITIONS, settings=SETTINGS
     for key in ("strength", "gap_before", "gap_after", "candidates", "runs"):
         assert key in saved
     assert (root / f"out_{tag}" / "report.md").exists() and (root / f"out_{tag}" / "discovery.png").exists()
+    # the real runs decide: the named effect is the one they bore out, every other tried one failed them
+    tried = rep["verification"]
+    assert all(not v["borne_out"] for v in tried[:-1])
+    if rep["missing_effect"] == "none":
+        assert not any(v["borne_out"] for v in tried)
+    else:
+        assert tried[-1]["borne_out"] and tried[-1]["effect"] == rep["missing_effect"]
+    assert "## Verification (real runs" in (root / f"out_{tag}" / "report.md").read_text()
     return rep
 
 
