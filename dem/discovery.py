@@ -75,7 +75,8 @@ TINY_LAID_CONDITIONS = ((0.2, 0.06, 0.002), (0.5, 0.06, 0.002))
 TINY_MEASURED_SEEDS = (77, 78, 79)
 ANALYTIC = (RIG,)
 # Packing deviations (packings less one, summed over the noise's sets) from which each test's own level of
-# scatter is estimated; with fewer, every test has the pooled level.
+# scatter and the correlation between tests are estimated; with fewer, every test has the pooled level
+# and the tests' shared design error is taken as uncorrelated (beyond the repeats of a condition).
 MIN_LEVEL_SAMPLES = 4
 
 
@@ -497,8 +498,9 @@ class Discovery:
         tests). sigma_pack[k] (bins,) [N]: the scatter of test k's bed, correlated rho between the
         bins of a curve; the measured tests pressed on one bed (force_bed) share it with correlation
         c_same. The prediction, a mean over the design's packings, adds design_fraction x that
-        variance, shared by all tests: with c_same between tests of one layer thickness (the design
-        presses them on the same beds), c_diff between thicknesses (the same rainfall seeds).
+        variance, shared by all tests: wholly by the repeats of a condition (the same design runs),
+        with c_same between other tests of one layer thickness (the design presses them on the same
+        beds), c_diff between thicknesses (the same rainfall seeds).
         sigma_free[k] (bins,) [N]: independent (the measurement's sample noise)."""
         self.ok = [np.isfinite(b) for b in self.meas_bins]
         test_of = np.concatenate([np.full(int(ok.sum()), k) for k, ok in enumerate(self.ok)])
@@ -508,8 +510,11 @@ class Discovery:
         one = test_of[:, None] == test_of[None, :]
         bed = np.array(self.force_bed)[test_of]
         thick = np.array([t.layer_thickness for t in self.tests])[test_of]
+        cond = np.array([self.conditions.index(t.condition) for t in self.tests])[test_of]
         meas = np.where(one, 1.0, np.where(bed[:, None] == bed[None, :], c_same, 0.0))
-        design = np.where(one, 1.0, np.where(thick[:, None] == thick[None, :], c_same, c_diff))
+        # repeats of a condition share the very same design runs
+        design = np.where(cond[:, None] == cond[None, :], 1.0,
+                          np.where(thick[:, None] == thick[None, :], c_same, c_diff))
         bins = self.rho + (1.0 - self.rho) * (rank[:, None] == rank[None, :])
         self._cov = (meas + design_fraction * design) * bins * np.outer(a, a) + np.diag(b ** 2)
         self._test_of = test_of
@@ -580,12 +585,11 @@ class Discovery:
         self.rho = float(np.median([x["rho"] for x in scat]))
         c_same = [x["same_thickness"] for x in scat if x["same_thickness"] is not None]
         c_diff = [x["other_thickness"] for x in scat if x["other_thickness"] is not None]
-        # Their lower 95 % bounds (Fisher z, one packing's deviations from the mean of a set count
-        # as seeds - 1 samples): an overestimated correlation makes the differences between tests of
-        # one bed look more certain than the packings show, and names a rate effect for the scatter.
-        c_est = (float(np.median(c_same)) if c_same else 0.0, float(np.median(c_diff)) if c_diff else 0.0)
-        c_same, c_diff = (_lower_bound(c, n_eff) for c in c_est)
-        c_diff = min(c_diff, c_same)
+        # the medians over the sets (the same packings at several frictions: not independent samples,
+        # so no confidence bound is claimed); with fewer than MIN_LEVEL_SAMPLES deviations, none
+        enough = n_eff >= MIN_LEVEL_SAMPLES
+        c_same = float(np.median(c_same)) if c_same and enough else 0.0
+        c_diff = min(float(np.median(c_diff)), c_same) if c_diff and enough else 0.0
         rn, rd = np.zeros(s.bins), np.zeros(s.bins)
         groups = {}
         for k, t in enumerate(self.tests):
@@ -615,7 +619,6 @@ class Discovery:
                 "repeat_relative_scatter": rel_rep, "relative_scatter_used": rel,
                 "relative_scatter_used_per_bin": [float(x) for x in rel_bins], "bin_correlation": self.rho,
                 "test_correlation_same_thickness": c_same, "test_correlation_other_thickness": c_diff,
-                "test_correlation_estimates": list(c_est),
                 "measured_beds": len(set(self.force_bed)),
                 "measurement_sigma_N": float(np.median(point)),
                 "noise_rmse_N": float(np.sqrt(np.nanmean(np.concatenate(self.sigma) ** 2))),
@@ -1141,14 +1144,6 @@ def _cross_correlation(devs, pairs) -> float | None:
     if den <= 0:
         return None
     return float(np.clip(num / den, 0.0, 0.95))
-
-
-def _lower_bound(c: float, n: int, z: float = 1.645) -> float:
-    """One-sided lower confidence bound (z: 95 %) of a correlation c estimated from n samples
-    (Fisher z transform), at least 0."""
-    if n <= 3 or c <= 0:
-        return 0.0
-    return max(0.0, math.tanh(math.atanh(min(c, 0.999)) - z / math.sqrt(n - 3)))
 
 
 def _float(x) -> float | None:
