@@ -12,14 +12,16 @@ layer thicknesses):
    asinh-transformed force. rig_compliance needs no runs of its own: it maps a rigid curve exactly
    (measured displacement = plate travel + F / k_rig).
 3. The baseline friction is fitted to all tests; the residuals are binned over displacement and
-   weighed against a noise level made of the simulation's scatter across packing seeds (baseline
-   pressed on ``noise_seeds`` more beds) and the measurement's own scatter (second differences,
-   repeated conditions).
+   weighed, all tests together, against a noise made of the simulation's scatter across packing
+   seeds (baseline pressed on ``noise_seeds`` more beds), the prediction's own error (shared by the
+   tests the design presses on the same beds) and the measurement's own scatter (second
+   differences, repeated conditions).
 4. Every candidate is fitted jointly with friction; its chi-square, AIC, Akaike weight and
    leave-one-condition-out error are compared. ``none`` when no candidate beats the baseline by
    ``aic_margin`` and on held-out conditions (the baseline's chi-square p-value against ``alpha``
    is reported beside it); otherwise the best candidate is added, verified by real runs at its
-   fitted strength, and the gap before and after is reported.
+   fitted strength (or, when they reject it, the candidates a tie declares indistinguishable from
+   it), and the gap before and after is reported.
 """
 from __future__ import annotations
 
