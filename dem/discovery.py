@@ -348,12 +348,6 @@ class Discovery:
         for k in self.phi_tests:
             beds.setdefault((round(tests[k].layer_thickness, 9), round(float(tests[k].porosity), 9)), []).append(k)
         self.phi_beds = list(beds.values())  # per bed: its tests
-        # The bed each measured test was pressed on, for the force's noise: a bed of its own (a lab lays a
-        # fresh bed per test). Sharing the packing error between tests that report one porosity (as
-        # the porosity term does) was tried: with the correlation of two speeds on one bed estimated
-        # from 3 packings, the difference between the speeds looked more certain than the packings show,
-        # and controls were named dashpots (docs/discovery.md).
-        self.force_bed = list(range(len(tests)))
         self.phi_thick = [key[0] for key in beds]
         self.sigma_phi, self.sigma_phi_design = max(0.01, self.s.porosity_floor), 0.0  # provisional
         self._phi_inv: dict = {}
@@ -498,8 +492,10 @@ class Discovery:
                      c_diff: float = 0.0) -> None:
         """The covariance of the force bins of all tests (self._cov; chi2 inverts it per subset of
         tests). sigma_pack[k] (bins,) [N]: the scatter of test k's bed, correlated rho between the
-        bins of a curve; the measured tests pressed on one bed (force_bed) share it with correlation
-        c_same. The prediction, a mean over the design's packings, adds design_fraction x that
+        bins of a curve, each measured test on a bed of its own (a lab lays a fresh bed per test;
+        sharing it between the tests a file reports on one bed was tried: two speeds on one bed then
+        looked more alike than they are, and controls were named dashpots, docs/discovery.md). The
+        prediction, a mean over the design's packings, adds design_fraction x that
         variance, shared by all tests: wholly by the repeats of a condition (the same design runs),
         with c_same between other tests of one layer thickness (the design presses them on the same
         beds), c_diff between thicknesses (the same rainfall seeds).
@@ -510,15 +506,13 @@ class Discovery:
         a = np.concatenate([np.asarray(sp)[ok] for sp, ok in zip(sigma_pack, self.ok)])
         b = np.concatenate([np.asarray(sf)[ok] for sf, ok in zip(sigma_free, self.ok)])
         one = test_of[:, None] == test_of[None, :]
-        bed = np.array(self.force_bed)[test_of]
         thick = np.array([t.layer_thickness for t in self.tests])[test_of]
         cond = np.array([self.conditions.index(t.condition) for t in self.tests])[test_of]
-        meas = np.where(one, 1.0, np.where(bed[:, None] == bed[None, :], c_same, 0.0))
         # repeats of a condition share the very same design runs
         design = np.where(cond[:, None] == cond[None, :], 1.0,
                           np.where(thick[:, None] == thick[None, :], c_same, c_diff))
         bins = self.rho + (1.0 - self.rho) * (rank[:, None] == rank[None, :])
-        self._cov = (meas + design_fraction * design) * bins * np.outer(a, a) + np.diag(b ** 2)
+        self._cov = (one + design_fraction * design) * bins * np.outer(a, a) + np.diag(b ** 2)
         self._test_of = test_of
         self._inv: dict = {}
         self.sigma = []
@@ -621,7 +615,6 @@ class Discovery:
                 "repeat_relative_scatter": rel_rep, "relative_scatter_used": rel,
                 "relative_scatter_used_per_bin": [float(x) for x in rel_bins], "bin_correlation": self.rho,
                 "test_correlation_same_thickness": c_same, "test_correlation_other_thickness": c_diff,
-                "measured_beds": len(set(self.force_bed)),
                 "measurement_sigma_N": float(np.median(point)),
                 "noise_rmse_N": float(np.sqrt(np.nanmean(np.concatenate(self.sigma) ** 2))),
                 "packing_seeds": len(sets[0]), "design_seeds": s.design_seeds}
@@ -908,7 +901,7 @@ class Discovery:
         base_pred = [np.interp(t.d, d, f) for t, (d, f) in zip(tests, base_curves)]
         gap_before, phi_gap_before = self.rmse(base_pred), self.rmse_porosity(base_phi)
         real_chi2 = {"baseline": self.chi2(base_pred) + self.chi2_porosity(base_phi), "improved": None}
-        rejected, imp_phi, imp_curves, verification = [], None, None, []
+        imp_phi, imp_curves, verification = None, None, []
         gap_after, phi_gap_after = gap_before, phi_gap_before
         # the surrogate's choice first; if its real runs do not bear it out, the contenders the tie
         # declares indistinguishable from it (the surrogate cannot choose between them) in AIC order
@@ -931,8 +924,8 @@ class Discovery:
                 real_chi2["improved"] = chi
                 break
             # the surrogate chose it, the real runs do not bear it out
-            rejected.append({"effect": e, "gap_after": gap, "porosity_gap_after": phi_gap, "real_runs_chi2": chi})
             self.log(f"{e} does not shrink the gap in real runs ({gap_before:.3g} -> {gap:.3g} N)")
+        rejected = [v for v in verification if not v["borne_out"]]
         if winner is not None and winner is not first:
             tie["indistinguishable"] = [c["effect"] for c in [first] + alike if c is not winner]
             tie["verified"] = winner["effect"]

@@ -210,10 +210,11 @@ def test_force_chi_square_shares_the_design_error_between_the_tests_of_one_thick
     design's part (1 / design_seeds of it) shared c_same between tests of one thickness and c_diff
     between thicknesses, plus independent sample noise; chi2 inverts it, a subset of tests its block."""
     disc, d = _three_tests(tmp_path)
-    assert disc.force_bed == [0, 1, 2]  # each measured test its own bed
     disc.rho = 0.5
     pack = [np.array([1.0, 2.0, 3.0, 4.0]) * (k + 1) for k in range(3)]
     free = [np.full(4, 0.3)] * 3
+    disc._set_weights(pack, free, 0.0, 0.8, 0.2)  # no design error: each measured test is its own bed
+    assert not np.any(disc._cov[:4, 4:]) and not np.any(disc._cov[4:8, 8:])
     disc._set_weights(pack, free, 1 / 3, 0.8, 0.2)
     a, cov = np.concatenate(pack), np.zeros((12, 12))
     for i in range(12):
