@@ -571,19 +571,19 @@ class Discovery:
         scat = [self._scatter(sc) for sc in sets]
         rel_seed = float(np.median([x["total"] for x in scat]))
         rel_seed_bins = np.median([x["per_bin"] for x in scat], axis=0)
+        # from fewer than MIN_LEVEL_SAMPLES packing deviations a test's own level and the correlation
+        # between tests are noise: then the pooled level, and no correlation
+        enough = sum(len(sc) - 1 for sc in sets) >= MIN_LEVEL_SAMPLES
         # a test's own level of scatter against the pooled one (tests of one bed scatter unequally, and
-        # the variance of their difference grows with that inequality); from fewer than MIN_LEVEL_SAMPLES
-        # packing deviations it is noise, and the pooled level stands
-        n_eff = sum(len(sc) - 1 for sc in sets)
+        # the variance of their difference grows with that inequality)
         per_test = np.nanmedian([x["per_test"] / x["total"] if x["total"] > 0 else np.ones(len(self.tests))
                                  for x in scat], axis=0)
-        per_test = np.where(np.isfinite(per_test) & (n_eff >= MIN_LEVEL_SAMPLES), per_test, 1.0)
+        per_test = np.where(np.isfinite(per_test) & enough, per_test, 1.0)
         self.rho = float(np.median([x["rho"] for x in scat]))
         c_same = [x["same_thickness"] for x in scat if x["same_thickness"] is not None]
         c_diff = [x["other_thickness"] for x in scat if x["other_thickness"] is not None]
         # the medians over the sets (the same packings at several frictions: not independent samples,
-        # so no confidence bound is claimed); with fewer than MIN_LEVEL_SAMPLES deviations, none
-        enough = n_eff >= MIN_LEVEL_SAMPLES
+        # so no confidence bound is claimed)
         c_same = float(np.median(c_same)) if c_same and enough else 0.0
         c_diff = min(float(np.median(c_diff)), c_same) if c_diff and enough else 0.0
         rn, rd = np.zeros(s.bins), np.zeros(s.bins)
