@@ -320,8 +320,9 @@ class Discovery:
     """One discovery run: Discovery(cfg, tests, settings, out).run() -> report dict."""
 
     def __init__(self, cfg: CompressionConfig, tests: list[MeasuredTest], settings: DiscoverySettings, out,
-                 runs_dir=None, beds_dir=None, workers=None, scheduler=None, log=print, progress=None):
+                 runs_dir=None, beds_dir=None, workers=None, scheduler=None, log=print, progress=None, source=None):
         self.cfg, self.tests, self.s = cfg.check(), tests, settings.check()
+        self.source = str(source) if source else "the measured file"
         self.out = Path(out)
         self.runs_dir = Path(runs_dir) if runs_dir else self.out / "runs"
         self.beds_dir = Path(beds_dir) if beds_dir else self.out / "beds"
@@ -805,6 +806,27 @@ class Discovery:
         dmax = max(float(t.d[-1]) for t in self.tests) * 1e-3
         return dmax / max(max(float(np.max(t.f)) for t in self.tests), 1e-9)
 
+    def _level_ratio(self, preds) -> float:
+        """Sum of the measured |force| over that of a prediction (one list per test)."""
+        return float(sum(np.sum(np.abs(t.f)) for t in self.tests)
+                     / max(sum(float(np.sum(np.abs(p))) for p in preds), 1e-12))
+
+    def _check_force_level(self, sur: Surrogate) -> None:
+        """A measured force level that no baseline friction of the design comes within a factor of 10
+        of is a wrong unit or a wrong scene, not a missing effect: InputError (the design's runs stay
+        cached for the corrected file)."""
+        lo, hi = self.s.friction_range
+        weakest = self._level_ratio(sur.predict(None, lo))
+        strongest = self._level_ratio(sur.predict(None, hi))
+        if weakest < 0.1 or strongest > 10:
+            factor = weakest if weakest < 0.1 else strongest
+            end = f"friction {lo:g}, the weakest" if weakest < 0.1 else f"friction {hi:g}, the strongest"
+            raise InputError(
+                f"{self.source}: the measured forces are {factor:.3g} times the model's at {end} of "
+                f"--friction-range {lo:g}:{hi:g}; no fit can bridge that. Check the force unit (kN instead of "
+                "N? force_N is in newtons) and the scene (preset or config: box, plate, layer, stiffness). "
+                f"The design's runs are kept in {self.runs_dir} for the corrected file.")
+
     @staticmethod
     def _aic(chi2: float, k: int, n: int) -> float:
         """AIC with the small-sample correction (AICc), Gaussian errors of known sigma."""
@@ -815,6 +837,7 @@ class Discovery:
         from scipy.stats import chi2 as chi2_dist
         s, tests, cfg = self.s, self.tests, self.cfg
         sur = self._design()
+        self._check_force_level(sur)
         # observations: the force bins and the measured porosities
         n_bins = int(sum(np.isfinite(b).sum() for b in self.meas_bins)) + (len(self.phi_beds) if self.use_phi else 0)
         n = len(tests)
@@ -846,10 +869,16 @@ class Discovery:
         loo_b = self._loo(sur, None)
         lo, hi = s.friction_range
         at_bound = min(mu_b - lo, hi - mu_b) < 1e-3 * (hi - lo)
+        pred_b = sur.predict(None, mu_b)
+        level_ratio = self._level_ratio(pred_b)
         if at_bound:
             self.log(f"baseline friction {mu_b:.3f} is at the end of the range {lo}:{hi}; widen --friction-range")
-        baseline = {"friction": mu_b, "friction_at_range_end": at_bound, "chi2": chi_b, "dof": dof_b, "p_value": p_b, "aic": aic_b,
-                    "loo_chi2": loo_b, "rmse_surrogate_N": self.rmse(sur.predict(None, mu_b))}
+        if not 0.1 <= level_ratio <= 10:
+            self.log(f"the measured forces are {level_ratio:.3g} times the fitted baseline's: check the force "
+                     "unit (kN instead of N?) and the scene (preset, box, layer)")
+        baseline = {"friction": mu_b, "friction_at_range_end": at_bound, "measured_to_model_force_ratio": level_ratio,
+                    "chi2": chi_b, "dof": dof_b, "p_value": p_b, "aic": aic_b,
+                    "loo_chi2": loo_b, "rmse_surrogate_N": self.rmse(pred_b)}
         self.log(f"baseline: friction {mu_b:.3f}, chi2 {chi_b:.1f} on {dof_b} dof (p = {p_b:.2g})")
         cands = []
         for e in self.candidates:
@@ -1241,7 +1270,10 @@ def report_markdown(rep: dict) -> str:
              f"- Baseline: friction {b['friction']:.3f}, chi-square {b['chi2']:.1f} on {b['dof']} bins "
              f"(p = {b['p_value']:.3g})."
              + (" **It is at the end of the friction range: widen `--friction-range`, or an effect that only "
-                "adds strength may win for the wrong reason.**" if b.get("friction_at_range_end") else ""),
+                "adds strength may win for the wrong reason.**" if b.get("friction_at_range_end") else "")
+             + (f" **The measured forces are {b['measured_to_model_force_ratio']:.3g} times the fitted "
+                "baseline's: check the force unit (kN instead of N?) and the scene (preset, box, layer "
+                "thickness).**" if not 0.1 <= b.get("measured_to_model_force_ratio", 1) <= 10 else ""),
              f"- Noise: simulation scatter across {rep['noise']['packing_seeds']} packing seeds "
              f"{rep['noise']['seed_relative_scatter']:.1%} of the force (by displacement bin, with the "
              f"measured repeats: {', '.join(f'{x:.0%}' for x in rep['noise']['relative_scatter_used_per_bin'])}), "
@@ -1326,6 +1358,7 @@ def _num(x):
 def discover(cfg: CompressionConfig, measured, out, settings: DiscoverySettings | None = None, **kw) -> dict:
     """Run the workflow on a long-form measured CSV; writes out/report.json, report.md, discovery.png."""
     tests = load_tests(measured) if not isinstance(measured, list) else measured
+    kw.setdefault("source", None if isinstance(measured, list) else measured)
     return Discovery(cfg, tests, settings or DiscoverySettings(), out, **kw).run()
 
 

@@ -344,6 +344,13 @@ def read_measured(path, long_form: bool = False) -> dict[str, dict]:
                              "(values look like metres: multiply by 1000)")
         if d.max() > 200:
             raise InputError(f"{where}: displacements reach {d.max():g} mm; is the column in micrometres?")
+        if d[0] >= 1.0 and d[0] > 0.5 * d[-1]:
+            raise InputError(f"{where}: displacements run from {d[0]:g} to {d[-1]:g} mm; they are counted from "
+                             f"the plate's first contact: are they the crosshead's position? Subtract its position "
+                             f"at contact (at most {d[0]:g} mm)")
+        if np.sum(f[f < 0]) < -np.sum(f[f > 0]):
+            raise InputError(f"{where}: force_N is mostly negative (median {np.median(f):g} N); the plate force "
+                             "is counted positive in compression: flip its sign")
         if long_form:
             v = t["plate_velocity_m_s"]
             if not 0 < v < 1:
@@ -352,6 +359,10 @@ def read_measured(path, long_form: bool = False) -> dict[str, dict]:
             h = t["layer_thickness_m"]
             if not 0 < h < 1:
                 raise InputError(f"{where}: layer_thickness_m = {h} is not a thickness in metres")
+            if d[-1] > 0.5 * h * 1e3:
+                raise InputError(f"{where}: displacements reach {d[-1]:g} mm, more than half the "
+                                 f"{h * 1e3:g} mm layer; a bed of gravel is pressed by a few per cent of "
+                                 "its thickness: check the units of displacement_mm and layer_thickness_m")
         if "porosity" in t and not 0 < t["porosity"] < 1:
             hint = " (a percentage? give it as a fraction, e.g. 0.373)" if 1 < t["porosity"] < 100 else ""
             raise InputError(f"{where}: porosity = {t['porosity']:g} is not a fraction between 0 and 1{hint}")

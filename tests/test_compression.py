@@ -96,6 +96,8 @@ def test_sweep_on_dask_matches_local_pool(bed, small_cfg, tmp_path):
     ("displacement_mm,force_N\n0.1,1\n0.2,2\n0.3,3\n", "at least 5"),
     ("displacement_mm,force_N\n0.1,1\n0.2,2\n0.15,3\n0.3,4\n0.4,5\n", "does not increase"),
     ("displacement_mm,force_N\n0.0001,1\n0.0002,2\n0.0003,3\n0.0004,4\n0.0005,5\n", "metres"),
+    ("displacement_mm,force_N\n0.1,-1\n0.2,-2\n0.3,-3\n0.4,-4\n0.5,-5\n", "mostly negative"),
+    ("displacement_mm,force_N\n12.1,1\n12.2,2\n12.3,3\n12.4,4\n12.5,5\n", "crosshead"),
 ])
 def test_measured_csv_errors_name_the_problem(tmp_path, text, words):
     p = tmp_path / "m.csv"

@@ -33,6 +33,13 @@ def _good_rows(test="A", v=0.005, h=0.03, n=6, scale=1.0):
     return [f"{test},{v},{h},{0.2 * (k + 1) * scale},{10.0 * (k + 1)}" for k in range(n)]
 
 
+def _column(row, k, change):
+    """The CSV row with its k-th value changed."""
+    values = row.split(",")
+    values[k] = f"{change(float(values[k])):g}"
+    return ",".join(values)
+
+
 @pytest.mark.parametrize("rows,header,needle", [
     (_good_rows(), "test,plate_velocity_m_s,displacement_mm,force_N\n", "missing column(s) layer_thickness_m"),
     (_good_rows()[:3] + ["A,0.005,0.03,0.8,abc"] + _good_rows()[4:], HEADER, "row 5: force_N = 'abc' is not a number"),
@@ -42,6 +49,9 @@ def _good_rows(test="A", v=0.005, h=0.03, n=6, scale=1.0):
     (_good_rows(v=3.33), HEADER, "plate_velocity_m_s = 3.33 is not a plate speed in m/s"),
     ([r.replace(",", ";") for r in _good_rows()], HEADER.replace(",", ";"), "separated by semicolons"),
     ([r + ",37.3" for r in _good_rows()], HEADER.replace("\n", ",porosity\n"), "porosity = 37.3 is not a fraction"),
+    ([_column(r, 4, lambda f: -f) for r in _good_rows()], HEADER, "force_N is mostly negative (median -35 N)"),
+    ([_column(r, 3, lambda d: d + 40) for r in _good_rows()], HEADER, "displacements run from 40.2 to 41.2 mm"),
+    (_good_rows(scale=20), HEADER, "displacements reach 24 mm, more than half the 30 mm layer"),
 ])
 def test_bad_measured_files_name_the_file_row_and_problem(tmp_path, capsys, rows, header, needle):
     p = _write(tmp_path, rows, header)
@@ -369,6 +379,23 @@ def test_negative_control_answers_none(scene):
     assert len(rep["tests"]) == len(TINY_CONDITIONS) * len(TINY_MEASURED_SEEDS)
     # the scene's packing scatter, the reason it can show effects the earlier scene could not
     assert rep["noise"]["seed_relative_scatter"] < 0.25
+    assert 0.5 < rep["baseline"]["measured_to_model_force_ratio"] < 2
+
+
+def test_forces_in_kilonewtons_are_pointed_out(scene):
+    cfg, root = scene
+    csv = synthesize(cfg, TINY_CONDITIONS, root / "measured_none.csv", effects={}, seed=TINY_MEASURED_SEEDS,
+                     noise=0.02, runs_dir=root / "runs", beds_dir=root / "beds", log=lambda m: None)
+    lines = csv.read_text().splitlines()
+    k = lines[0].split(",").index("force_N")
+    kn = root / "measured_kN.csv"
+    kn.write_text("\n".join([lines[0]] + [_column(r, k, lambda f: f / 1e3) for r in lines[1:]]) + "\n")
+    with pytest.raises(InputError) as exc:
+        discover(cfg, kn, root / "out_kN", SETTINGS, runs_dir=root / "runs", beds_dir=root / "beds",
+                 log=lambda m: None)
+    assert str(kn) in str(exc.value) and "kN instead of N?" in str(exc.value)
+    assert "times the model's at friction 0.2, the weakest" in str(exc.value)
+    assert not (root / "out_kN" / "report.json").exists()
 
 
 @pytest.mark.parametrize("effect", list(HIDDEN))

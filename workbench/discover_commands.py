@@ -81,7 +81,7 @@ def run_discover(args) -> int:
     bar = _StageBar()
     try:
         rep = discover(cfg, tests, out, settings, runs_dir=args.runs, beds_dir=args.beds, workers=args.workers,
-                       scheduler=args.scheduler, log=_log, progress=bar)
+                       scheduler=args.scheduler, log=_log, progress=bar, source=args.measured)
     finally:
         bar.close()
     _log(f"wrote {out / 'report.json'}, {out / 'report.md'} and {out / 'discovery.png'}")
