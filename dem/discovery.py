@@ -678,6 +678,25 @@ class Discovery:
             return float(m), float(to_p(u)), float(r.fun)
         return float(mus[i]), float(to_p(us[j])), float(vals[i, j])
 
+    def _friction_interval(self, sur: Surrogate, best_friction: float, best_chi2: float, delta: float = 4.0) -> dict:
+        """The baseline frictions whose chi-square is within delta of the best (about 95 %): the
+        connected stretch of a fine grid around the fit, "undetermined" when it spans more than half
+        of the friction range (the tests then hardly depend on friction, and the fitted value is no
+        calibration)."""
+        lo, hi = self.s.friction_range
+        grid = np.union1d(np.linspace(lo, hi, 81), [best_friction])
+        inside = np.array([self.score(sur, None, m, 0.0) <= best_chi2 + delta for m in grid])
+        k = int(np.searchsorted(grid, best_friction))
+        i0 = k
+        while i0 > 0 and inside[i0 - 1]:
+            i0 -= 1
+        i1 = k
+        while i1 < len(grid) - 1 and inside[i1 + 1]:
+            i1 += 1
+        low, high = float(grid[i0]), float(grid[i1])
+        return {"low": low, "high": high, "delta_chi2": delta,
+                "undetermined": bool(high - low > 0.5 * (hi - lo))}
+
     def _strength_bounds(self, sur: Surrogate, model) -> tuple[float, float, bool]:
         """(lowest, highest, fitted in log?) of a candidate's fitted parameter: the design's range of
         strengths, or for rig_compliance the compliance [m/N] from rigid to the largest plausible."""
@@ -871,12 +890,17 @@ class Discovery:
         at_bound = min(mu_b - lo, hi - mu_b) < 1e-3 * (hi - lo)
         pred_b = sur.predict(None, mu_b)
         level_ratio = self._level_ratio(pred_b)
-        if at_bound:
+        friction_range = self._friction_interval(sur, mu_b, chi_b)
+        if friction_range["undetermined"]:
+            self.log(f"baseline friction {mu_b:.3f}: every friction from {friction_range['low']:.3f} to "
+                     f"{friction_range['high']:.3f} fits within chi-square + 4; these tests hardly depend on friction")
+        elif at_bound:
             self.log(f"baseline friction {mu_b:.3f} is at the end of the range {lo}:{hi}; widen --friction-range")
         if not 0.1 <= level_ratio <= 10:
             self.log(f"the measured forces are {level_ratio:.3g} times the fitted baseline's: check the force "
                      "unit (kN instead of N?) and the scene (preset, box, layer)")
-        baseline = {"friction": mu_b, "friction_at_range_end": at_bound, "measured_to_model_force_ratio": level_ratio,
+        baseline = {"friction": mu_b, "friction_at_range_end": at_bound, "friction_range": friction_range,
+                    "measured_to_model_force_ratio": level_ratio,
                     "chi2": chi_b, "dof": dof_b, "p_value": p_b, "aic": aic_b,
                     "loo_chi2": loo_b, "rmse_surrogate_N": self.rmse(pred_b)}
         self.log(f"baseline: friction {mu_b:.3f}, chi2 {chi_b:.1f} on {dof_b} dof (p = {p_b:.2g})")
@@ -1268,8 +1292,12 @@ def report_markdown(rep: dict) -> str:
              f"- Gap (RMSE over all tests, real runs): {rep['gap_before']:.4g} N before, "
              f"{rep['gap_after']:.4g} N after.",
              f"- Baseline: friction {b['friction']:.3f}, chi-square {b['chi2']:.1f} on {b['dof']} bins "
-             f"(p = {b['p_value']:.3g})."
-             + (" **It is at the end of the friction range: widen `--friction-range`, or an effect that only "
+             f"(p = {b['p_value']:.3g}); frictions within chi-square + 4: {_friction_range(b)}."
+             + (" **These tests hardly depend on friction: the friction is not calibrated by them, and an "
+                "effect that changes the force level is fitted against an uncertain baseline (press further, "
+                "or a bed whose response depends on friction).**"
+                if b.get("friction_range", {}).get("undetermined") else
+                " **It is at the end of the friction range: widen `--friction-range`, or an effect that only "
                 "adds strength may win for the wrong reason.**" if b.get("friction_at_range_end") else "")
              + (f" **The measured forces are {b['measured_to_model_force_ratio']:.3g} times the fitted "
                 "baseline's: check the force unit (kN instead of N?) and the scene (preset, box, layer "
@@ -1343,6 +1371,11 @@ def report_markdown(rep: dict) -> str:
                      f"{t['points']} | {t['max_displacement_mm']:.3g} |")
     lines += ["", "![measured, baseline and improved curves](discovery.png)", ""]
     return "\n".join(lines)
+
+
+def _friction_range(b) -> str:
+    r = b.get("friction_range")
+    return "-" if not r else f"{r['low']:.3f}-{r['high']:.3f}"
 
 
 def _range(r) -> str:

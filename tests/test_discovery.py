@@ -380,6 +380,12 @@ def test_negative_control_answers_none(scene):
     # the scene's packing scatter, the reason it can show effects the earlier scene could not
     assert rep["noise"]["seed_relative_scatter"] < 0.25
     assert 0.5 < rep["baseline"]["measured_to_model_force_ratio"] < 2
+    # the baseline's friction comes with the frictions that fit within chi-square + 4
+    b = rep["baseline"]
+    fr = b["friction_range"]
+    assert fr["low"] <= b["friction"] <= fr["high"] and fr["delta_chi2"] == 4.0
+    assert fr["undetermined"] == (fr["high"] - fr["low"] > 0.5 * (SETTINGS.friction_range[1] - SETTINGS.friction_range[0]))
+    assert f"frictions within chi-square + 4: {fr['low']:.3f}-{fr['high']:.3f}" in (scene[1] / "out_none" / "report.md").read_text()
 
 
 def test_forces_in_kilonewtons_are_pointed_out(scene):
