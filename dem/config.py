@@ -146,6 +146,12 @@ def _toml_value(v):
     return repr(v)
 
 
+# The discovery workflow's tiny scene (docs/discovery.md, dem/discovery.py): overrides of the quick
+# preset, the ``tiny`` preset.
+TINY_SCENE = ("box_size=0.06,0.06,0.11", "plate_size=0.058,0.058", "layer_thickness=0.06", "kn=1e5", "ks=5e4",
+              "rain_friction=0", "seating_force=40", "plate_velocity=0.2", "press_depth=0.002",
+              "settle_max_time=0.3", "press_mass_scale=1")
+
 PRESETS = {
     # full scale, as the paper: ~7,000 pebbles, ~80,000 spheres
     "paper": {},
@@ -216,9 +222,17 @@ def _effect_strength(name, strength, source):
     return s
 
 
+# presets made of another preset and overrides
+DERIVED_PRESETS = {"tiny": ("quick", TINY_SCENE)}
+PRESET_NAMES = (*PRESETS, *DERIVED_PRESETS)
+
+
 def preset(name: str) -> CompressionConfig:
+    if name in DERIVED_PRESETS:
+        base, overrides = DERIVED_PRESETS[name]
+        return apply_overrides(preset(base), list(overrides))
     if name not in PRESETS:
-        raise InputError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
+        raise InputError(f"unknown preset {name!r}; choose one of {', '.join(PRESET_NAMES)}")
     return from_mapping(PRESETS[name], source=f"preset {name}")
 
 

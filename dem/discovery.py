@@ -36,7 +36,7 @@ import numpy as np
 
 from shapes.template import atomic_write
 
-from .config import CompressionConfig
+from .config import TINY_SCENE, CompressionConfig  # noqa: F401 (TINY_SCENE: the tiny scene's overrides, re-exported)
 from .effects import EFFECTS
 from .errors import InputError
 from .studies import read_measured, read_record, run_presses
@@ -57,10 +57,8 @@ RIG = "rig_compliance"
 # (porosity ~0.42), a 40 N seating load (the displacement origin) and true inertia at 0.2-0.5 m/s
 # (press_mass_scale 1: the same inertial number as 20-50 mm/s at the presets' mass scale of 100).
 # Its packing scatter is 6-14 % of the force (the earlier 0.08 x 0.07 m box with a smaller plate
-# scattered by 50 %). It tests the method, not the paper's material.
-TINY_SCENE = ("box_size=0.06,0.06,0.11", "plate_size=0.058,0.058", "layer_thickness=0.06", "kn=1e5", "ks=5e4",
-              "rain_friction=0", "seating_force=40", "plate_velocity=0.2", "press_depth=0.002",
-              "settle_max_time=0.3", "press_mass_scale=1")
+# scattered by 50 %). It tests the method, not the paper's material. Its settings are TINY_SCENE
+# (dem/config.py: the ``tiny`` preset, the quick preset with these overrides).
 TINY_CONDITIONS = ((0.2, 0.06, 0.002), (0.5, 0.06, 0.002), (0.2, 0.07, 0.002))
 TINY_LEVELS = {"viscous_damping": (0.3, 0.9), "rolling_resistance": (0.3, 1.0), "wall_friction": (0.02, 2.0),
                "hertz_contact": (1e7, 3e7, 1e8, 3e8)}

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from dem.config import apply_overrides, preset
-from dem.discovery import (TINY_CONDITIONS, TINY_LAID_CONDITIONS, TINY_MEASURED_SEEDS, TINY_SCENE, Surrogate,
+from dem.discovery import (TINY_CONDITIONS, TINY_LAID_CONDITIONS, TINY_MEASURED_SEEDS, TINY_SCENE, DiscoverySettings,
+                           MeasuredTest, Surrogate,
                            _cross_correlation, _pooled_correlation, condition_config, discover, load_tests, run_name, synthesize,
                            tiny_laid_settings, tiny_settings)
 from dem.effects import EFFECTS
@@ -82,6 +83,39 @@ def test_bad_discovery_settings_are_refused(tmp_path, capsys):
         rc = main(["discover", "--measured", str(p), "--preset", "quick", "--out", str(tmp_path / "o")] + extra)
         err = capsys.readouterr().err
         assert rc == 2 and needle in err, (extra, err)
+
+
+def test_the_tiny_design_of_the_command_line_is_the_tests_own():
+    import argparse
+
+    from workbench.discover_commands import register, settings_from_args
+    ap = argparse.ArgumentParser()
+    register(ap.add_subparsers())
+    base = ["discover", "--measured", "m.csv", "--preset", "tiny", "--out", "o", "--design", "tiny"]
+    with_phi = [MeasuredTest("A", 0.2, 0.06, np.arange(1.0, 6.0), np.arange(1.0, 6.0), 0.42)]
+    assert settings_from_args(ap.parse_args(base + ["--ignore-porosity"]), with_phi) == tiny_settings(use_porosity=False)
+    assert settings_from_args(ap.parse_args(base), with_phi) == tiny_laid_settings()
+    assert settings_from_args(ap.parse_args(base + ["--design-seeds", "2", "--effect-seeds", "2"]), None).design_seeds == 2
+    plain = settings_from_args(ap.parse_args(base[:-2]), with_phi)
+    assert plain == DiscoverySettings() and plain.friction_levels == 5 and plain.design_seeds == 1
+    assert preset("tiny") == apply_overrides(preset("quick"), list(TINY_SCENE))
+
+
+@pytest.mark.parametrize("extra, needle", [
+    (["--hidden", "magic=1"], "unknown effect"),
+    (["--hidden", "viscous_damping=3"], "must be a number in [0.0, 0.99]"),
+    (["--hidden", "rolling_resistance"], "expected effect=strength"),
+    (["--conditions", "0.2:0.06"], "expected velocity_m_s:thickness_m:depth_m"),
+    (["--conditions", "0.2:0.06:0.04"], "below half of it"),
+    (["--seeds", "a,b"], "expected packing seeds"),
+    (["--noise", "0.7"], "--noise 0.7"),
+])
+def test_bad_synthesize_arguments_are_refused(tmp_path, capsys, extra, needle):
+    out = tmp_path / "m.csv"
+    rc = main(["synthesize", "--preset", "tiny", "--out", str(out)] + extra)
+    err = capsys.readouterr().err
+    assert rc == 2 and needle in err and "Traceback" not in err, err
+    assert not out.exists()
 
 
 def test_ignore_porosity_flag_reaches_the_settings():
@@ -402,6 +436,26 @@ def test_forces_in_kilonewtons_are_pointed_out(scene):
     assert str(kn) in str(exc.value) and "kN instead of N?" in str(exc.value)
     assert "times the model's at friction 0.2, the weakest" in str(exc.value)
     assert not (root / "out_kN" / "report.json").exists()
+
+
+def test_synthesize_and_discover_from_the_command_line(scene, capsys):
+    """`arrester synthesize` writes the very file the tests make, and `arrester discover --design tiny`
+    finds the machine hidden in it."""
+    cfg, root = scene
+    ref = synthesize(cfg, TINY_CONDITIONS, root / "api_rig.csv", effects={"rig_compliance": 1e5},
+                     seed=TINY_MEASURED_SEEDS, noise=0.02, runs_dir=root / "runs", beds_dir=root / "beds",
+                     log=lambda m: None)
+    cli = root / "cli_rig.csv"
+    common = ["--runs", str(root / "runs"), "--beds", str(root / "beds")]
+    assert main(["synthesize", "--preset", "tiny", "--hidden", "rig_compliance=1e5", "--out", str(cli)] + common) == 0
+    assert cli.read_bytes() == ref.read_bytes()
+    assert "--ignore-porosity" in capsys.readouterr().err
+    out = root / "cli_discover"
+    assert main(["discover", "--measured", str(cli), "--preset", "tiny", "--design", "tiny", "--ignore-porosity",
+                 "--out", str(out)] + common) == 0
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["missing_effect"] == "rig_compliance" and rep["strength"] == pytest.approx(1e5, rel=0.3)
+    assert rep["settings"]["design_seeds"] == 3 and rep["gap_after"] <= 0.5 * rep["gap_before"]
 
 
 @pytest.mark.parametrize("effect", list(HIDDEN))

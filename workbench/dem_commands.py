@@ -88,7 +88,9 @@ def run_simulate(args) -> int:
 # ----- compression test commands ------------------------------------------------------------
 def _add_config_args(p) -> None:
     g = p.add_mutually_exclusive_group(required=True)
-    g.add_argument("--preset", choices=("quick", "paper"), help="built-in settings")
+    from dem.config import PRESET_NAMES
+    g.add_argument("--preset", choices=PRESET_NAMES,
+                   help="built-in settings (tiny: the discovery workflow's test scene, docs/discovery.md)")
     g.add_argument("--config", help="TOML settings file (may name preset = \"quick\" as its base)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a setting, e.g. --set friction=0.3 (repeatable)")

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import json
 import sys
+from dataclasses import replace
+from pathlib import Path
 
 from dem.errors import InputError
 
@@ -37,15 +39,31 @@ def parse_strengths(text: str) -> list[tuple[str, float]]:
     return out
 
 
-def settings_from_args(args):
-    from dem.discovery import DEFAULT_LEVELS, DiscoverySettings
-    from dem.effects import EFFECTS
-    effects = tuple(e.strip() for e in args.effects.split(",") if e.strip()) if args.effects else tuple(EFFECTS)
-    levels = {**DEFAULT_LEVELS, **parse_levels(args.levels)}
-    return DiscoverySettings(friction_range=_parse_range(args.friction_range), friction_levels=args.friction_levels,
-                             effects=effects, levels=levels, noise_seeds=args.noise_seeds,
-                             design_seeds=args.design_seeds, effect_seeds=args.effect_seeds, bins=args.bins,
-                             use_porosity=not args.ignore_porosity).check()
+DESIGNS = ("default", "tiny")
+
+
+def settings_from_args(args, tests=None):
+    """DiscoverySettings from the command line: the --design's settings (default: DiscoverySettings'
+    own; tiny: the tiny scene's, dem.discovery.tiny_settings, or tiny_laid_settings when the
+    measured tests give porosities that are scored), then every option given explicitly."""
+    from dem.discovery import DiscoverySettings, tiny_laid_settings, tiny_settings
+    scored_porosity = bool(tests) and any(t.porosity is not None for t in tests) and not args.ignore_porosity
+    if getattr(args, "design", "default") == "tiny":
+        base = tiny_laid_settings() if scored_porosity else tiny_settings()
+    else:
+        base = DiscoverySettings()
+    effects = tuple(e.strip() for e in args.effects.split(",") if e.strip()) if args.effects else base.effects
+
+    def given(value, default):
+        return default if value is None else value
+
+    return replace(base, friction_range=_parse_range(args.friction_range) if args.friction_range else base.friction_range,
+                   friction_levels=given(args.friction_levels, base.friction_levels), effects=effects,
+                   levels={**base.levels, **parse_levels(args.levels)},
+                   noise_seeds=given(args.noise_seeds, base.noise_seeds),
+                   design_seeds=given(args.design_seeds, base.design_seeds),
+                   effect_seeds=given(args.effect_seeds, base.effect_seeds), bins=given(args.bins, base.bins),
+                   use_porosity=not args.ignore_porosity).check()
 
 
 class _StageBar:
@@ -75,7 +93,7 @@ class _StageBar:
 def run_discover(args) -> int:
     from dem.discovery import discover, load_tests
     tests = load_tests(args.measured)
-    settings = settings_from_args(args)
+    settings = settings_from_args(args, tests)
     cfg = _resolve(args)
     out = _out_dir(args.out)
     bar = _StageBar()
@@ -89,6 +107,61 @@ def run_discover(args) -> int:
     return 0
 
 
+def parse_conditions(text: str) -> list[tuple[float, float, float]]:
+    """'v:h:depth,...' (plate velocity [m/s], layer thickness [m], press depth [m]) -> a list of them."""
+    out = []
+    for item in filter(None, (x.strip() for x in (text or "").split(","))):
+        try:
+            v, h, depth = (float(x) for x in item.split(":"))
+        except ValueError:
+            raise InputError(f"--conditions {item!r}: expected velocity_m_s:thickness_m:depth_m, "
+                             "e.g. 0.2:0.06:0.002") from None
+        if not (0 < v < 1 and 0 < h < 1 and 0 < depth < 0.5 * h):
+            raise InputError(f"--conditions {item!r}: need a plate speed in (0, 1) m/s, a layer thickness in "
+                             "(0, 1) m and a press depth [m] below half of it")
+        out.append((v, h, depth))
+    if not out:
+        raise InputError("--conditions: give at least one velocity_m_s:thickness_m:depth_m")
+    return out
+
+
+def run_synthesize(args) -> int:
+    """A long-form 'measured' file made by the engine with effects hidden in it (dem.discovery.synthesize)."""
+    from dem.config import apply_overrides
+    from dem.discovery import synthesize
+    hidden = parse_strengths(args.hidden)
+    cfg = _resolve(args)
+    cfg = apply_overrides(cfg, [f"effects.{n}={v}" for n, v in hidden]).check()  # names and strengths checked
+    conditions = parse_conditions(args.conditions)
+    try:
+        seeds = [int(x) for x in args.seeds.split(",") if x.strip()]
+    except ValueError:
+        raise InputError(f"--seeds {args.seeds!r}: expected packing seeds, e.g. 77,78,79") from None
+    if not seeds:
+        raise InputError("--seeds: give at least one packing seed")
+    if not 0 <= args.noise < 0.5:
+        raise InputError(f"--noise {args.noise:g}: a fraction of each test's largest force in [0, 0.5)")
+    if args.points < 5:
+        raise InputError(f"--points {args.points}: a test needs at least 5")
+    out = Path(args.out)
+    if out.is_dir():
+        raise InputError(f"--out {out} is a folder; give the CSV file to write")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    work = Path(args.runs) if args.runs else out.parent / f"{out.stem}_runs"
+    synthesize(cfg, conditions, out, effects={}, seed=seeds, noise=args.noise, points=args.points,
+               runs_dir=work, beds_dir=args.beds or work / "beds", workers=args.workers, rng_seed=args.rng_seed,
+               log=_log)
+    _log(f"wrote {out}: {len(conditions) * len(seeds)} tests; hidden effects: "
+         + (", ".join(f"{n} = {v:g}" for n, v in hidden) or "none") + " (the file names none of them)")
+    if not cfg.laying_effects:
+        _log("the beds were laid without the effects, so the porosity column is the plain beds': discover the "
+             "file with --ignore-porosity to score the force curves only (as the press-only CI tests do), or "
+             "make it with --set laying_effects=true")
+    print(json.dumps({"measured": str(out), "tests": len(conditions) * len(seeds), "hidden": dict(hidden),
+                      "laying_effects": cfg.laying_effects}))
+    return 0
+
+
 def register(sub) -> None:
     p = sub.add_parser("discover", help="find where simulation and measurement disagree and name the missing effect")
     p.add_argument("--measured", required=True,
@@ -97,20 +170,46 @@ def register(sub) -> None:
     p.add_argument("--effects", help="candidate effects, comma-separated (default: all)")
     p.add_argument("--levels", action="append", default=[], metavar="EFFECT=V1,V2,...",
                    help="strength levels of an effect's simulation design")
-    p.add_argument("--friction-range", default="0.2:0.6", help="LO:HI of the baseline friction (default 0.2:0.6)")
-    p.add_argument("--friction-levels", type=int, default=5, help="friction values of the design (default 5)")
-    p.add_argument("--noise-seeds", type=int, default=2, help="extra packing seeds for the scatter (default 2)")
-    p.add_argument("--design-seeds", type=int, default=1,
+    p.add_argument("--design", choices=DESIGNS, default="default",
+                   help="the simulation design's settings before the options below: default (5 frictions "
+                        "over 0.2-0.6, one packing, 3 levels per effect) or tiny (the tiny scene's: 4 frictions, "
+                        "3 packings, its levels; with scored porosities 5 frictions over 0.1-0.6; docs/discovery.md)")
+    p.add_argument("--friction-range", default=None, help="LO:HI of the baseline friction (default 0.2:0.6)")
+    p.add_argument("--friction-levels", type=int, default=None, help="friction values of the design (default 5)")
+    p.add_argument("--noise-seeds", type=int, default=None, help="extra packing seeds for the scatter (default 2)")
+    p.add_argument("--design-seeds", type=int, default=None,
                    help="packings averaged in the design's baseline, 1 to noise seeds + 1 (default 1)")
-    p.add_argument("--effect-seeds", type=int, default=1,
+    p.add_argument("--effect-seeds", type=int, default=None,
                    help="of those, the packings each effect level is pressed on, 1 to design seeds (default 1)")
     p.add_argument("--ignore-porosity", action="store_true",
                    help="score the force curves only, even when the file has a porosity column (beds are then "
                         "laid without the effects)")
-    p.add_argument("--bins", type=int, default=6, help="residual bins per test (default 6)")
+    p.add_argument("--bins", type=int, default=None, help="residual bins per test (default 6)")
     p.add_argument("--runs", help="folder of cached runs shared between discoveries (default OUT/runs)")
     p.add_argument("--beds", help="folder of settled beds (default OUT/beds)")
     p.add_argument("--workers", type=int, help="local worker processes (default: cores)")
     p.add_argument("--scheduler", help="Dask distributed scheduler address")
     p.add_argument("--out", required=True)
     p.set_defaults(handler=run_discover)
+
+    from dem.discovery import TINY_CONDITIONS, TINY_MEASURED_SEEDS
+    q = sub.add_parser("synthesize", help="a measured file made by the engine with an effect hidden in it "
+                                          "(to test discover)")
+    _add_config_args(q)
+    q.add_argument("--hidden", default="", metavar="EFFECT=STRENGTH,...",
+                   help="effects switched on while pressing (and laying, with --set laying_effects=true); "
+                        "default none: a negative control")
+    q.add_argument("--conditions", default=",".join(":".join(f"{x:g}" for x in c) for c in TINY_CONDITIONS),
+                   help="velocity_m_s:thickness_m:depth_m,... (default: the tiny scene's three)")
+    q.add_argument("--seeds", default=",".join(map(str, TINY_MEASURED_SEEDS)),
+                   help="packing seeds, one repeat of every condition on each (default 77,78,79; the "
+                        "workflow's own packings are the config's seed plus multiples of 1000)")
+    q.add_argument("--noise", type=float, default=0.02,
+                   help="Gaussian noise, a fraction of each test's largest force (default 0.02)")
+    q.add_argument("--points", type=int, default=40, help="samples per test (default 40)")
+    q.add_argument("--rng-seed", type=int, default=0, help="seed of the noise (default 0)")
+    q.add_argument("--runs", help="folder of cached runs (default: beside the CSV)")
+    q.add_argument("--beds", help="folder of settled beds (default: RUNS/beds)")
+    q.add_argument("--workers", type=int, help="local worker processes (default: cores)")
+    q.add_argument("--out", required=True, help="the CSV to write")
+    q.set_defaults(handler=run_synthesize)

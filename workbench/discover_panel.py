@@ -71,11 +71,11 @@ def parse_friction_range(text: str) -> tuple[float, float]:
 def scene_config(scene: str, laid: bool = False):
     """(config, strength levels) of a scene choice; laid: the design's beds are laid with the effects
     (measured porosities scored), which the tiny scene designs with its own levels."""
-    from dem.config import apply_overrides, preset
-    from dem.discovery import DEFAULT_LEVELS, TINY_LAID_LEVELS, TINY_LEVELS, TINY_SCENE
+    from dem.config import preset
+    from dem.discovery import DEFAULT_LEVELS, TINY_LAID_LEVELS, TINY_LEVELS
 
     if scene == "tiny test scene":
-        return (apply_overrides(preset("quick"), list(TINY_SCENE)).check(),
+        return (preset("tiny").check(),
                 dict(TINY_LAID_LEVELS if laid else TINY_LEVELS))
     if scene == "quick preset":
         return preset("quick").check(), dict(DEFAULT_LEVELS)
@@ -178,7 +178,7 @@ class DiscoverPanel:
         self.upload_note = gui.add_markdown("_no measured file yet_")
         self.tests_box = gui.add_markdown("", visible=False)
         self.scene = gui.add_dropdown("Scene", SCENE_CHOICES, initial_value=DEFAULT_SCENE,
-                                      hint="tiny test scene: quick preset + dem.discovery.TINY_SCENE (tests the "
+                                      hint="tiny test scene: the tiny preset, quick + dem.config.TINY_SCENE (tests the "
                                            "method, not the paper's material)")
         self.friction_range = gui.add_text("Friction range", "0.2:0.6", hint="LO:HI of the baseline friction")
         self.noise_seeds = gui.add_number("Noise seeds", 2, min=1, max=10, step=1,
