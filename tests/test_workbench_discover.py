@@ -105,19 +105,24 @@ def test_a_file_with_porosities_is_designed_with_laid_beds_unless_unticked(serve
     panel = DiscoverPanel(server, tmp_path / "work", discover_fn=lambda *a, **k: pytest.fail("must not run"))
     try:
         panel.scene.value = "tiny test scene"
+        # the tiny scene brings the CI tests' design: 3 packings, 4 frictions (5 with porosities)
+        assert (panel.design_seeds.value, panel.effect_seeds.value, panel.noise_seeds.value) == (3, 3, 2)
         assert panel.receive("m.csv", measured_csv()) is not None  # no porosity column
         assert "porosity" not in panel.tests_box.content
         _, s = panel.settings()
-        assert s.levels == TINY_LEVELS
+        assert s.levels == TINY_LEVELS and s.friction_levels == 4 and s.design_seeds == 3
         rows = measured_csv(header=HEADER.replace("\n", ",porosity\n")).decode().splitlines()
         with_phi = "\n".join([rows[0]] + [r + ",0.4123" for r in rows[1:]]) + "\n"
         assert panel.receive("m.csv", with_phi.encode()) is not None
         assert "porosity |" in panel.tests_box.content and "| 0.4123 |" in panel.tests_box.content
         _, s = panel.settings()
-        assert s.use_porosity and s.levels == TINY_LAID_LEVELS
+        assert s.use_porosity and s.levels == TINY_LAID_LEVELS and s.friction_levels == 5
         panel.use_porosity.value = False
         _, s = panel.settings()
         assert not s.use_porosity and s.levels == TINY_LEVELS
+        panel.scene.value = "quick preset"  # back to one packing: a preset's press takes tens of seconds
+        _, s = panel.settings()
+        assert (s.design_seeds, s.effect_seeds, s.friction_levels) == (1, 1, 5)
     finally:
         panel.stop()
 

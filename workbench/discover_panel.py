@@ -202,11 +202,21 @@ class DiscoverPanel:
                                     visible=False)
         self.report = gui.add_markdown("", visible=False)
         self.upload.on_upload(self._on_upload)
+        self.scene.on_update(self._on_scene)
         self.run_button.on_click(lambda _: self.run())
         self._thread = threading.Thread(target=self._worker, name="arrester-discover", daemon=True)
         self._thread.start()
 
     # ----- callbacks (viser's thread pool): check, store, queue ---------------------------------
+    def _on_scene(self, _event) -> None:
+        """A scene brings its own design's packings: the tiny scene's (dem.discovery.tiny_settings,
+        as the CI tests), one packing on the presets (each press there takes tens of seconds)."""
+        from dem.discovery import DiscoverySettings, tiny_settings
+        design = tiny_settings() if self.scene.value == "tiny test scene" else DiscoverySettings()
+        self.noise_seeds.value = design.noise_seeds
+        self.design_seeds.value = design.design_seeds
+        self.effect_seeds.value = design.effect_seeds
+
     def _on_upload(self, _event) -> None:
         f = self.upload.value
         self.receive(f.name, f.content)
@@ -246,18 +256,22 @@ class DiscoverPanel:
 
     def settings(self):
         """(config, DiscoverySettings) from the controls; raises InputError."""
-        from dem.discovery import DiscoverySettings
+        from dem.discovery import DiscoverySettings, tiny_laid_settings, tiny_settings
         with self._lock:
             has_phi = bool(self.tests) and any(t.porosity is not None for t in self.tests)
         use_phi = bool(self.use_porosity.value)
         cfg, levels = scene_config(self.scene.value, laid=use_phi and has_phi)
+        if self.scene.value == "tiny test scene":
+            frictions = (tiny_laid_settings() if use_phi and has_phi else tiny_settings()).friction_levels
+        else:
+            frictions = DiscoverySettings().friction_levels
         try:
             noise, design = int(self.noise_seeds.value), int(self.design_seeds.value)
             per_effect = int(self.effect_seeds.value)
         except (TypeError, ValueError):
             raise InputError("noise, design and effect seeds must be whole numbers") from None
         s = DiscoverySettings(friction_range=parse_friction_range(self.friction_range.value),
-                              levels=levels, noise_seeds=noise, design_seeds=design,
+                              friction_levels=frictions, levels=levels, noise_seeds=noise, design_seeds=design,
                               effect_seeds=per_effect, use_porosity=use_phi)
         return cfg, s.check()
 
