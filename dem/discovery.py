@@ -913,6 +913,7 @@ class Discovery:
                           "loo_chi2": loo, "rmse_surrogate_N": self.rmse(sur.predict(e, m, p)),
                           "strength_range": self._interval(sur, e, c2, p),
                           "fit_on_design_edge": self._on_design_edge(sur, e, p),
+                          "friction_at_range_end": bool(min(m - lo, hi - m) < 1e-3 * (hi - lo)),
                           "signature": self._signature(sur, e, mu_b), "detection": self._detection(sur, e, mu_b),
                           "_param": p})
             self.log(f"  {e}: strength {strength:.4g}, friction {m:.3f}, chi2 {c2:.1f}, "
@@ -1282,11 +1283,16 @@ def plot_discovery(path, tests, base_curves, imp_curves, report) -> None:
 
 def report_markdown(rep: dict) -> str:
     b = rep["baseline"]
+    named = next((c for c in rep["candidates"] if c["effect"] == rep["missing_effect"]), None)
     lines = ["# Discovery report", "",
              f"**Missing effect: `{rep['missing_effect']}`**"
              + (f", strength {rep['strength']:.4g} ({rep['strength_unit']}; {_range(rep['strength_range'])})"
                 if rep["strength"] is not None else "")
-             + f". {rep['reason'][0].upper() + rep['reason'][1:]}.", "",
+             + f". {rep['reason'][0].upper() + rep['reason'][1:]}."
+             + (f" **Its fit sits at the end of the friction range ({rep['friction_with_effect']:.3g}): the "
+                "strength and its range hold for frictions within the range only; where friction and strength "
+                "trade off (soft contacts with more friction), a wider `--friction-range` moves them.**"
+                if named and named.get("friction_at_range_end") else ""), "",
              f"- Gap (RMSE over all tests, real runs): {rep['gap_before']:.4g} N before, "
              f"{rep['gap_after']:.4g} N after.",
              f"- Baseline: friction {b['friction']:.3f}, chi-square {b['chi2']:.1f} on {b['dof']} bins "
@@ -1326,7 +1332,8 @@ def report_markdown(rep: dict) -> str:
              f"{_num(b['loo_chi2'])} | - | - |"]
     for c in rep["candidates"]:
         r = c["strength_range"]
-        lines.append(f"| {c['effect']} | {c['strength']:.4g} | {r['low']:.3g}-{r['high']:.3g} | {c['friction']:.3f} | {c['chi2']:.1f} | "
+        end = " (range end)" if c.get("friction_at_range_end") else ""
+        lines.append(f"| {c['effect']} | {c['strength']:.4g} | {r['low']:.3g}-{r['high']:.3g} | {c['friction']:.3f}{end} | {c['chi2']:.1f} | "
                      f"{c['delta_aic']:.1f} | {c['akaike_weight']:.3f} | {_num(c['loo_chi2'])} | "
                      f"{'yes' if c['qualifies'] else 'no'} | {c['detection']['detectable']} |")
     lines += ["", "*Detectable at*: the strengths at which the effect, were it the truth at the baseline's "

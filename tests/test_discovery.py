@@ -397,7 +397,13 @@ def _discover(scene, effects, tag, conditions=TINY_CONDITIONS, settings=SETTINGS
         assert not any(v["borne_out"] for v in tried)
     else:
         assert tried[-1]["borne_out"] and tried[-1]["effect"] == rep["missing_effect"]
-    assert "## Verification (real runs" in (root / f"out_{tag}" / "report.md").read_text()
+    md = (root / f"out_{tag}" / "report.md").read_text()
+    assert "## Verification (real runs" in md
+    lo, hi = settings.friction_range
+    for c in rep["candidates"]:
+        assert c["friction_at_range_end"] == (min(c["friction"] - lo, hi - c["friction"]) < 1e-3 * (hi - lo))
+    named = next((c for c in rep["candidates"] if c["effect"] == rep["missing_effect"]), None)
+    assert ("Its fit sits at the end of the friction range" in md) == bool(named and named["friction_at_range_end"])
     return rep
 
 
