@@ -4,7 +4,7 @@ prints the confusion table (hidden vs named), the strength recovery and the gap 
 as markdown.
 
     python benchmarks/discovery_confusion.py [--sets "77,78,79;80,81,82;83,84,85"] [--design-seeds 3]
-        [--effect-seeds 3] [--hidden none,wall_friction] [--strengths wall_friction=1.0,...] [--levels EFFECT=V1,V2,...]
+        [--effect-seeds 3] [--friction-range 0.2:0.8] [--friction-levels 4] [--hidden none,wall_friction] [--strengths wall_friction=1.0,...] [--levels EFFECT=V1,V2,...]
         [--set key=value ...] [--conditions v:h:depth,...] [--work DIR]
 
 With ``--set laying_effects=true`` the hidden effects act while the synthetic beds are laid, so the
@@ -52,6 +52,8 @@ def main() -> None:
                          "model gets that many minus one more")
     ap.add_argument("--effect-seeds", type=int, default=None,
                     help="packings every effect level is pressed on (the first of the design's; default: all)")
+    ap.add_argument("--friction-range", default=None, help="LO:HI of the baseline friction (default: the design's)")
+    ap.add_argument("--friction-levels", type=int, default=None, help="frictions of the design (default: the design's)")
     ap.add_argument("--set", action="append", default=[],
                     help="override of the tiny scene, key=value (a larger bed: box_size, plate_size, ...)")
     ap.add_argument("--conditions", default=None,
@@ -73,8 +75,13 @@ def main() -> None:
     n = args.design_seeds
     make = tiny_laid_settings if cfg.laying_effects else tiny_settings
     levels = {**make().levels, **parse_levels(args.levels)}
+    friction = {}
+    if args.friction_range:
+        friction["friction_range"] = tuple(float(x) for x in args.friction_range.split(":"))
+    if args.friction_levels:
+        friction["friction_levels"] = args.friction_levels
     settings = make(design_seeds=n, effect_seeds=args.effect_seeds or n, noise_seeds=max(2, n - 1),
-                    use_porosity=cfg.laying_effects,
+                    use_porosity=cfg.laying_effects, **friction,
                     levels=levels)
     strengths = {**HIDDEN}
     strengths.update(parse_strengths(args.strengths))
