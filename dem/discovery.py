@@ -1339,6 +1339,10 @@ def report_markdown(rep: dict) -> str:
     lines += ["", "*Detectable at*: the strengths at which the effect, were it the truth at the baseline's "
               "friction, would leave the best baseline a chi-square above the AIC margin plus its extra "
               "parameter, with this noise: weaker effects cannot be told from the scatter of these tests."]
+    if b.get("loo_chi2") is None:
+        lines += ["", "*Held-out chi-square*: with a single condition (velocity and thickness) none can be held "
+                  "out, so the candidates qualify on the AIC alone; tests at a second velocity or thickness "
+                  "would check that an effect predicts conditions it was not fitted to."]
     phi = bool(rep.get("porosity"))
     lines += ["", "## Verification (real runs on the design's packings)", ""]
     if rep.get("verification"):

@@ -464,6 +464,17 @@ def test_synthesize_and_discover_from_the_command_line(scene, capsys):
     assert rep["settings"]["design_seeds"] == 3 and rep["gap_after"] <= 0.5 * rep["gap_before"]
 
 
+def test_a_single_condition_qualifies_its_candidates_on_the_aic_alone(scene):
+    cfg, root = scene
+    csv = synthesize(cfg, TINY_CONDITIONS[:1], root / "one_test.csv", effects={"rig_compliance": 1e5}, seed=77,
+                     noise=0.02, runs_dir=root / "runs", beds_dir=root / "beds", log=lambda m: None)
+    rep = discover(cfg, csv, root / "out_one", SETTINGS, runs_dir=root / "runs", beds_dir=root / "beds",
+                   log=lambda m: None)
+    assert rep["baseline"]["loo_chi2"] is None and all(c["loo_chi2"] is None for c in rep["candidates"])
+    assert rep["missing_effect"] == "rig_compliance" and rep["gap_after"] <= 0.5 * rep["gap_before"]
+    assert "none can be held out" in (root / "out_one" / "report.md").read_text()
+
+
 @pytest.mark.parametrize("effect", list(HIDDEN))
 def test_hidden_effect_is_named_recovered_and_closes_the_gap(scene, effect):
     strength, tol, gap_ratio = HIDDEN[effect]
