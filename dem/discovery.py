@@ -1253,7 +1253,7 @@ def plot_discovery(path, tests, base_curves, imp_curves, report) -> None:
     ax.axhspan(-2, 2, color="0.85", zorder=0, label="±2 sigma (noise)")
     ax.axhline(0, color="k", lw=0.6)
     ax.set_xlabel("displacement [mm]")
-    ax.set_ylabel("baseline residual / noise")
+    ax.set_ylabel("(baseline - measured) / noise")
     ax.legend(fontsize=7, ncol=min(n + 1, 6))
     ax.set_title(f"missing effect: {name} (gap {report['gap_before']:.3g} N -> {report['gap_after']:.3g} N)",
                  fontsize=10)
@@ -1362,6 +1362,7 @@ def report_markdown(rep: dict) -> str:
                   "from it."]
     else:
         lines += ["No candidate qualified; only the baseline was run."]
+    lines += _disagreement_lines(rep)
     lines += ["", "## Signatures", "",
               "Relative change of each test's mean force with the effect at mid-range, at the baseline friction"
               + ("; last column: the mean change of the laid bed's porosity." if phi else "."), "",
@@ -1380,6 +1381,39 @@ def report_markdown(rep: dict) -> str:
                      f"{t['points']} | {t['max_displacement_mm']:.3g} |")
     lines += ["", "![measured, baseline and improved curves](discovery.png)", ""]
     return "\n".join(lines)
+
+
+def _disagreement_lines(rep) -> list[str]:
+    """report.md's table of where the fitted baseline and the measurements disagree: the binned
+    residual (baseline - measured) in units of its noise, per test and bin, and by condition."""
+    res = rep.get("residuals") or []
+    if not res:
+        return []
+    by_test: dict[str, list] = {}
+    for r in res:
+        by_test.setdefault(r["test"], []).append(r)
+    bins = max(len(v) for v in by_test.values())
+    lines = ["", "## Where the baseline and the measurements disagree", "",
+             "The fitted baseline's binned residual (baseline - measured) over the noise of its bin: beyond "
+             "±2 it is outside the noise. A rise along a row is a disagreement in shape, a common sign over "
+             "the rows one in level; the last table compares the conditions.", "",
+             "| test | " + " | ".join(f"bin {k + 1}" for k in range(bins)) + " | mean residual [N] |",
+             "|---|" + "---|" * (bins + 1)]
+    for t in rep["tests"]:
+        rows = by_test.get(t["test"], [])
+        cells = [f"{r['z']:+.1f} ({r['displacement_mm']:.2g} mm)" for r in rows] + ["-"] * (bins - len(rows))
+        mean = np.mean([r["residual_N"] for r in rows]) if rows else float("nan")
+        lines.append(f"| {t['test']} | " + " | ".join(cells) + f" | {mean:+.3g} |")
+    cond: dict[tuple, list] = {}
+    for t in rep["tests"]:
+        cond.setdefault((t["plate_velocity_m_s"], t["layer_thickness_m"]), []).extend(by_test.get(t["test"], []))
+    lines += ["", "| velocity [mm/s] | thickness [mm] | tests' bins | mean residual / noise | mean residual [N] |",
+              "|---|---|---|---|---|"]
+    for (v, h), rows in sorted(cond.items()):
+        if rows:
+            lines.append(f"| {v * 1e3:.3g} | {h * 1e3:.3g} | {len(rows)} | {np.mean([r['z'] for r in rows]):+.2f} | "
+                         f"{np.mean([r['residual_N'] for r in rows]):+.3g} |")
+    return lines
 
 
 def _friction_range(b) -> str:

@@ -399,6 +399,14 @@ def _discover(scene, effects, tag, conditions=TINY_CONDITIONS, settings=SETTINGS
         assert tried[-1]["borne_out"] and tried[-1]["effect"] == rep["missing_effect"]
     md = (root / f"out_{tag}" / "report.md").read_text()
     assert "## Verification (real runs" in md
+    # where they disagree: every test's binned residuals over the noise, and every condition's mean
+    where = md.split("## Where the baseline and the measurements disagree")[1].split("## Signatures")[0]
+    z = {r["test"]: r["z"] for r in rep["residuals"] if r["displacement_mm"] == max(
+        q["displacement_mm"] for q in rep["residuals"] if q["test"] == r["test"])}
+    for t in rep["tests"]:
+        assert f"| {t['test']} | " in where and f"{z[t['test']]:+.1f} (" in where
+    by_condition = where.split("| velocity [mm/s] |")[1].strip().splitlines()[2:]
+    assert len(by_condition) == len(conditions)
     lo, hi = settings.friction_range
     for c in rep["candidates"]:
         assert c["friction_at_range_end"] == (min(c["friction"] - lo, hi - c["friction"]) < 1e-3 * (hi - lo))
