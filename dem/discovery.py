@@ -676,6 +676,10 @@ class Discovery:
             return float(m), float(to_p(u)), float(r.fun)
         return float(mus[i]), float(to_p(us[j])), float(vals[i, j])
 
+    def _at_friction_end(self, friction: float) -> bool:
+        lo, hi = self.s.friction_range
+        return bool(min(friction - lo, hi - friction) < 1e-3 * (hi - lo))
+
     def _friction_interval(self, sur: Surrogate, best_friction: float, best_chi2: float, delta: float = 4.0) -> dict:
         """The baseline frictions whose chi-square is within delta of the best (about 95 %): the
         connected stretch of a fine grid around the fit, "undetermined" when it spans more than half
@@ -885,19 +889,19 @@ class Discovery:
         aic_b = self._aic(chi_b, 1, n_bins)
         loo_b = self._loo(sur, None)
         lo, hi = s.friction_range
-        at_bound = min(mu_b - lo, hi - mu_b) < 1e-3 * (hi - lo)
+        at_bound = self._at_friction_end(mu_b)
         pred_b = sur.predict(None, mu_b)
         level_ratio = self._level_ratio(pred_b)
-        friction_range = self._friction_interval(sur, mu_b, chi_b)
-        if friction_range["undetermined"]:
-            self.log(f"baseline friction {mu_b:.3f}: every friction from {friction_range['low']:.3f} to "
-                     f"{friction_range['high']:.3f} fits within chi-square + 4; these tests hardly depend on friction")
+        interval = self._friction_interval(sur, mu_b, chi_b)
+        if interval["undetermined"]:
+            self.log(f"baseline friction {mu_b:.3f}: every friction from {interval['low']:.3f} to "
+                     f"{interval['high']:.3f} fits within chi-square + 4; these tests hardly depend on friction")
         elif at_bound:
             self.log(f"baseline friction {mu_b:.3f} is at the end of the range {lo}:{hi}; widen --friction-range")
         if not 0.1 <= level_ratio <= 10:
             self.log(f"the measured forces are {level_ratio:.3g} times the fitted baseline's: check the force "
                      "unit (kN instead of N?) and the scene (preset, box, layer)")
-        baseline = {"friction": mu_b, "friction_at_range_end": at_bound, "friction_range": friction_range,
+        baseline = {"friction": mu_b, "friction_at_range_end": at_bound, "friction_interval": interval,
                     "measured_to_model_force_ratio": level_ratio,
                     "chi2": chi_b, "dof": dof_b, "p_value": p_b, "aic": aic_b,
                     "loo_chi2": loo_b, "rmse_surrogate_N": self.rmse(pred_b)}
@@ -913,7 +917,7 @@ class Discovery:
                           "loo_chi2": loo, "rmse_surrogate_N": self.rmse(sur.predict(e, m, p)),
                           "strength_range": self._interval(sur, e, c2, p),
                           "fit_on_design_edge": self._on_design_edge(sur, e, p),
-                          "friction_at_range_end": bool(min(m - lo, hi - m) < 1e-3 * (hi - lo)),
+                          "friction_at_range_end": self._at_friction_end(m),
                           "signature": self._signature(sur, e, mu_b), "detection": self._detection(sur, e, mu_b),
                           "_param": p})
             self.log(f"  {e}: strength {strength:.4g}, friction {m:.3f}, chi2 {c2:.1f}, "
@@ -1296,11 +1300,11 @@ def report_markdown(rep: dict) -> str:
              f"- Gap (RMSE over all tests, real runs): {rep['gap_before']:.4g} N before, "
              f"{rep['gap_after']:.4g} N after.",
              f"- Baseline: friction {b['friction']:.3f}, chi-square {b['chi2']:.1f} on {b['dof']} bins "
-             f"(p = {b['p_value']:.3g}); frictions within chi-square + 4: {_friction_range(b)}."
+             f"(p = {b['p_value']:.3g}); frictions within chi-square + 4: {_friction_interval(b)}."
              + (" **These tests hardly depend on friction: the friction is not calibrated by them, and an "
                 "effect that changes the force level is fitted against an uncertain baseline (press further, "
                 "or a bed whose response depends on friction).**"
-                if b.get("friction_range", {}).get("undetermined") else
+                if b.get("friction_interval", {}).get("undetermined") else
                 " **It is at the end of the friction range: widen `--friction-range`, or an effect that only "
                 "adds strength may win for the wrong reason.**" if b.get("friction_at_range_end") else "")
              + (f" **The measured forces are {b['measured_to_model_force_ratio']:.3g} times the fitted "
@@ -1416,8 +1420,8 @@ def _disagreement_lines(rep) -> list[str]:
     return lines
 
 
-def _friction_range(b) -> str:
-    r = b.get("friction_range")
+def _friction_interval(b) -> str:
+    r = b.get("friction_interval")
     return "-" if not r else f"{r['low']:.3f}-{r['high']:.3f}"
 
 

@@ -430,7 +430,7 @@ def test_negative_control_answers_none(scene):
     assert 0.5 < rep["baseline"]["measured_to_model_force_ratio"] < 2
     # the baseline's friction comes with the frictions that fit within chi-square + 4
     b = rep["baseline"]
-    fr = b["friction_range"]
+    fr = b["friction_interval"]
     assert fr["low"] <= b["friction"] <= fr["high"] and fr["delta_chi2"] == 4.0
     assert fr["undetermined"] == (fr["high"] - fr["low"] > 0.5 * (SETTINGS.friction_range[1] - SETTINGS.friction_range[0]))
     assert f"frictions within chi-square + 4: {fr['low']:.3f}-{fr['high']:.3f}" in (scene[1] / "out_none" / "report.md").read_text()
