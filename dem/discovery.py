@@ -95,6 +95,16 @@ def tiny_laid_settings(**kw) -> "DiscoverySettings":
                             **kw})
 
 
+def design_settings(design: str = "default", scored_porosity: bool = False) -> "DiscoverySettings":
+    """The settings of a named simulation design: "default" (DiscoverySettings' own) or "tiny" (the
+    tiny scene's: tiny_settings, or tiny_laid_settings when measured porosities are scored)."""
+    if design == "tiny":
+        return tiny_laid_settings() if scored_porosity else tiny_settings()
+    if design == "default":
+        return DiscoverySettings()
+    raise InputError(f"design {design!r}: unknown; choose default or tiny")
+
+
 @dataclass(frozen=True)
 class DiscoverySettings:
     """How hard the workflow looks. friction_range: (lo, hi) of the baseline friction; levels:

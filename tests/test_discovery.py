@@ -99,6 +99,9 @@ def test_the_tiny_design_of_the_command_line_is_the_tests_own():
     plain = settings_from_args(ap.parse_args(base[:-2]), with_phi)
     assert plain == DiscoverySettings() and plain.friction_levels == 5 and plain.design_seeds == 1
     assert preset("tiny") == apply_overrides(preset("quick"), list(TINY_SCENE))
+    from dem.discovery import design_settings
+    with pytest.raises(InputError, match="design 'huge': unknown"):
+        design_settings("huge")
 
 
 @pytest.mark.parametrize("extra, needle", [

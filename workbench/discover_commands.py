@@ -46,12 +46,9 @@ def settings_from_args(args, tests=None):
     """DiscoverySettings from the command line: the --design's settings (default: DiscoverySettings'
     own; tiny: the tiny scene's, dem.discovery.tiny_settings, or tiny_laid_settings when the
     measured tests give porosities that are scored), then every option given explicitly."""
-    from dem.discovery import DiscoverySettings, tiny_laid_settings, tiny_settings
+    from dem.discovery import design_settings
     scored_porosity = bool(tests) and any(t.porosity is not None for t in tests) and not args.ignore_porosity
-    if getattr(args, "design", "default") == "tiny":
-        base = tiny_laid_settings() if scored_porosity else tiny_settings()
-    else:
-        base = DiscoverySettings()
+    base = design_settings(getattr(args, "design", "default"), scored_porosity)
     effects = tuple(e.strip() for e in args.effects.split(",") if e.strip()) if args.effects else base.effects
 
     def given(value, default):

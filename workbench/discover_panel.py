@@ -211,8 +211,8 @@ class DiscoverPanel:
     def _on_scene(self, _event) -> None:
         """A scene brings its own design's packings: the tiny scene's (dem.discovery.tiny_settings,
         as the CI tests), one packing on the presets (each press there takes tens of seconds)."""
-        from dem.discovery import DiscoverySettings, tiny_settings
-        design = tiny_settings() if self.scene.value == "tiny test scene" else DiscoverySettings()
+        from dem.discovery import design_settings
+        design = design_settings("tiny" if self.scene.value == "tiny test scene" else "default")
         self.noise_seeds.value = design.noise_seeds
         self.design_seeds.value = design.design_seeds
         self.effect_seeds.value = design.effect_seeds
@@ -256,15 +256,13 @@ class DiscoverPanel:
 
     def settings(self):
         """(config, DiscoverySettings) from the controls; raises InputError."""
-        from dem.discovery import DiscoverySettings, tiny_laid_settings, tiny_settings
+        from dem.discovery import DiscoverySettings, design_settings
         with self._lock:
             has_phi = bool(self.tests) and any(t.porosity is not None for t in self.tests)
         use_phi = bool(self.use_porosity.value)
         cfg, levels = scene_config(self.scene.value, laid=use_phi and has_phi)
-        if self.scene.value == "tiny test scene":
-            frictions = (tiny_laid_settings() if use_phi and has_phi else tiny_settings()).friction_levels
-        else:
-            frictions = DiscoverySettings().friction_levels
+        frictions = design_settings("tiny" if self.scene.value == "tiny test scene" else "default",
+                                    use_phi and has_phi).friction_levels
         try:
             noise, design = int(self.noise_seeds.value), int(self.design_seeds.value)
             per_effect = int(self.effect_seeds.value)
