@@ -50,6 +50,8 @@ class CompressionConfig:
     rain_friction: float = 0.1   # friction while raining and settling (a looser bed above); < 0: the pebbles' friction
     density: float = 2777.0
     damping: float = 0.7
+    rain_damping: float = -1.0   # local damping while raining and settling; < 0: damping (a lower one lets
+                                 # the contact law, not the numerics, decide how falling pebbles come to rest)
     # numerics
     dt_safety: float = 0.3
     rain_density_scale: float = 25.0   # density x this while raining (overlaps stay < 1 % of radii)
@@ -107,6 +109,9 @@ class CompressionConfig:
                              "speed in m/s (the plate moves down; 200 mm/min = 0.00333)")
         if not 0 <= self.damping < 1:
             raise InputError(f"setting damping = {_fmt(self.damping)} must be in [0, 1)")
+        if not (math.isfinite(self.rain_damping) and self.rain_damping < 1):
+            raise InputError(f"setting rain_damping = {_fmt(self.rain_damping)} must be in [0, 1) "
+                             "(or negative: the pressing damping)")
         if self.dt_safety > 1:
             raise InputError(f"setting dt_safety = {self.dt_safety} above 1 would be unstable")
         if self.layer_thickness >= self.box_size[2]:

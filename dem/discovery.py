@@ -218,6 +218,8 @@ def run_name(c: CompressionConfig) -> str:
     d = c.to_dict()
     if not any(v for k, v in c.effects.items() if k != RIG):
         d["laying_effects"] = False
+    if d["rain_damping"] < 0:  # the default: names of the runs cached before the setting stay
+        del d["rain_damping"]
     return "run_" + hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:14]
 
 

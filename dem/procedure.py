@@ -87,6 +87,12 @@ class CompressionTest:
             wall_mu = c.rain_friction
         return [Material(c.kn, c.ks, mu), Material(c.kn, c.ks, wall_mu)]
 
+    @property
+    def laying_damping(self) -> float:
+        """Local damping while the bed is rained and settled (rain_damping, or damping)."""
+        c = self.cfg
+        return c.rain_damping if c.rain_damping >= 0 else c.damping
+
     def start_build(self) -> None:
         """Place the pebbles on the rainfall grid and let them fall."""
         c = self.cfg
@@ -115,7 +121,7 @@ class CompressionTest:
         # the whole unbalanced force is damped (Eq. 14-15), but only for clumps in contact, so that
         # pebbles fall at 1 g between collisions
         self.sim = Simulation(self.templates, tid, pos, quat, walls, materials=self._materials(True),
-                              damping=c.damping, damp_gravity=True, dt_safety=c.dt_safety)
+                              damping=self.laying_damping, damp_gravity=True, dt_safety=c.dt_safety)
         self.sim.damp_free_flight = False
         self.sim.skin_steps = RAIN_SKIN_STEPS
         self._scale_mass(c.rain_density_scale, keep_weight=False)
@@ -293,6 +299,7 @@ class CompressionTest:
         c, sim = self.cfg, self.sim
         if self.mass_scale != c.press_mass_scale:
             self._scale_mass(c.press_mass_scale, keep_weight=True)
+        sim.damping = c.damping
         self._apply_effects()
         lx, ly, _ = c.box_size
         cx, cy = lx / 2, ly / 2

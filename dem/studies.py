@@ -35,6 +35,8 @@ SETTLE_KEYS = ("friction", "wall_friction", "rain_friction", "damping")
 def bed_key(cfg: CompressionConfig) -> str:
     d = cfg.to_dict()
     sub = {k: d[k] for k in BED_KEYS + SETTLE_KEYS}
+    if cfg.rain_damping >= 0:  # only when set, so that the beds cached before it keep their keys
+        sub["rain_damping"] = cfg.rain_damping
     laid_with = {k: v for k, v in sorted(cfg.effects.items()) if k != "rig_compliance" and v}
     if cfg.laying_effects and laid_with:  # a bed laid with effects on depends on them
         sub["laying_effects"] = laid_with
@@ -45,7 +47,7 @@ def bed_config(cfg: CompressionConfig, settle_with: CompressionConfig | None = N
     """The config a bed is settled with: cfg's bed settings, the settle friction/damping of
     settle_with (default: cfg itself)."""
     base = settle_with or cfg
-    return replace(cfg, **{k: getattr(base, k) for k in SETTLE_KEYS})
+    return replace(cfg, **{k: getattr(base, k) for k in SETTLE_KEYS + ("rain_damping",)})
 
 
 def ensure_bed(cfg: CompressionConfig, path, progress=None) -> Path:
