@@ -156,6 +156,10 @@ def _toml_value(v):
 TINY_SCENE = ("box_size=0.06,0.06,0.11", "plate_size=0.058,0.058", "layer_thickness=0.06", "kn=1e5", "ks=5e4",
               "rain_friction=0", "seating_force=40", "plate_velocity=0.2", "press_depth=0.002",
               "settle_max_time=0.3", "press_mass_scale=1")
+# The tiny scene poured as a real gravel is: with friction and little numerical damping, every effect
+# acting while the bed is laid, so that the contact law decides how the falling pebbles come to rest
+# (the ``tiny_poured`` preset; contact dashpots loosen this bed, docs/discovery.md, session 10).
+TINY_POURED = ("laying_effects=true", "rain_friction=0.2", "rain_damping=0.05")
 
 PRESETS = {
     # full scale, as the paper: ~7,000 pebbles, ~80,000 spheres
@@ -228,7 +232,7 @@ def _effect_strength(name, strength, source):
 
 
 # presets made of another preset and overrides
-DERIVED_PRESETS = {"tiny": ("quick", TINY_SCENE)}
+DERIVED_PRESETS = {"tiny": ("quick", TINY_SCENE), "tiny_poured": ("quick", TINY_SCENE + TINY_POURED)}
 PRESET_NAMES = (*PRESETS, *DERIVED_PRESETS)
 
 

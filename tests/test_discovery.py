@@ -590,11 +590,42 @@ def test_an_effect_that_loosens_the_laid_bed_is_found_through_its_porosity(laid_
     assert chi["baseline"] - chi["improved"] >= LAID_SETTINGS.aic_margin
 
 
-def test_laid_viscous_damping_is_not_misnamed(laid_scene):
-    """Dashpots leave the laid bed's porosity within about 0.01 of the plain bed's: answered none
-    (or found), never as another effect."""
-    rep = _discover_laid(laid_scene, {"viscous_damping": 0.6}, "viscous_damping")
-    assert rep["missing_effect"] in ("none", "viscous_damping"), json.dumps(rep["candidates"], indent=1)[:2000]
+# ----- the same scene poured as a real gravel is (the tiny_poured preset) --------------------------
+# Rained with friction 0.2 and a local damping of 0.05 (rain_damping), every effect on while the bed
+# is laid: the contact law, not the numerics, decides how the falling pebbles come to rest. In the
+# frictionless, damped rainfall above, dashpots leave the bed as it is; here pebbles without them
+# rattle into a denser bed, and dashpots show in the porosity. CI tries the dashpots alone (the
+# confusion with every candidate: benchmarks/discovery_confusion.py, docs/discovery.md, session 10).
+POURED_SETTINGS = tiny_laid_settings(effects=("viscous_damping",))
+
+
+@pytest.fixture(scope="module")
+def poured_scene(tmp_path_factory):
+    return preset("tiny_poured").check(), tmp_path_factory.mktemp("poured")
+
+
+def test_dashpots_hidden_in_a_poured_bed_are_found_through_its_porosity(poured_scene):
+    """Dashpots of beta 0.5 laid with the bed: named, their strength within a factor of 2 (the
+    porosity flattens out with beta: +0.022 at 0.3, +0.037 at 0.9), the porosity gap cut in half and
+    the chi-square lowered by the AIC margin in real runs. The force gap is not the one that shrinks:
+    the baseline matches the softer, looser measured beds with a low friction."""
+    assert poured_scene[0].rain_damping == 0.05 and poured_scene[0].laying_effects
+    rep = _discover(poured_scene, {"viscous_damping": 0.5}, "poured_viscous", TINY_LAID_CONDITIONS, POURED_SETTINGS)
+    assert rep["missing_effect"] == "viscous_damping", json.dumps(rep["candidates"], indent=1)[:2000]
+    (mine,) = rep["candidates"]
+    assert mine["effect"] == "viscous_damping" and mine["qualifies"] and mine["delta_aic"] > 20
+    assert all(v > 0.015 for v in mine["signature"]["porosity_change"].values())
+    assert 0.25 <= rep["strength"] <= 1.0
+    assert rep["porosity_gap_after"] <= 0.5 * rep["porosity_gap_before"]
+    chi = rep["real_runs_chi2"]
+    assert chi["baseline"] - chi["improved"] >= POURED_SETTINGS.aic_margin
+    assert rep["gap_after"] < 1.5 * rep["gap_before"]  # the force stays within its noise
+
+
+def test_a_poured_control_is_not_given_dashpots(poured_scene):
+    rep = _discover(poured_scene, {}, "poured_none", TINY_LAID_CONDITIONS, POURED_SETTINGS)
+    assert rep["missing_effect"] == "none", json.dumps(rep["candidates"], indent=1)[:2000]
+    assert rep["porosity_gap_after"] == rep["porosity_gap_before"] < 0.015
 
 
 def test_synthetic_measurements_carry_the_porosity_of_the_laid_bed(tmp_path):

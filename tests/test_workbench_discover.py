@@ -123,6 +123,12 @@ def test_a_file_with_porosities_is_designed_with_laid_beds_unless_unticked(serve
         panel.scene.value = "quick preset"  # back to one packing: a preset's press takes tens of seconds
         _, s = panel.settings()
         assert (s.design_seeds, s.effect_seeds, s.friction_levels) == (1, 1, 5)
+        # the poured tiny scene: the tiny design, its beds rained with friction and little damping
+        panel.scene.value = "tiny poured scene"
+        panel.use_porosity.value = True
+        cfg, s = panel.settings()
+        assert (s.design_seeds, s.friction_levels) == (3, 5) and s.levels == TINY_LAID_LEVELS
+        assert cfg.rain_damping == 0.05 and cfg.rain_friction == 0.2 and cfg.laying_effects
     finally:
         panel.stop()
 

@@ -90,7 +90,8 @@ def _add_config_args(p) -> None:
     g = p.add_mutually_exclusive_group(required=True)
     from dem.config import PRESET_NAMES
     g.add_argument("--preset", choices=PRESET_NAMES,
-                   help="built-in settings (tiny: the discovery workflow's test scene, docs/discovery.md)")
+                   help="built-in settings (tiny: the discovery workflow's test scene; tiny_poured: the same poured "
+                        "with friction and little damping, effects on while laid; docs/discovery.md)")
     g.add_argument("--config", help="TOML settings file (may name preset = \"quick\" as its base)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a setting, e.g. --set friction=0.3 (repeatable)")

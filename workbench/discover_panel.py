@@ -28,7 +28,9 @@ import numpy as np
 from dem.errors import InputError
 
 MAX_UPLOAD_BYTES = 20 * 1024 * 1024
-SCENE_CHOICES = ("tiny test scene", "quick preset", "paper preset")
+SCENE_CHOICES = ("tiny test scene", "tiny poured scene", "quick preset", "paper preset")
+# scene choice -> preset of the tiny scenes, which design with dem.discovery's tiny settings
+TINY_SCENES = {"tiny test scene": "tiny", "tiny poured scene": "tiny_poured"}
 DEFAULT_SCENE = "quick preset"
 LOG_LINES = 6
 
@@ -74,8 +76,8 @@ def scene_config(scene: str, laid: bool = False):
     from dem.config import preset
     from dem.discovery import DEFAULT_LEVELS, TINY_LAID_LEVELS, TINY_LEVELS
 
-    if scene == "tiny test scene":
-        return (preset("tiny").check(),
+    if scene in TINY_SCENES:
+        return (preset(TINY_SCENES[scene]).check(),
                 dict(TINY_LAID_LEVELS if laid else TINY_LEVELS))
     if scene == "quick preset":
         return preset("quick").check(), dict(DEFAULT_LEVELS)
@@ -179,7 +181,9 @@ class DiscoverPanel:
         self.tests_box = gui.add_markdown("", visible=False)
         self.scene = gui.add_dropdown("Scene", SCENE_CHOICES, initial_value=DEFAULT_SCENE,
                                       hint="tiny test scene: the tiny preset, quick + dem.config.TINY_SCENE (tests the "
-                                           "method, not the paper's material)")
+                                           "method, not the paper's material); tiny poured scene: the same "
+                                           "bed poured with friction and little damping, effects on while "
+                                           "it is laid (dashpots show in its porosity)")
         self.friction_range = gui.add_text("Friction range", "0.2:0.6", hint="LO:HI of the baseline friction")
         self.noise_seeds = gui.add_number("Noise seeds", 2, min=1, max=10, step=1,
                                           hint="extra packing seeds for the simulation's scatter")
@@ -212,7 +216,7 @@ class DiscoverPanel:
         """A scene brings its own design's packings: the tiny scene's (dem.discovery.tiny_settings,
         as the CI tests), one packing on the presets (each press there takes tens of seconds)."""
         from dem.discovery import design_settings
-        design = design_settings("tiny" if self.scene.value == "tiny test scene" else "default")
+        design = design_settings("tiny" if self.scene.value in TINY_SCENES else "default")
         self.noise_seeds.value = design.noise_seeds
         self.design_seeds.value = design.design_seeds
         self.effect_seeds.value = design.effect_seeds
@@ -261,7 +265,7 @@ class DiscoverPanel:
             has_phi = bool(self.tests) and any(t.porosity is not None for t in self.tests)
         use_phi = bool(self.use_porosity.value)
         cfg, levels = scene_config(self.scene.value, laid=use_phi and has_phi)
-        frictions = design_settings("tiny" if self.scene.value == "tiny test scene" else "default",
+        frictions = design_settings("tiny" if self.scene.value in TINY_SCENES else "default",
                                     use_phi and has_phi).friction_levels
         try:
             noise, design = int(self.noise_seeds.value), int(self.design_seeds.value)
