@@ -70,6 +70,22 @@ def matrix_from_quat(q) -> np.ndarray:
     return Rotation.from_quat(np.concatenate([q[..., 1:], q[..., :1]], axis=-1)).as_matrix()
 
 
+# Contacts a clump is assumed to carry in parallel when dashpots shorten the critical step. n contacts
+# of stiffness k and dashpot ratio beta on one body act as one of n k and ratio sqrt(n) beta, and the
+# leapfrog limit 2 / omega shrinks by sqrt(1 + n beta^2) - sqrt(n) beta; the time step's safety factor
+# covers the sqrt(n) of omega, not this. 8: a clump resting on several spheres of its neighbours
+# (tests/test_effects.py: eight contacts on one clump, stable at the critical step, unstable just above
+# the analytic limit).
+DASHPOT_COORDINATION = 8
+
+
+def dashpot_step_factor(beta: float, contacts: int = DASHPOT_COORDINATION) -> float:
+    """Factor on the undamped critical step for dashpots of critical damping ratio beta carried by
+    `contacts` parallel contacts: sqrt(1 + n beta^2) - sqrt(n) beta (1 without dashpots)."""
+    n = float(contacts)
+    return float(np.sqrt(1.0 + n * beta * beta) - np.sqrt(n) * beta)
+
+
 class Simulation:
     """Rigid multi-sphere clumps in rectangular walls with the linear contact model.
 
@@ -268,8 +284,7 @@ class Simulation:
         rot = kmax[:, None] * (arm ** 2 + 2.25 * self.rolling_friction ** 2 * rmax[:, None] ** 2)
         dt_t = np.sqrt(self.c_mass / kmax)
         dt_r = np.sqrt(self.c_inertia / rot)
-        b = self.viscous_damping  # a dashpot shortens the leapfrog limit by sqrt(1 + b^2) - b
-        return float(min(dt_t.min(), dt_r.min()) * (np.sqrt(1.0 + b * b) - b))
+        return float(min(dt_t.min(), dt_r.min()) * dashpot_step_factor(self.viscous_damping))
 
     def hertz_moduli(self):
         """(E*, G*) [Pa] of two bodies of shear modulus G and Poisson ratio HERTZ_POISSON:

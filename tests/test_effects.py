@@ -39,6 +39,53 @@ def test_viscous_damping_sphere_wall_restitution():
     assert sim.c_vel[0, 2] / 0.5 == pytest.approx(restitution(beta), rel=0.01)
 
 
+def _sandwiched_square(beta, dt_over_limit=None):
+    """A flat clump of four spheres pressed between the floor and the plate: eight contacts in
+    parallel on one body, no gravity, no local damping. dt_over_limit: the time step over the
+    analytic leapfrog limit of its vertical mode (None: the engine's critical step).
+    Returns (largest speed over the last 2,000 steps [m/s] or inf when it blew up, limit [s], sim)."""
+    from dem import SimulationError, plate_wall
+    from shapes import ClumpTemplate
+    r, a, k = 0.004, 0.006, 1e5  # radius, half spacing [m], series contact stiffness [N/m]
+    centres = np.array([[a, a, 0], [-a, a, 0], [-a, -a, 0], [a, -a, 0]], float)
+    tpl = ClumpTemplate.from_spheres(centres, [r] * 4, 2777.0, name="square", cells_on_short_side=60)
+    walls = box_walls([0.1, 0.1, 0.05])[:1] + [plate_wall((0.05, 0.05, 2 * r - 2e-5), (0.05, 0.05))]
+    sim = single(tpl, (0.05, 0.05, r - 1e-5), walls, materials=[Material(2 * k, k, 0.5)], gravity=(0, 0, 0),
+                 damping=0.0, velocities=[[0, 0, -0.01]])
+    sim.set_effects(viscous_damping=beta)
+    # n parallel contacts: omega = sqrt(n k / m), ratio sqrt(n) beta
+    n = 8
+    omega, b = np.sqrt(n * k / tpl.mass), np.sqrt(n) * beta
+    limit = 2.0 / omega * (np.sqrt(1.0 + b * b) - b)
+    sim.dt = sim.dt_critical if dt_over_limit is None else dt_over_limit * limit
+    speeds = []
+    try:
+        for _ in range(100):
+            sim.run(100)
+            speeds.append(float(np.abs(sim.c_vel).max()))
+    except SimulationError:
+        return np.inf, limit, sim
+    return max(speeds[-20:]), limit, sim
+
+
+@pytest.mark.parametrize("beta", [0.3, 0.9])
+def test_dashpots_on_many_contacts_obey_the_damped_leapfrog_limit_and_the_critical_step_holds(beta):
+    """Eight dashpots on one clump: stable below the analytic limit 2/omega (sqrt(1 + b^2) - b) with
+    omega and b = sqrt(8) beta of the eight in parallel, unstable above it; the engine's critical
+    step (dashpot_step_factor with DASHPOT_COORDINATION = 8) is below that limit. (With the single
+    contact's factor sqrt(1 + beta^2) - beta it was not: at beta 0.9 the step was 2.2 times the
+    limit, and a bed rained with little local damping blew up.)"""
+    from dem.engine import dashpot_step_factor
+    calm, limit, _ = _sandwiched_square(beta, 0.9)
+    assert calm < 0.01  # the oscillation decays from its initial 0.01 m/s
+    wild, _, _ = _sandwiched_square(beta, 1.15)
+    assert wild > 0.05  # grows
+    at_critical, _, sim = _sandwiched_square(beta)
+    assert sim.dt < limit and at_critical < 0.01
+    assert dashpot_step_factor(0.0) == 1.0
+    assert dashpot_step_factor(beta, 1) == pytest.approx(np.sqrt(1 + beta ** 2) - beta)
+
+
 def test_effects_kernel_with_zero_strengths_is_the_plain_law_bit_for_bit():
     from dem import kernels as K
     from test_dem_reference import random_scene
