@@ -56,3 +56,16 @@ def test_simulate_missing_keys(tmp_path, capsys):
     np.savez(bad, pos=np.zeros((3, 3)))
     assert main(["simulate", str(bad), "--time", "0.01", "--out", str(tmp_path / "f.npz")]) == 2
     assert "radii" in capsys.readouterr().err
+
+
+def test_an_unstable_run_is_reported_without_a_traceback(tmp_path, capsys):
+    """Two pebbles placed half inside each other fly apart faster than the speed limit: the
+    SimulationError's message, exit code 1, no traceback and no half-written output."""
+    scene, out = tmp_path / "overlap.npz", tmp_path / "f.npz"
+    pos = np.array([[0.05, 0.05, 0.01], [0.054, 0.05, 0.01]])
+    np.savez(scene, pos=pos, radii=np.array([0.004, 0.004]), owner=np.array([0, 1]),
+             box=np.array([0.1, 0.1, 0.1]), density=2777.0)
+    rc = main(["simulate", str(scene), "--time", "0.05", "--threads", "1", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 1 and "unstable" in err and "overlaps" in err and "Traceback" not in err
+    assert not out.exists()

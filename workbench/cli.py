@@ -1,6 +1,8 @@
 """The ``arrester`` console command: one subcommand per job.
 
 Bad input raises an ``InputError`` (from shapes or dem); main() prints it as ``error: ...`` and exits 2.
+A simulation that becomes unstable (``SimulationError``: its message names the likely cause) is
+printed the same way and exits 1; finished outputs are kept either way.
 """
 from __future__ import annotations
 
@@ -40,6 +42,12 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("interrupted; finished outputs are kept", file=sys.stderr)
         return 130
+    except Exception as exc:
+        from dem.errors import SimulationError
+        if not isinstance(exc, SimulationError):
+            raise
+        print(f"error: {exc}; finished outputs are kept", file=sys.stderr)
+        return 1
     return int(rc or 0)
 
 
