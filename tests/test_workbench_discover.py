@@ -117,6 +117,7 @@ def test_a_file_with_porosities_is_designed_with_laid_beds_unless_unticked(serve
         assert "porosity |" in panel.tests_box.content and "| 0.4123 |" in panel.tests_box.content
         _, s = panel.settings()
         assert s.use_porosity and s.levels == TINY_LAID_LEVELS and s.friction_levels == 5
+        assert panel.friction_range.value == "0.1:0.6" and s.friction_range == (0.1, 0.6)  # the laid design's
         panel.use_porosity.value = False
         _, s = panel.settings()
         assert not s.use_porosity and s.levels == TINY_LEVELS
@@ -129,6 +130,10 @@ def test_a_file_with_porosities_is_designed_with_laid_beds_unless_unticked(serve
         cfg, s = panel.settings()
         assert (s.design_seeds, s.friction_levels) == (3, 5) and s.levels == TINY_LAID_LEVELS
         assert cfg.rain_damping == 0.05 and cfg.rain_friction == 0.2 and cfg.laying_effects
+        assert s.friction_range == (0.1, 0.6)
+        panel.friction_range.value = "0.05:0.5"  # edited by hand: kept through scene changes
+        panel.scene.value = "quick preset"
+        assert panel.settings()[1].friction_range == (0.05, 0.5)
     finally:
         panel.stop()
 

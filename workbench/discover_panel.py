@@ -184,7 +184,9 @@ class DiscoverPanel:
                                            "method, not the paper's material); tiny poured scene: the same "
                                            "bed poured with friction and little damping, effects on while "
                                            "it is laid (dashpots show in its porosity)")
-        self.friction_range = gui.add_text("Friction range", "0.2:0.6", hint="LO:HI of the baseline friction")
+        self.friction_range = gui.add_text("Friction range", "0.2:0.6", hint="LO:HI of the baseline friction "
+                                           "(follows the scene's design until edited)")
+        self._suggested_range = self.friction_range.value
         self.noise_seeds = gui.add_number("Noise seeds", 2, min=1, max=10, step=1,
                                           hint="extra packing seeds for the simulation's scatter")
         self.design_seeds = gui.add_number("Design seeds", 1, min=1, max=11, step=1,
@@ -207,6 +209,7 @@ class DiscoverPanel:
         self.report = gui.add_markdown("", visible=False)
         self.upload.on_upload(self._on_upload)
         self.scene.on_update(self._on_scene)
+        self.use_porosity.on_update(lambda _: self._suggest_friction_range())
         self.run_button.on_click(lambda _: self.run())
         self._thread = threading.Thread(target=self._worker, name="arrester-discover", daemon=True)
         self._thread.start()
@@ -220,6 +223,19 @@ class DiscoverPanel:
         self.noise_seeds.value = design.noise_seeds
         self.design_seeds.value = design.design_seeds
         self.effect_seeds.value = design.effect_seeds
+        self._suggest_friction_range()
+
+    def _suggest_friction_range(self) -> None:
+        """The friction range of the scene's design (with scored porosities the tiny scenes' laid
+        design, 0.1-0.6), unless the user has edited the field."""
+        from dem.discovery import design_settings
+        if self.friction_range.value != self._suggested_range:
+            return
+        with self._lock:
+            has_phi = bool(self.tests) and any(t.porosity is not None for t in self.tests)
+        lo, hi = design_settings("tiny" if self.scene.value in TINY_SCENES else "default",
+                                 bool(self.use_porosity.value) and has_phi).friction_range
+        self._suggested_range = self.friction_range.value = f"{lo:g}:{hi:g}"
 
     def _on_upload(self, _event) -> None:
         f = self.upload.value
@@ -256,6 +272,7 @@ class DiscoverPanel:
             self._error(None)
             if not running:
                 self.run_button.disabled = False
+        self._suggest_friction_range()
         return tests
 
     def settings(self):
