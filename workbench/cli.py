@@ -17,6 +17,11 @@ def _input_errors():
     return (ShapeInputError, DemInputError)
 
 
+def _simulation_error():
+    from dem.errors import SimulationError
+    return SimulationError
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="arrester", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -42,10 +47,7 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("interrupted; finished outputs are kept", file=sys.stderr)
         return 130
-    except Exception as exc:
-        from dem.errors import SimulationError
-        if not isinstance(exc, SimulationError):
-            raise
+    except _simulation_error() as exc:
         print(f"error: {exc}; finished outputs are kept", file=sys.stderr)
         return 1
     return int(rc or 0)
