@@ -21,7 +21,7 @@ import numpy as np
 from shapes.template import atomic_write
 
 from .config import CompressionConfig, apply_overrides
-from .errors import InputError
+from .errors import InputError, SimulationError
 from .procedure import CompressionTest
 
 # settings that define the bed; everything else only changes the pressing
@@ -50,13 +50,24 @@ def bed_config(cfg: CompressionConfig, settle_with: CompressionConfig | None = N
     return replace(cfg, **{k: getattr(base, k) for k in SETTLE_KEYS + ("rain_damping",)})
 
 
+def _run_settings(cfg: CompressionConfig) -> str:
+    """The settings that tell one run of a study from another, for messages."""
+    fx = ", ".join(f"{k} {v:g}" for k, v in sorted(cfg.effects.items())) or "none"
+    return (f"seed {cfg.seed}, layer {cfg.layer_thickness:g} m, {cfg.plate_velocity:g} m/s, friction "
+            f"{cfg.friction:g}, effects {fx}")
+
+
 def ensure_bed(cfg: CompressionConfig, path, progress=None) -> Path:
-    """Build and checkpoint the bed for cfg at path unless a bed is already there."""
+    """Build and checkpoint the bed for cfg at path unless a bed is already there. A bed that becomes
+    unstable raises SimulationError naming the bed and its settings."""
     path = Path(path)
     if path.exists():
         return path
     test = CompressionTest(cfg)
-    test.build_bed(progress)
+    try:
+        test.build_bed(progress)
+    except SimulationError as exc:
+        raise SimulationError(f"laying {path.name} ({_run_settings(cfg)}): {exc}") from None
     test.save_bed(path)
     return path
 
@@ -160,7 +171,10 @@ def _press_job(cfg_dict: dict, bed_path: str, folder: str, threads: int, plot: b
         numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
     from .config import from_mapping
     cfg = from_mapping(cfg_dict)
-    record, summary = press_from_bed(cfg, bed_path)
+    try:
+        record, summary = press_from_bed(cfg, bed_path)
+    except SimulationError as exc:
+        raise SimulationError(f"pressing {Path(folder).name} ({_run_settings(cfg)}): {exc}") from None
     write_run(folder, cfg, record, summary, title=Path(folder).name, plot=plot)
     return summary
 

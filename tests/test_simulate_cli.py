@@ -69,3 +69,25 @@ def test_an_unstable_run_is_reported_without_a_traceback(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 1 and "unstable" in err and "overlaps" in err and "Traceback" not in err
     assert not out.exists()
+
+
+def test_an_unstable_bed_or_press_of_a_study_names_its_run(tmp_path, monkeypatch):
+    """A study's bed or press that blows up says which one (file and settings), not only why."""
+    from dem.config import preset
+    from dem.errors import SimulationError
+    from dem.procedure import CompressionTest
+    from dem import studies
+
+    def blow_up(self, *a, **k):
+        raise SimulationError("simulation unstable at t=0.5 s")
+
+    cfg = preset("tiny").check()
+    monkeypatch.setattr(CompressionTest, "build_bed", blow_up)
+    with pytest.raises(SimulationError, match=r"laying bed_x\.npz \(seed 1, layer 0\.06 m, 0\.2 m/s, friction 0\.4, "
+                                              r"effects none\): simulation unstable"):
+        studies.ensure_bed(cfg, tmp_path / "bed_x.npz")
+    assert not (tmp_path / "bed_x.npz").exists()
+    monkeypatch.setattr(studies, "press_from_bed", lambda c, p: blow_up(None))
+    with pytest.raises(SimulationError, match=r"pressing run_y \(.*effects viscous_damping 0\.9\)"):
+        studies._press_job({**cfg.to_dict(), "effects": {"viscous_damping": 0.9}}, "bed.npz",
+                           str(tmp_path / "run_y"), 0)
