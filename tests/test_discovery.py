@@ -605,8 +605,9 @@ def poured_scene(tmp_path_factory):
 
 
 def test_dashpots_hidden_in_a_poured_bed_are_found_through_its_porosity(poured_scene):
-    """Dashpots of beta 0.5 laid with the bed: named, their strength within a factor of 2 (the
-    porosity rises by +0.019 at 0.3 and +0.043 at 0.9, four packings), the porosity gap cut in half and
+    """Dashpots of beta 0.5 laid with the bed: named, their strength within a factor of 2 (they
+    loosen the bed by +0.019 at 0.3 and +0.043 at 0.9, and a bed's porosity scatters by about 0.007),
+    the porosity gap cut in half and
     the chi-square lowered by the AIC margin in real runs. The force gap is not the one that shrinks:
     the baseline matches the softer, looser measured beds with a low friction."""
     assert poured_scene[0].rain_damping == 0.05 and poured_scene[0].laying_effects
