@@ -218,23 +218,29 @@ class DiscoverPanel:
     def _on_scene(self, _event) -> None:
         """A scene brings its own design's packings: the tiny scene's (dem.discovery.tiny_settings,
         as the CI tests), one packing on the presets (each press there takes tens of seconds)."""
-        from dem.discovery import design_settings
-        design = design_settings("tiny" if self.scene.value in TINY_SCENES else "default")
+        design = self._design(scored_porosity=False)
         self.noise_seeds.value = design.noise_seeds
         self.design_seeds.value = design.design_seeds
         self.effect_seeds.value = design.effect_seeds
         self._suggest_friction_range()
 
+    def _scores_porosity(self) -> bool:
+        """Whether a run now would score porosities: the box is ticked and the file gives them."""
+        with self._lock:
+            has_phi = bool(self.tests) and any(t.porosity is not None for t in self.tests)
+        return bool(self.use_porosity.value) and has_phi
+
+    def _design(self, scored_porosity: bool):
+        """The chosen scene's simulation design (dem.discovery.design_settings)."""
+        from dem.discovery import design_settings
+        return design_settings("tiny" if self.scene.value in TINY_SCENES else "default", scored_porosity)
+
     def _suggest_friction_range(self) -> None:
         """The friction range of the scene's design (with scored porosities the tiny scenes' laid
         design, 0.1-0.6), unless the user has edited the field."""
-        from dem.discovery import design_settings
         if self.friction_range.value != self._suggested_range:
             return
-        with self._lock:
-            has_phi = bool(self.tests) and any(t.porosity is not None for t in self.tests)
-        lo, hi = design_settings("tiny" if self.scene.value in TINY_SCENES else "default",
-                                 bool(self.use_porosity.value) and has_phi).friction_range
+        lo, hi = self._design(self._scores_porosity()).friction_range
         self._suggested_range = self.friction_range.value = f"{lo:g}:{hi:g}"
 
     def _on_upload(self, _event) -> None:
@@ -277,13 +283,11 @@ class DiscoverPanel:
 
     def settings(self):
         """(config, DiscoverySettings) from the controls; raises InputError."""
-        from dem.discovery import DiscoverySettings, design_settings
-        with self._lock:
-            has_phi = bool(self.tests) and any(t.porosity is not None for t in self.tests)
+        from dem.discovery import DiscoverySettings
+        scored = self._scores_porosity()
         use_phi = bool(self.use_porosity.value)
-        cfg, levels = scene_config(self.scene.value, laid=use_phi and has_phi)
-        frictions = design_settings("tiny" if self.scene.value in TINY_SCENES else "default",
-                                    use_phi and has_phi).friction_levels
+        cfg, levels = scene_config(self.scene.value, laid=scored)
+        frictions = self._design(scored).friction_levels
         try:
             noise, design = int(self.noise_seeds.value), int(self.design_seeds.value)
             per_effect = int(self.effect_seeds.value)
