@@ -38,7 +38,7 @@ from shapes.template import atomic_write
 
 from .config import TINY_SCENE, CompressionConfig  # noqa: F401 (TINY_SCENE: the tiny scene's overrides, re-exported)
 from .effects import EFFECTS
-from .errors import InputError
+from .errors import InputError, SimulationError
 from .studies import read_measured, read_record, run_presses
 
 # Strength levels of each candidate's design (its "off" point is added where it has one).
@@ -340,6 +340,8 @@ class Discovery:
         self.progress = progress
         self.used: set[str] = set()
         self.candidates = [e for e in self.s.effects if e not in cfg.effects or cfg.effects[e] == 0]
+        self.levels = {e: list(self.s.levels[e]) for e in self.candidates if e in self.s.levels}
+        self.dropped: list[dict] = []  # effect levels (and verifications) that could not be simulated
         self.idx = [bin_index(t, self.s.bins) for t in tests]
         self.meas_bins = [bin_means(t.f, i, self.s.bins) for t, i in zip(tests, self.idx)]
         fmax = max(float(np.max(np.abs(t.f))) for t in tests)
@@ -371,10 +373,12 @@ class Discovery:
         last = max(float(t.d[-1]) for t in self.tests if t.condition == test.condition)
         return condition_config(self.cfg, test, last_mm=last, **kw)
 
-    def _press(self, stage: str, configs: list[CompressionConfig]) -> tuple[list[tuple], np.ndarray]:
-        """Run (or reuse) configs; returns their (d_mm, F_N) curves and their beds' porosities."""
+    def _press(self, stage: str, configs: list[CompressionConfig], failures: dict | None = None
+               ) -> tuple[list[tuple | None], np.ndarray]:
+        """Run (or reuse) configs; returns their (d_mm, F_N) curves and their beds' porosities. With
+        failures (a dict), a run that becomes unstable is left out: failures[name] gets its message,
+        its curve is None and its porosity nan."""
         names = [run_name(c) for c in configs]
-        self.used.update(names)
         unique = list(dict.fromkeys(names))
         byname = dict(zip(names, configs))
 
@@ -382,30 +386,55 @@ class Discovery:
             if self.progress:
                 self.progress(stage, done, total)
         run_presses([(n, byname[n]) for n in unique], self.runs_dir, self.cfg, self.scheduler, self.workers,
-                    log=lambda m: self.log(f"{stage}: {m}"), beds_dir=self.beds_dir, progress=prog, plot=False)
-        curves = {n: read_record(self.runs_dir / n / "force_displacement.csv") for n in unique}
-        phi = {n: json.loads((self.runs_dir / n / "summary.json").read_text()).get("porosity") for n in unique}
-        return [curves[n] for n in names], np.array([np.nan if phi[n] is None else phi[n] for n in names], float)
+                    log=lambda m: self.log(f"{stage}: {m}"), beds_dir=self.beds_dir, progress=prog, plot=False,
+                    failures=failures)
+        ok = [n for n in unique if not failures or n not in failures]
+        self.used.update(ok)
+        curves = {n: read_record(self.runs_dir / n / "force_displacement.csv") for n in ok}
+        phi = {n: json.loads((self.runs_dir / n / "summary.json").read_text()).get("porosity") for n in ok}
+        return [curves.get(n) for n in names], np.array([np.nan if phi.get(n) is None else phi[n] for n in names],
+                                                        float)
 
     def _design(self) -> Surrogate:
         """The design's runs and their surrogate. The baseline is pressed on design_seeds packings
         and averaged; every effect level is pressed on the first effect_seeds of them and enters
         as its change against the baseline on the same packing, averaged over those packings
-        (common random numbers: a packing's own high or low level cancels)."""
+        (common random numbers: a packing's own high or low level cancels).
+
+        An effect level whose bed or press becomes unstable leaves the design (at every friction,
+        so the design stays a grid), and an effect without a level left leaves the candidates; both
+        are reported (self.dropped). A baseline run that fails stops the discovery."""
         s, tests = self.s, self.tests
-        sur = Surrogate(tests, s.frictions, s.grid_points, self.force_scale)
         seeds = self.seeds[:s.design_seeds]
         n = len(tests)
+        fx_seeds = seeds[:s.effect_seeds]
         base_cfgs = [self._config(t, seed=sd, friction=mu)
                      for mu in s.frictions for sd in seeds for t in tests]
-        plan = [(e, row, lv) for e in self.candidates if e not in ANALYTIC
-                for row in range(len(s.frictions)) for lv in s.levels[e]]
-        fx_seeds = seeds[:s.effect_seeds]
-        fx_cfgs = [self._config(t, seed=sd, friction=s.frictions[row], effects={e: float(lv)})
-                   for e, row, lv in plan for sd in fx_seeds for t in tests]
-        self.log(f"design: baseline {len(s.frictions)} frictions x {len(seeds)} packings x {n} tests, effects "
-                 f"{len(plan)} points x {len(fx_seeds)} packings x {n} tests: {len(base_cfgs) + len(fx_cfgs)} presses")
-        curves, phis = self._press("design", base_cfgs + fx_cfgs)
+        base_names = {run_name(c) for c in base_cfgs}
+        while True:
+            plan = [(e, row, lv) for e in self.candidates if e not in ANALYTIC
+                    for row in range(len(s.frictions)) for lv in self.levels[e]]
+            fx = [((e, lv), self._config(t, seed=sd, friction=s.frictions[row], effects={e: float(lv)}))
+                  for e, row, lv in plan for sd in fx_seeds for t in tests]
+            fx_cfgs = [c for _, c in fx]
+            self.log(f"design: baseline {len(s.frictions)} frictions x {len(seeds)} packings x {n} tests, effects "
+                     f"{len(plan)} points x {len(fx_seeds)} packings x {n} tests: "
+                     f"{len(base_cfgs) + len(fx_cfgs)} presses")
+            failures: dict = {}
+            curves, phis = self._press("design", base_cfgs + fx_cfgs, failures)
+            if not failures:
+                break
+            hit = [name for name in failures if name in base_names]
+            if hit:
+                raise SimulationError(f"the baseline cannot be simulated: {failures[hit[0]]}")
+            for (e, lv), c in fx:
+                if run_name(c) in failures and lv in self.levels[e]:
+                    self.levels[e].remove(lv)
+                    self.dropped.append({"effect": e, "strength": float(lv), "message": failures[run_name(c)]})
+                    self.log(f"design: {e} at {lv:g} is left out, its runs are unstable")
+            for e in [e for e in self.candidates if e in self.levels and not self.levels[e]]:
+                self.candidates.remove(e)
+                self.log(f"design: {e} leaves the candidates, none of its levels could be simulated")
         self._raw = {"curves": curves, "phis": phis, "plan": plan, "seeds": len(seeds), "fx_seeds": len(fx_seeds),
                      "base": len(base_cfgs)}
         m = len(seeds) * n
@@ -979,7 +1008,16 @@ class Discovery:
         for cand in order:
             e, p = cand["effect"], cand["_param"]
             fx_strength = (1.0 / p) if e == RIG else p
-            curves, phi = self._verify("improved", round(cand["friction"], 4), {e: float(f"{fx_strength:.6g}")})
+            try:
+                curves, phi = self._verify("improved", round(cand["friction"], 4), {e: float(f"{fx_strength:.6g}")})
+            except SimulationError as exc:  # not borne out: the fitted model cannot be run
+                self.log(f"{e}: its real runs are unstable: {exc}")
+                self.dropped.append({"effect": e, "strength": cand["strength"], "message": str(exc),
+                                     "stage": "verification"})
+                verification.append({"effect": e, "strength": cand["strength"], "friction": round(cand["friction"], 4),
+                                     "gap_after": None, "porosity_gap_after": None, "real_runs_chi2": None,
+                                     "borne_out": False, "unstable": str(exc)})
+                continue
             pred = [np.interp(t.d, d, f) for t, (d, f) in zip(tests, curves)]
             gap, phi_gap = self.rmse(pred), self.rmse_porosity(phi)
             chi = self.chi2(pred) + self.chi2_porosity(phi)
@@ -1000,14 +1038,17 @@ class Discovery:
         for c in cands:
             c.pop("_param")
         if rejected and winner is None:
-            gaps = ", ".join(f"{r['gap_after']:.3g}" for r in rejected)
-            if len(rejected) == 1:
+            gaps = ", ".join("unstable runs" if r["gap_after"] is None else f"{r['gap_after']:.3g} N" for r in rejected)
+            if len(rejected) == 1 and rejected[0].get("unstable"):
+                reason = (f"{rejected[0]['effect']} scored best on the surrogate, but its real runs became unstable "
+                          "(see the runs left out below)")
+            elif len(rejected) == 1:
                 reason = (f"{rejected[0]['effect']} scored best on the surrogate but did not shrink the gap in "
-                          f"real runs ({gap_before:.3g} -> {gaps} N)")
+                          f"real runs ({gap_before:.3g} N -> {gaps})")
             else:
                 others = ", ".join(r["effect"] for r in rejected[1:])
                 reason = (f"{rejected[0]['effect']} scored best on the surrogate and {others} could not be told "
-                          f"from it, but none of them shrank the gap in real runs ({gap_before:.3g} -> {gaps} N)")
+                          f"from it, but none of them shrank the gap in real runs ({gap_before:.3g} N -> {gaps})")
         elif winner is None and within_noise:
             reason = (f"the baseline fits within the noise (p = {p_b:.2g}) and no candidate beats it by the AIC "
                       "margin and on held-out conditions")
@@ -1047,6 +1088,7 @@ class Discovery:
             "verification": verification,
             "confidence": self._confidence(winner, tie, cands, baseline, rejected),
             "reason": reason, "rejected_after_verification": rejected or None, "tie": tie, "noise": noise,
+            "unstable": self.dropped or None,
             "porosity": ({**porosity_noise, "laying_effects": True,
                           "baseline_surrogate": float(np.mean(sur.predict_porosity(None, mu_b)[self.phi_tests])),
                           "measured_mean": float(np.mean(self.phi_meas[self.phi_tests]))}
@@ -1062,7 +1104,7 @@ class Discovery:
                       for k, t in enumerate(tests)],
             "runs": len(self.used),
             "settings": {"friction_range": list(s.friction_range), "friction_levels": s.friction_levels,
-                         "effects": list(self.candidates), "levels": {k: list(v) for k, v in s.levels.items()
+                         "effects": list(self.candidates), "levels": {k: list(v) for k, v in self.levels.items()
                                                                     if k in self.candidates},
                          "noise_seeds": s.noise_seeds, "design_seeds": s.design_seeds,
                          "effect_seeds": s.effect_seeds, "bins": s.bins,
@@ -1368,6 +1410,9 @@ def report_markdown(rep: dict) -> str:
                   f"| baseline | - | {b['friction']:.3f} | {rep['gap_before']:.4g} | {_num4(rep['porosity_gap_before'])} | "
                   f"{rc['baseline']:.1f} | - |"]
         for v in rep["verification"]:
+            if v.get("unstable"):
+                lines.append(f"| {v['effect']} | {v['strength']:.4g} | {v['friction']:.3f} | unstable | - | - | no |")
+                continue
             lines.append(f"| {v['effect']} | {v['strength']:.4g} | {v['friction']:.3f} | {v['gap_after']:.4g} | "
                          f"{_num4(v['porosity_gap_after'])} | {v['real_runs_chi2']:.1f} | "
                          f"{'yes' if v['borne_out'] else 'no'} |")
@@ -1378,6 +1423,12 @@ def report_markdown(rep: dict) -> str:
                   "from it."]
     else:
         lines += ["No candidate qualified; only the baseline was run."]
+    if rep.get("unstable"):
+        lines += ["", "## Left out: runs that became unstable", "",
+                  "These effect strengths could not be simulated with this scene's time step; the design went on "
+                  "without them (a smaller `dt_safety` may make them run):", ""]
+        lines += [f"- {u['effect']} at {u['strength']:.4g}" + (" (verification)" if u.get("stage") else "")
+                  + f": {u['message']}" for u in rep["unstable"]]
     lines += _disagreement_lines(rep)
     lines += ["", "## Signatures", "",
               "Relative change of each test's mean force with the effect at mid-range, at the baseline friction"

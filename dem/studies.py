@@ -212,11 +212,25 @@ def _process_pool(jobs: int, workers: int | None):
     return pool, max(1, (os.cpu_count() or 1) // n)
 
 
+def _caught(job, *args):
+    """job(*args), with a SimulationError returned instead of raised (pool workers and Dask: a study
+    that goes on without the run that failed)."""
+    try:
+        return job(*args)
+    except SimulationError as exc:
+        return SimulationError(str(exc))
+
+
 def run_presses(runs, out, settle_with: CompressionConfig, scheduler=None, workers: int | None = None,
-                log=print, beds_dir=None, progress=None, plot: bool = True) -> list[dict]:
+                log=print, beds_dir=None, progress=None, plot: bool = True,
+                failures: dict | None = None) -> list[dict | None]:
     """Press every (name, config) in runs that has no out/name/summary.json yet; returns every run's
     summary in order. Beds live in beds_dir (default out/beds), one per distinct set of bed settings,
-    settled with settle_with's friction and damping. progress(done, total) after each press."""
+    settled with settle_with's friction and damping. progress(done, total) after each press.
+
+    A bed or press that becomes unstable raises its SimulationError, unless failures (a dict) is
+    given: then its runs are left out, failures[name] gets the message, their summaries are None
+    and the other runs go on. Nothing is written for a failed run, so a later call tries it again."""
     out = Path(out)
     beds_dir = Path(beds_dir) if beds_dir is not None else out / "beds"
     beds = {}
@@ -226,47 +240,68 @@ def run_presses(runs, out, settle_with: CompressionConfig, scheduler=None, worke
     missing = [(key, bc) for key, bc in beds.items() if not (beds_dir / f"bed_{key}.npz").exists()]
     for key, bc in missing:
         log(f"building bed {key} (layer {bc.layer_thickness} m, seed {bc.seed})")
+    failed_beds: dict[str, str] = {}
+
+    def outcome(result, on_fail):
+        if isinstance(result, SimulationError):
+            if failures is None:
+                raise result
+            log(f"unstable, left out: {result}")
+            on_fail(str(result))
+
     if scheduler or min(len(missing), workers or os.cpu_count() or 1) <= 1:
         for key, bc in missing:
-            ensure_bed(bc, beds_dir / f"bed_{key}.npz")
+            outcome(_caught(ensure_bed, bc, beds_dir / f"bed_{key}.npz"), lambda m, k=key: failed_beds.update({k: m}))
     else:  # several beds: one process each, one thread each (a small bed does not use two cores well)
         pool, threads = _process_pool(len(missing), workers)
         with pool:
-            list(pool.map(_bed_job, [bc.to_dict() for _, bc in missing],
-                          [str(beds_dir / f"bed_{key}.npz") for key, _ in missing], [threads] * len(missing)))
-    todo = [(n, c) for n, c in runs if not (out / n / "summary.json").exists()]
+            results = pool.map(_caught, [_bed_job] * len(missing), [bc.to_dict() for _, bc in missing],
+                               [str(beds_dir / f"bed_{key}.npz") for key, _ in missing], [threads] * len(missing))
+            for (key, _), result in zip(missing, results):
+                outcome(result, lambda m, k=key: failed_beds.update({k: m}))
+    todo = []
+    for n, c in runs:
+        key = bed_key(bed_config(c, settle_with))
+        if key in failed_beds:
+            failures[n] = failed_beds[key]
+        elif not (out / n / "summary.json").exists():
+            todo.append((n, c))
     log(f"{len(runs)} runs, {len(runs) - len(todo)} already done, {len(todo)} to run")
     jobs = [(c.to_dict(), str(beds_dir / f"bed_{bed_key(bed_config(c, settle_with))}.npz"), str(out / n))
             for n, c in todo]
     done = 0
+
+    def finished(name, result):
+        nonlocal done
+        outcome(result, lambda m: failures.update({name: m}))
+        done += 1
+        if progress:
+            progress(done, len(jobs))
+
     if jobs:
+        names = [n for n, _ in todo]
         if scheduler:
             from dask.distributed import Client, as_completed
             client = Client(scheduler) if isinstance(scheduler, str) else scheduler
             try:
-                futures = [client.submit(_press_job, *j, 1, plot, pure=False) for j in jobs]
+                futures = {client.submit(_caught, _press_job, *j, 1, plot, pure=False): n for n, j in zip(names, jobs)}
                 for f in as_completed(futures):
-                    f.result()
-                    done += 1
-                    if progress:
-                        progress(done, len(jobs))
+                    finished(futures[f], f.result())
             finally:
                 if isinstance(scheduler, str):
                     client.close()
         elif workers == 1 or len(jobs) == 1:  # in this process, on every core: no start-up cost
-            for j in jobs:
-                _press_job(*j, 0, plot)
-                done += 1
-                if progress:
-                    progress(done, len(jobs))
+            for n, j in zip(names, jobs):
+                finished(n, _caught(_press_job, *j, 0, plot))
         else:
             pool, threads = _process_pool(len(jobs), workers)
             with pool:
-                for _ in pool.map(_press_job, *zip(*jobs), [threads] * len(jobs), [plot] * len(jobs)):
-                    done += 1
-                    if progress:
-                        progress(done, len(jobs))
-    return [json.loads((out / name / "summary.json").read_text()) for name, _ in runs]
+                results = pool.map(_caught, [_press_job] * len(jobs), *zip(*jobs), [threads] * len(jobs),
+                                   [plot] * len(jobs))
+                for n, result in zip(names, results):
+                    finished(n, result)
+    failed = failures or {}
+    return [None if name in failed else json.loads((out / name / "summary.json").read_text()) for name, _ in runs]
 
 
 def run_sweep(cfg: CompressionConfig, vary: dict, out, scheduler: str | None = None,

@@ -526,6 +526,82 @@ def test_effect_below_the_detection_limit_is_not_misnamed(scene, effect):
         assert det["delta_chi2"][k] < det["threshold_chi2"]
 
 
+def test_an_unstable_effect_level_leaves_the_design_and_an_unstable_verification_is_not_borne_out(scene, monkeypatch):
+    """A press that blows up does not stop the discovery: the dashpot level whose presses fail leaves
+    the design (the other level stays), and the machine, which the surrogate finds in this file, is
+    not borne out when its real runs fail; the report lists both."""
+    import dem.studies as studies
+    from dataclasses import replace
+    from dem.errors import SimulationError
+    cfg, root = scene
+    csv = synthesize(cfg, TINY_CONDITIONS, root / "api_rig.csv", effects={"rig_compliance": 1e5},
+                     seed=TINY_MEASURED_SEEDS, noise=0.02, runs_dir=root / "runs", beds_dir=root / "beds",
+                     log=lambda m: None)
+    real_press, pressed = studies.press_from_bed, []
+
+    def press(c, bed_path, progress=None):
+        pressed.append(dict(c.effects))
+        if c.effects.get("viscous_damping", 0) > 0.5 or c.effects.get("rig_compliance"):
+            raise SimulationError("a clump moved further than its radius in one step")
+        return real_press(c, bed_path, progress)
+
+    monkeypatch.setattr(studies, "press_from_bed", press)
+    # 0.3 is the press-only design's level (cached after the tests above); 0.85 is new and fails
+    settings = replace(SETTINGS, effects=("rig_compliance", "viscous_damping"),
+                       levels={**SETTINGS.levels, "viscous_damping": (0.3, 0.85)})
+    logs = []
+    rep = discover(cfg, csv, root / "out_unstable", settings, runs_dir=root / "runs", beds_dir=root / "beds",
+                   workers=1, log=logs.append)
+    assert any(fx.get("viscous_damping") == 0.85 for fx in pressed)
+    assert rep["settings"]["levels"]["viscous_damping"] == [0.3]
+    assert {c["effect"] for c in rep["candidates"]} == {"rig_compliance", "viscous_damping"}
+    unstable = {(u["effect"], u.get("stage")): u for u in rep["unstable"]}
+    assert unstable[("viscous_damping", None)]["strength"] == 0.85
+    assert "a clump moved further than its radius" in unstable[("viscous_damping", None)]["message"]
+    assert "pressing " in unstable[("viscous_damping", None)]["message"]  # names the run
+    (tried,) = rep["verification"]
+    assert tried["effect"] == "rig_compliance" and not tried["borne_out"] and tried["unstable"]
+    assert ("rig_compliance", "verification") in unstable
+    assert rep["missing_effect"] == "none" and "became unstable" in rep["reason"]
+    md = (root / "out_unstable" / "report.md").read_text()
+    assert "## Left out: runs that became unstable" in md and "viscous_damping at 0.85" in md
+    assert "| rig_compliance |" in md and "| unstable |" in md
+    assert any("viscous_damping at 0.85 is left out" in m for m in logs)
+
+
+def test_a_bed_that_blows_up_leaves_out_its_runs_or_raises(tmp_path, monkeypatch):
+    """run_presses with failures: the runs on a bed that cannot be laid are reported, not written,
+    and the others are pressed; without it, the SimulationError reaches the caller."""
+    import dem.studies as studies
+    from dem.errors import SimulationError
+    cfg = apply_overrides(preset("quick"), list(TINY_SCENE)).check()
+    good, bad = cfg, apply_overrides(cfg, ["seed=5"]).check()
+
+    def lay(c, path, progress=None):
+        if c.seed == 5:
+            raise SimulationError(f"laying {path.name}: the bed exploded")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(b"bed")
+        return path
+
+    def press(cfg_dict, bed_path, folder, threads, plot=True):
+        from pathlib import Path
+        Path(folder).mkdir(parents=True, exist_ok=True)
+        (Path(folder) / "summary.json").write_text(json.dumps({"seed": cfg_dict["seed"]}))
+        return {}
+
+    monkeypatch.setattr(studies, "ensure_bed", lay)
+    monkeypatch.setattr(studies, "_press_job", press)
+    runs = [("good", good), ("bad", bad)]
+    failures = {}
+    out = studies.run_presses(runs, tmp_path / "runs", cfg, workers=1, log=lambda m: None, failures=failures)
+    assert out[0] == {"seed": 1} and out[1] is None
+    assert list(failures) == ["bad"] and "the bed exploded" in failures["bad"]
+    assert not (tmp_path / "runs" / "bad").exists()
+    with pytest.raises(SimulationError, match="the bed exploded"):
+        studies.run_presses(runs, tmp_path / "runs", cfg, workers=1, log=lambda m: None)
+
+
 # ----- hidden effects that act while the bed is laid (the porosity column) -----------------------
 # The same tiny scene with laying_effects: the synthetic beds are laid with the hidden effect on, so
 # the files' porosities carry it, and the workflow lays its design's beds with each effect on and
