@@ -261,3 +261,15 @@ def test_the_answer_names_a_tie_and_marks_a_fit_on_its_design_edge(tmp_path):
     assert "porosity gap" not in text  # a file without porosities
     text = answer_markdown({**rep, "porosity_gap_before": 0.0362, "porosity_gap_after": 0.0041}, tmp_path)
     assert "porosity gap **0.0362 → 0.0041**" in text
+
+
+def test_the_answer_points_out_runs_left_out_as_unstable(tmp_path):
+    from workbench.discover_panel import answer_markdown
+    rep = {"missing_effect": "none", "strength": None, "reason": "rig_compliance scored best on the surrogate, but "
+           "its real runs became unstable", "friction_baseline": 0.2, "gap_before": 39.2, "gap_after": 39.2,
+           "confidence": None, "runs": 60,
+           "unstable": [{"effect": "viscous_damping", "strength": 0.85, "message": "pressing run_x: ..."}]}
+    text = answer_markdown(rep, tmp_path)
+    assert "No missing effect" in text and "became unstable" in text
+    assert "left out, unstable: `viscous_damping` 0.85" in text
+    assert "left out" not in answer_markdown({**rep, "unstable": None}, tmp_path)

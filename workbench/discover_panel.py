@@ -123,6 +123,9 @@ def answer_markdown(rep: dict, out: Path) -> str:
         head = (f"### No missing effect\n\n{rep.get('reason', '')} · friction {rep['friction_baseline']:.3f}  \n")
     conf = rep.get("confidence")
     tail = f" · confidence {conf:.2f}" if conf is not None else ""
+    if rep.get("unstable"):
+        left = ", ".join(f"`{u['effect']}` {u['strength']:.3g}" for u in rep["unstable"])
+        tail += f" · **left out, unstable: {left}** (see the report)"
     return head + gap + tail + f" · {rep.get('runs', '?')} simulations  \nfiles in `{out}`"
 
 
