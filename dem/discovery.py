@@ -807,10 +807,8 @@ class Discovery:
         seen = [st for st, d in zip(strengths, delta) if d >= threshold]
         if model == RIG:
             summary = f"k_rig <= {max(seen):.3g}" if seen else "not within the design range"
-        elif model == "wall_friction":
-            summary = (", ".join(f"{st:.3g}" for st in seen) if seen else "not within the design range")
         else:
-            summary = f">= {min(seen):.3g}" if seen else "not within the design range"
+            summary = detectable_ranges(strengths, [d >= threshold for d in delta])
         return {"threshold_chi2": threshold, "strengths": strengths, "delta_chi2": [float(d) for d in delta],
                 "detectable": summary}
 
@@ -1215,6 +1213,36 @@ def choose_effect(qualified: list[dict], tie_aic: float) -> tuple[dict | None, d
         tie["decided_by_design_edge"] = True
         winner = inside[0]
     return winner, tie
+
+
+def detectable_ranges(strengths, seen) -> str:
+    """The strengths at which an effect is seen, as ranges of the grid (ascending): "<= a" from the
+    grid's low end, ">= b" to its top end, "a-b" between, joined by "or" (soft Hertz contacts and very
+    stiff ones, frictionless and rough side walls: an effect can show at both ends of its range)."""
+    runs, k = [], 0
+    while k < len(seen):
+        if not seen[k]:
+            k += 1
+            continue
+        j = k
+        while j + 1 < len(seen) and seen[j + 1]:
+            j += 1
+        runs.append((k, j))
+        k = j + 1
+    if not runs:
+        return "not within the design range"
+    last = len(seen) - 1
+    parts = []
+    for a, b in runs:
+        if a == 0 and b == last:
+            parts.append("all of the design range")
+        elif a == 0:
+            parts.append(f"<= {strengths[b]:.3g}")
+        elif b == last:
+            parts.append(f">= {strengths[a]:.3g}")
+        else:
+            parts.append(f"{strengths[a]:.3g}-{strengths[b]:.3g}")
+    return " or ".join(parts)
 
 
 def _pooled_correlation(rel_dev) -> float:

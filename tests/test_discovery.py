@@ -142,6 +142,18 @@ def test_effect_strength_lists_parse_and_refuse_what_is_not_one():
             parse_strengths(bad)
 
 
+def test_detection_limits_read_as_ranges_at_either_end_of_the_design():
+    """Soft Hertz contacts and very stiff ones both show, the middle does not: the report must not
+    say ">= 1e7" (all of it) for G seen at 1e7-1.33e7 and 2.26e8-3e8."""
+    from dem.discovery import detectable_ranges
+    g = [1e7, 1.33e7, 1.76e7, 5.48e7, 1.7e8, 2.26e8, 3e8]
+    assert detectable_ranges(g, [True, True, False, False, False, True, True]) == "<= 1.33e+07 or >= 2.26e+08"
+    assert detectable_ranges(g, [False] * 4 + [True] * 3) == ">= 1.7e+08"
+    assert detectable_ranges(g, [False, True, True, False, False, False, False]) == "1.33e+07-1.76e+07"
+    assert detectable_ranges(g, [True] * 7) == "all of the design range"
+    assert detectable_ranges(g, [False] * 7) == "not within the design range"
+
+
 def test_pooled_correlation_recovers_an_equicorrelated_scatter():
     rng = np.random.default_rng(3)
     for rho in (0.0, 0.5, 0.8):
