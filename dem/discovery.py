@@ -1083,7 +1083,7 @@ class Discovery:
             "gap_before": gap_before, "gap_after": gap_after,
             "porosity_gap_before": phi_gap_before, "porosity_gap_after": phi_gap_after,
             "real_runs_chi2": real_chi2,
-            "verification": verification,
+            "verification": verification, "verification_seeds": self.verify_seeds,
             "confidence": self._confidence(winner, tie, cands, baseline, rejected),
             "reason": reason, "rejected_after_verification": rejected or None, "tie": tie, "noise": noise,
             "unstable": self.dropped or None,
@@ -1144,10 +1144,23 @@ class Discovery:
                 alike.append(c)
         return alike
 
+    @property
+    def verify_seeds(self) -> list[int]:
+        """The packings of the real runs: the design's own, or, when the beds are laid with the
+        effects (porosities scored), as many packings the design never used. A bed laid with an
+        effect is a new packing, so its porosity and force differ from the baseline's by the draw as
+        well as by the effect; real runs on the design's seeds would replay the very draw the fit
+        was chosen on (a control was named frictionless side walls so: docs/discovery.md, session 11)."""
+        k = self.s.design_seeds
+        if not self.use_phi:
+            return self.seeds[:k]
+        first = len(self.seeds)
+        return [self.cfg.seed + 1000 * (first + j) for j in range(k)]
+
     def _verify(self, stage: str, friction: float, effects: dict) -> tuple[list[tuple], np.ndarray]:
-        """Real runs of a model at its fitted settings: per test, the mean curve over the design seeds
+        """Real runs of a model at its fitted settings: per test, the mean curve over verify_seeds
         and the mean porosity of their beds, (n_tests,)."""
-        seeds = self.seeds[:self.s.design_seeds]
+        seeds = self.verify_seeds
         n = len(self.tests)
         curves, phi = self._press(stage, [self._config(t, seed=sd, friction=friction, effects=effects)
                                           for sd in seeds for t in self.tests])
@@ -1430,7 +1443,11 @@ def report_markdown(rep: dict) -> str:
                   "out, so the candidates qualify on the AIC alone; tests at a second velocity or thickness "
                   "would check that an effect predicts conditions it was not fitted to."]
     phi = bool(rep.get("porosity"))
-    lines += ["", "## Verification (real runs on the design's packings)", ""]
+    seeds = rep.get("verification_seeds")
+    fresh = bool(rep.get("porosity")) and seeds is not None
+    lines += ["", "## Verification (real runs on " + (f"{len(seeds)} packings the design did not use, seeds "
+              f"{', '.join(map(str, seeds))}: beds laid with an effect are new packings)" if fresh
+              else "the design's packings)"), ""]
     if rep.get("verification"):
         rc = rep["real_runs_chi2"]
         lines += ["| model | strength | friction | gap [N] | porosity gap | chi-square | borne out |",
