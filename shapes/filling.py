@@ -188,6 +188,16 @@ def _inscribed(grid: SolidGrid):
     return edt, np.where(solid, np.maximum(edt - 0.5 * grid.h, 0.5 * grid.h), 0.0)
 
 
+def _tip_cell(pts: np.ndarray, rr: np.ndarray, axis: int, sign: float, h: float) -> int:
+    """Index of the cell whose inscribed sphere reaches furthest along sign x axis (pts (k, 3),
+    rr (k,) [mm]; the first index among equal reaches). Many cells reach equally far (cell index plus
+    the square root of an integer distance take equal values), so the reach is rounded to 1e-6 cells
+    first: unrounded, the last bits of the cell size h, which differ between BLAS kernels (the
+    outlines are rotated by a matrix product), chose among them and changed the whole fill."""
+    reach = np.round((sign * pts[:, axis] + rr) / h * 1e6)
+    return int(np.argmax(reach))
+
+
 def score_union(grid: SolidGrid, centres: np.ndarray, radii: np.ndarray) -> float:
     """Voxel accuracy of a sphere union against the solid: mean IoU of the three axis projections
     minus 2 |volume error| minus half the summed |L/W/H error| (higher is better)."""
@@ -255,7 +265,7 @@ def fitted_fill_small(grid: SolidGrid, max_spheres: int, refine: bool = True, n_
         for axis, sgn in tips:
             if len(radii) >= max_spheres:
                 break
-            k = int(np.argmax(sgn * pts_all[:, axis] + rr_all))
+            k = _tip_cell(pts_all, rr_all, axis, sgn, h)
             place(pts_all[k], rr_all[k])
         flat = count.reshape(-1)
         while len(radii) < max_spheres:
@@ -318,7 +328,7 @@ def fitted_fill_cover(grid: SolidGrid, max_spheres: int, coverage: float = 0.995
         for sign in (1.0, -1.0):
             if len(chosen) >= max_spheres:
                 break
-            k = int(np.argmax(sign * pts[:, axis] + rr))
+            k = _tip_cell(pts, rr, axis, sign, h)
             n_cov += voxels.add_cover_ball(solid, count, lo, h, pts[k], rr[k])
             chosen.append(k)
     cells = np.column_stack(np.unravel_index(inside, solid.shape)).astype(np.int64)

@@ -14,6 +14,22 @@ import numba as nb
 import numpy as np
 
 
+# Distances between cell centres are h sqrt(n), so a distance over a bin of h / 4 is often an exact
+# integer, which rounding noise in h (its last bits differ between BLAS kernels) puts on either side:
+# bins are taken with a tolerance far below the nearest non-integer value (1 / (2 m) for bin m).
+BIN_TOL = 1e-7
+
+
+@nb.njit(cache=True, nogil=True)
+def _bin_floor(x):
+    return int(math.floor(x + BIN_TOL))
+
+
+@nb.njit(cache=True, nogil=True)
+def _bin_ceil(x):
+    return int(math.ceil(x - BIN_TOL))
+
+
 @nb.njit(cache=True, nogil=True)
 def _span(lo, h, n, c, r):
     """First and one-past-last cell index along one axis of the box around [c - r, c + r]."""
@@ -86,7 +102,7 @@ def radial_gain(solid, count, lo, h, c, r_box, r_own, r_hi, step):
                     continue
                 others = count[i, j, k] - (1 if d <= r_own else 0)
                 if others == 0:
-                    hist[int(d / step)] += 1.0 if solid[i, j, k] else -1.0
+                    hist[_bin_floor(d / step)] += 1.0 if solid[i, j, k] else -1.0
     for b in range(1, nb_):
         hist[b] += hist[b - 1]
     return hist
@@ -125,8 +141,8 @@ def best_candidate(solid, count, lo, h, pts, r0, box_lo, box_hi, step, ids, memo
                     break
         if not fresh:
             gain = radial_gain(solid, count, lo, h, c, r_hi, -1.0, r_hi, step)
-            lo_bin = int(math.ceil(min(0.5 * r0[q], r_hi) / step))
-            hi_bin = int(math.floor(r_hi / step))
+            lo_bin = _bin_ceil(min(0.5 * r0[q], r_hi) / step)
+            hi_bin = _bin_floor(r_hi / step)
             memo[m, 2] = n_placed
             if hi_bin < lo_bin:
                 memo[m, 1] = -1.0
@@ -160,8 +176,8 @@ def refine_pass(solid, count, lo, h, centres, radii, order, r_cap, step):
         r_hi = min(r + grow, r_cap[i])
         r_lo = max(0.5 * h, r - grow)
         gain = radial_gain(solid, count, lo, h, c, max(r_hi, r), r, r_hi, step)
-        b0 = int(math.ceil(r_lo / step))
-        b1 = int(math.floor(r_hi / step))
+        b0 = _bin_ceil(r_lo / step)
+        b1 = _bin_floor(r_hi / step)
         if b1 < b0:
             continue
         best = b0
