@@ -546,7 +546,8 @@ def test_an_unstable_effect_level_leaves_the_design_and_an_unstable_verification
     from dataclasses import replace
     from dem.errors import SimulationError
     cfg, root = scene
-    csv = synthesize(cfg, TINY_CONDITIONS, root / "api_rig.csv", effects={"rig_compliance": 1e5},
+    # a machine of its own strength: its fitted verification runs are not among the other tests' cached ones
+    csv = synthesize(cfg, TINY_CONDITIONS, root / "unstable_rig.csv", effects={"rig_compliance": 1.3e5},
                      seed=TINY_MEASURED_SEEDS, noise=0.02, runs_dir=root / "runs", beds_dir=root / "beds",
                      log=lambda m: None)
     real_press, pressed = studies.press_from_bed, []
@@ -564,7 +565,7 @@ def test_an_unstable_effect_level_leaves_the_design_and_an_unstable_verification
     logs = []
     rep = discover(cfg, csv, root / "out_unstable", settings, runs_dir=root / "runs", beds_dir=root / "beds",
                    workers=1, log=logs.append)
-    assert any(fx.get("viscous_damping") == 0.85 for fx in pressed)
+    assert any(fx.get("viscous_damping") == 0.85 for fx in pressed) and any(fx.get("rig_compliance") for fx in pressed)
     assert rep["settings"]["levels"]["viscous_damping"] == [0.3]
     assert {c["effect"] for c in rep["candidates"]} == {"rig_compliance", "viscous_damping"}
     unstable = {(u["effect"], u.get("stage")): u for u in rep["unstable"]}
