@@ -623,8 +623,11 @@ def test_a_bed_that_blows_up_leaves_out_its_runs_or_raises(tmp_path, monkeypatch
 # packing). Rolling resistance and wall friction both loosen the bed and, pressed, soften it within
 # the packing scatter: in this narrow box they are confounded, and the workflow must say so (a tie
 # whose contenders reproduce each other's fitted prediction within the AIC margin) rather than name one
-# of them with false confidence.
-LAID_SETTINGS = tiny_laid_settings()
+# of them with false confidence. Contact dashpots are left out of this design: on a frictionless,
+# damped rainfall they stay below their detection limit (docs/discovery.md, session 7), their beds are
+# the slowest to lay (a shorter time step), and CI tests them on the poured scene below; the full
+# competition is benchmarks/discovery_confusion.py.
+LAID_SETTINGS = tiny_laid_settings(effects=("rig_compliance", "hertz_contact", "rolling_resistance", "wall_friction"))
 LAID_HIDDEN = {"wall_friction": 1.0, "rolling_resistance": 0.6}
 
 
