@@ -370,7 +370,13 @@ def test_cross_correlation_recovers_the_correlation_between_two_tests():
 
 
 # ----- hidden effects on the tiny scene ---------------------------------------------------------
-SETTINGS = tiny_settings(use_porosity=False)
+# Contact dashpots are not among the press-only CI candidates: they do not act in a press (docs/discovery.md,
+# session 10: +1.8 +- 2.8 % at 0.2 m/s), and their presses, at a shorter time step, were half the cost
+# of this design. A hidden dashpot file must still not be given another name (BELOW_LIMIT); the
+# command line's tiny design keeps them (benchmarks/discovery_confusion.py: `none` 3/3 for the
+# controls and for hidden dashpots with every candidate).
+PRESS_EFFECTS = tuple(e for e in EFFECTS if e != "viscous_damping")
+SETTINGS = tiny_settings(use_porosity=False, effects=PRESS_EFFECTS)
 # Hidden effects the tiny scene shows (docs/discovery.md): a machine of 1e5 N/m and soft Hertz
 # contacts (G 2e7 Pa: a softer, more curved response). (strength, strength tolerance, gap ratio):
 # 30 % and half the gap for the machine, as the issue asks. For Hertz the fitted G is 1.03e7 Pa
@@ -438,7 +444,7 @@ def test_negative_control_answers_none(scene):
     rep = _discover(scene, {}, "none")
     assert rep["missing_effect"] == "none", json.dumps(rep["candidates"], indent=1)[:2000]
     assert rep["gap_after"] == rep["gap_before"]
-    assert {c["effect"] for c in rep["candidates"]} == set(EFFECTS)
+    assert {c["effect"] for c in rep["candidates"]} == set(PRESS_EFFECTS)
     assert len(rep["tests"]) == len(TINY_CONDITIONS) * len(TINY_MEASURED_SEEDS)
     # the scene's packing scatter, the reason it can show effects the earlier scene could not
     assert rep["noise"]["seed_relative_scatter"] < 0.25
@@ -481,7 +487,7 @@ def test_synthesize_and_discover_from_the_command_line(scene, capsys):
     assert "--ignore-porosity" in capsys.readouterr().err
     out = root / "cli_discover"
     assert main(["discover", "--measured", str(cli), "--preset", "tiny", "--design", "tiny", "--ignore-porosity",
-                 "--out", str(out)] + common) == 0
+                 "--effects", ",".join(PRESS_EFFECTS), "--out", str(out)] + common) == 0
     rep = json.loads((out / "report.json").read_text())
     assert rep["missing_effect"] == "rig_compliance" and rep["strength"] == pytest.approx(1e5, rel=0.3)
     assert rep["settings"]["design_seeds"] == 3 and rep["gap_after"] <= 0.5 * rep["gap_before"]
@@ -532,14 +538,16 @@ def test_effect_below_the_detection_limit_is_not_misnamed(scene, effect):
     strength = BELOW_LIMIT[effect]
     rep = _discover(scene, {effect: strength}, effect)
     assert rep["missing_effect"] in ("none", effect), json.dumps(rep["candidates"], indent=1)[:2000]
-    if rep["missing_effect"] == "none":
+    if effect not in SETTINGS.effects:  # not a candidate here: no other effect may stand in for it
+        assert rep["missing_effect"] == "none"
+    elif rep["missing_effect"] == "none":
         det = next(c for c in rep["candidates"] if c["effect"] == effect)["detection"]
         k = int(np.argmin([abs(st - strength) for st in det["strengths"]]))
         assert det["delta_chi2"][k] < det["threshold_chi2"]
 
 
 def test_an_unstable_effect_level_leaves_the_design_and_an_unstable_verification_is_not_borne_out(scene, monkeypatch):
-    """A press that blows up does not stop the discovery: the dashpot level whose presses fail leaves
+    """A press that blows up does not stop the discovery: the rolling-resistance level whose presses fail leaves
     the design (the other level stays), and the machine, which the surrogate finds in this file, is
     not borne out when its real runs fail; the report lists both."""
     import dem.studies as studies
@@ -554,32 +562,32 @@ def test_an_unstable_effect_level_leaves_the_design_and_an_unstable_verification
 
     def press(c, bed_path, progress=None):
         pressed.append(dict(c.effects))
-        if c.effects.get("viscous_damping", 0) > 0.5 or c.effects.get("rig_compliance"):
+        if c.effects.get("rolling_resistance", 0) > 0.5 or c.effects.get("rig_compliance"):
             raise SimulationError("a clump moved further than its radius in one step")
         return real_press(c, bed_path, progress)
 
     monkeypatch.setattr(studies, "press_from_bed", press)
     # 0.3 is the press-only design's level (cached after the tests above); 0.85 is new and fails
-    settings = replace(SETTINGS, effects=("rig_compliance", "viscous_damping"),
-                       levels={**SETTINGS.levels, "viscous_damping": (0.3, 0.85)})
+    settings = replace(SETTINGS, effects=("rig_compliance", "rolling_resistance"),
+                       levels={**SETTINGS.levels, "rolling_resistance": (0.3, 0.85)})
     logs = []
     rep = discover(cfg, csv, root / "out_unstable", settings, runs_dir=root / "runs", beds_dir=root / "beds",
                    workers=1, log=logs.append)
-    assert any(fx.get("viscous_damping") == 0.85 for fx in pressed) and any(fx.get("rig_compliance") for fx in pressed)
-    assert rep["settings"]["levels"]["viscous_damping"] == [0.3]
-    assert {c["effect"] for c in rep["candidates"]} == {"rig_compliance", "viscous_damping"}
+    assert any(fx.get("rolling_resistance") == 0.85 for fx in pressed) and any(fx.get("rig_compliance") for fx in pressed)
+    assert rep["settings"]["levels"]["rolling_resistance"] == [0.3]
+    assert {c["effect"] for c in rep["candidates"]} == {"rig_compliance", "rolling_resistance"}
     unstable = {(u["effect"], u.get("stage")): u for u in rep["unstable"]}
-    assert unstable[("viscous_damping", None)]["strength"] == 0.85
-    assert "a clump moved further than its radius" in unstable[("viscous_damping", None)]["message"]
-    assert "pressing " in unstable[("viscous_damping", None)]["message"]  # names the run
+    assert unstable[("rolling_resistance", None)]["strength"] == 0.85
+    assert "a clump moved further than its radius" in unstable[("rolling_resistance", None)]["message"]
+    assert "pressing " in unstable[("rolling_resistance", None)]["message"]  # names the run
     (tried,) = rep["verification"]
     assert tried["effect"] == "rig_compliance" and not tried["borne_out"] and tried["unstable"]
     assert ("rig_compliance", "verification") in unstable
     assert rep["missing_effect"] == "none" and "became unstable" in rep["reason"]
     md = (root / "out_unstable" / "report.md").read_text()
-    assert "## Left out: runs that became unstable" in md and "viscous_damping at 0.85" in md
+    assert "## Left out: runs that became unstable" in md and "rolling_resistance at 0.85" in md
     assert "| rig_compliance |" in md and "| unstable |" in md
-    assert any("viscous_damping at 0.85 is left out" in m for m in logs)
+    assert any("rolling_resistance at 0.85 is left out" in m for m in logs)
 
 
 def test_a_bed_that_blows_up_leaves_out_its_runs_or_raises(tmp_path, monkeypatch):
@@ -623,11 +631,13 @@ def test_a_bed_that_blows_up_leaves_out_its_runs_or_raises(tmp_path, monkeypatch
 # packing). Rolling resistance and wall friction both loosen the bed and, pressed, soften it within
 # the packing scatter: in this narrow box they are confounded, and the workflow must say so (a tie
 # whose contenders reproduce each other's fitted prediction within the AIC margin) rather than name one
-# of them with false confidence. Contact dashpots are left out of this design: on a frictionless,
-# damped rainfall they stay below their detection limit (docs/discovery.md, session 7), their beds are
-# the slowest to lay (a shorter time step), and CI tests them on the poured scene below; the full
-# competition is benchmarks/discovery_confusion.py.
-LAID_SETTINGS = tiny_laid_settings(effects=("rig_compliance", "hertz_contact", "rolling_resistance", "wall_friction"))
+# of them with false confidence. The candidates here are the two loosening effects and the machine
+# (free: it lays no bed). Contact dashpots stay below their detection limit on a frictionless, damped
+# rainfall (docs/discovery.md, session 7), their beds are the slowest to lay, and CI tests them on the
+# poured scene below; soft Hertz contacts are tested press-only above. Their 21 beds and 180 presses
+# would put the discovery tests over their 10 minutes of CI; the full competition on this scene is
+# benchmarks/discovery_confusion.py (docs/discovery.md, "At a glance").
+LAID_SETTINGS = tiny_laid_settings(effects=("rig_compliance", "rolling_resistance", "wall_friction"))
 LAID_HIDDEN = {"wall_friction": 1.0, "rolling_resistance": 0.6}
 
 
