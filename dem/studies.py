@@ -212,6 +212,41 @@ def _process_pool(jobs: int, workers: int | None):
     return pool, max(1, (os.cpu_count() or 1) // n)
 
 
+_SHARED_POOL: dict = {"workers": 0, "pool": None}
+
+
+def _pool_for(jobs: int, workers: int | None):
+    """(the process pool of this process's studies, numba threads per job). One pool of `workers`
+    processes (default one per core) is started on first use and kept: every later call reuses it,
+    so its start (about a second) and each worker's first kernel load are paid once per process, not
+    once per stage of a discovery. Threads: the cores shared among min(jobs, workers) jobs."""
+    n = max(1, workers or os.cpu_count() or 1)
+    if _SHARED_POOL["pool"] is None or _SHARED_POOL["workers"] != n:
+        _drop_shared_pool()
+        _SHARED_POOL["pool"], _ = _process_pool(n, n)
+        _SHARED_POOL["workers"] = n
+    return _SHARED_POOL["pool"], max(1, (os.cpu_count() or 1) // min(jobs, n))
+
+
+def _drop_shared_pool(wait: bool = True) -> None:
+    """Shut the shared pool down (a later call starts a new one)."""
+    pool, _SHARED_POOL["pool"], _SHARED_POOL["workers"] = _SHARED_POOL["pool"], None, 0
+    if pool is not None:
+        pool.shutdown(wait=wait, cancel_futures=True)
+
+
+def _map_on_pool(fn, jobs: int, workers: int | None, *columns, tail=()):
+    """pool.map(fn, *columns, threads, *tail) on the shared pool, in order, lazily. If anything goes
+    wrong (a job's exception, an interrupt, a worker killed), the pool is dropped: a broken pool is
+    never reused, and the next call starts a fresh one."""
+    pool, threads = _pool_for(jobs, workers)
+    try:
+        yield from pool.map(fn, *columns, [threads] * jobs, *tail)
+    except (Exception, KeyboardInterrupt):
+        _drop_shared_pool(wait=False)
+        raise
+
+
 def _caught(job, *args):
     """job(*args), with a SimulationError returned instead of raised (pool workers and Dask: a study
     that goes on without the run that failed)."""
@@ -253,12 +288,10 @@ def run_presses(runs, out, settle_with: CompressionConfig, scheduler=None, worke
         for key, bc in missing:
             outcome(_caught(ensure_bed, bc, beds_dir / f"bed_{key}.npz"), lambda m, k=key: failed_beds.update({k: m}))
     else:  # several beds: one process each, one thread each (a small bed does not use two cores well)
-        pool, threads = _process_pool(len(missing), workers)
-        with pool:
-            results = pool.map(_caught, [_bed_job] * len(missing), [bc.to_dict() for _, bc in missing],
-                               [str(beds_dir / f"bed_{key}.npz") for key, _ in missing], [threads] * len(missing))
-            for (key, _), result in zip(missing, results):
-                outcome(result, lambda m, k=key: failed_beds.update({k: m}))
+        results = _map_on_pool(_caught, len(missing), workers, [_bed_job] * len(missing),
+                               [bc.to_dict() for _, bc in missing], [str(beds_dir / f"bed_{key}.npz") for key, _ in missing])
+        for (key, _), result in zip(missing, results):
+            outcome(result, lambda m, k=key: failed_beds.update({k: m}))
     todo = []
     for n, c in runs:
         key = bed_key(bed_config(c, settle_with))
@@ -294,12 +327,10 @@ def run_presses(runs, out, settle_with: CompressionConfig, scheduler=None, worke
             for n, j in zip(names, jobs):
                 finished(n, _caught(_press_job, *j, 0, plot))
         else:
-            pool, threads = _process_pool(len(jobs), workers)
-            with pool:
-                results = pool.map(_caught, [_press_job] * len(jobs), *zip(*jobs), [threads] * len(jobs),
-                                   [plot] * len(jobs))
-                for n, result in zip(names, results):
-                    finished(n, result)
+            results = _map_on_pool(_caught, len(jobs), workers, [_press_job] * len(jobs), *zip(*jobs),
+                                   tail=([plot] * len(jobs),))
+            for n, result in zip(names, results):
+                finished(n, result)
     failed = failures or {}
     return [None if name in failed else json.loads((out / name / "summary.json").read_text()) for name, _ in runs]
 

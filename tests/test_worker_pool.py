@@ -47,3 +47,22 @@ def test_workers_exit_when_the_parent_is_killed(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def test_the_study_pool_is_kept_between_calls_and_dropped_when_a_job_fails():
+    """Every stage of a discovery reuses one pool (its start and its workers' kernel load are paid
+    once); a job that raises drops it, so a broken pool is never used again."""
+    import pytest
+    from dem import studies
+    studies._drop_shared_pool()
+    first, _ = studies._pool_for(2, 2)
+    again, threads = studies._pool_for(5, 2)
+    assert again is first and threads == max(1, (os.cpu_count() or 1) // 2)
+    assert list(studies._map_on_pool(max, 2, 2, [-5, 10 ** 6])) == [threads, 10 ** 6]  # max(x, threads)
+    assert studies._pool_for(2, 2)[0] is first
+    with pytest.raises(ValueError):
+        list(studies._map_on_pool(int, 2, 2, ["not a number", "7"]))
+    assert studies._SHARED_POOL["pool"] is None
+    fresh, _ = studies._pool_for(2, 2)
+    assert fresh is not first and list(studies._map_on_pool(max, 1, 2, [0])) == [os.cpu_count() or 1]
+    studies._drop_shared_pool()
