@@ -1387,7 +1387,7 @@ def report_markdown(rep: dict) -> str:
              f"**Missing effect: `{rep['missing_effect']}`**"
              + (f", strength {rep['strength']:.4g} ({rep['strength_unit']}; {_range(rep['strength_range'])})"
                 if rep["strength"] is not None else "")
-             + f". {rep['reason'][0].upper() + rep['reason'][1:]}."
+             + f". {_sentence(rep['reason'])}."
              + (f" **Its fit sits at the end of the friction range ({rep['friction_with_effect']:.3g}): the "
                 "strength and its range hold for frictions within the range only; where friction and strength "
                 "trade off (soft contacts with more friction), a wider `--friction-range` moves them.**"
@@ -1493,6 +1493,15 @@ def report_markdown(rep: dict) -> str:
                      f"{t['points']} | {t['max_displacement_mm']:.3g} |")
     lines += ["", "![measured, baseline and improved curves](discovery.png)", ""]
     return "\n".join(lines)
+
+
+def _sentence(text: str) -> str:
+    """text as the start of a sentence: capitalised, unless it opens with an effect's name, which is
+    set as code (`wall_friction`, not Wall_friction)."""
+    first = text.split(" ", 1)[0]
+    if first in EFFECTS:
+        return f"`{first}`" + text[len(first):]
+    return text[:1].upper() + text[1:]
 
 
 def _disagreement_lines(rep) -> list[str]:

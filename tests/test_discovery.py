@@ -154,6 +154,12 @@ def test_detection_limits_read_as_ranges_at_either_end_of_the_design():
     assert detectable_ranges(g, [False] * 7) == "not within the design range"
 
 
+def test_a_reason_that_opens_with_an_effect_keeps_its_name():
+    from dem.discovery import _sentence
+    assert _sentence("wall_friction scored best on the surrogate") == "`wall_friction` scored best on the surrogate"
+    assert _sentence("the baseline fits within the noise") == "The baseline fits within the noise"
+
+
 def test_pooled_correlation_recovers_an_equicorrelated_scatter():
     rng = np.random.default_rng(3)
     for rho in (0.0, 0.5, 0.8):
