@@ -992,12 +992,26 @@ class Discovery:
         elif tie:
             self.log("tie within " + f"{s.tie_aic:g} AIC: " + ", ".join(c["effect"] for c in tie["contenders"]))
         # verification: real runs of the baseline and of the improved model
-        base_curves, base_phi = self._verify("baseline", round(mu_b, 4), {})
-        base_pred = [np.interp(t.d, d, f) for t, (d, f) in zip(tests, base_curves)]
-        gap_before, phi_gap_before = self.rmse(base_pred), self.rmse_porosity(base_phi)
-        real_chi2 = {"baseline": self.chi2(base_pred) + self.chi2_porosity(base_phi), "improved": None}
+        baselines = {}  # verification seeds -> the baseline's real runs on them
+
+        def baseline_on(seeds: tuple) -> dict:
+            if seeds not in baselines:
+                curves, phi = self._verify("baseline", round(mu_b, 4), {}, seeds=list(seeds))
+                pred = [np.interp(t.d, d, f) for t, (d, f) in zip(tests, curves)]
+                baselines[seeds] = {"curves": curves, "phi": phi, "pred": pred, "gap": self.rmse(pred),
+                                    "phi_gap": self.rmse_porosity(phi),
+                                    "chi2": self.chi2(pred) + self.chi2_porosity(phi)}
+            return baselines[seeds]
+
+        fresh_seeds = tuple(self.verify_seeds)
+        design_packings = list(self.seeds[:s.design_seeds])
+        base = baseline_on(fresh_seeds)
+        base_curves, base_phi, base_pred = base["curves"], base["phi"], base["pred"]
+        gap_before, phi_gap_before = base["gap"], base["phi_gap"]
+        real_chi2 = {"baseline": base["chi2"], "improved": None}
         imp_phi, imp_curves, verification = None, None, []
         gap_after, phi_gap_after = gap_before, phi_gap_before
+        seeds_used = list(fresh_seeds)
         # the surrogate's choice first; if its real runs do not bear it out, the contenders the tie
         # declares indistinguishable from it (the surrogate cannot choose between them) in AIC order
         order = ([winner] + [c for c in sorted(alike, key=lambda c: c["aic"])]) if winner else []
@@ -1006,29 +1020,36 @@ class Discovery:
         for cand in order:
             e, p = cand["effect"], cand["_param"]
             fx_strength = (1.0 / p) if e == RIG else p
+            seeds = self.verify_seeds_for(e)
+            ref = baseline_on(seeds)
             try:
-                curves, phi = self._verify("improved", round(cand["friction"], 4), {e: float(f"{fx_strength:.6g}")})
+                curves, phi = self._verify("improved", round(cand["friction"], 4), {e: float(f"{fx_strength:.6g}")},
+                                           seeds=list(seeds))
             except SimulationError as exc:  # not borne out: the fitted model cannot be run
                 self.log(f"{e}: its real runs are unstable: {exc}")
                 self.dropped.append({"effect": e, "strength": cand["strength"], "message": str(exc),
                                      "stage": "verification"})
                 verification.append({"effect": e, "strength": cand["strength"], "friction": round(cand["friction"], 4),
-                                     "gap_after": None, "porosity_gap_after": None, "real_runs_chi2": None,
+                                     "seeds": list(seeds), "gap_before": ref["gap"], "gap_after": None,
+                                     "porosity_gap_after": None, "real_runs_chi2": None,
                                      "borne_out": False, "unstable": str(exc)})
                 continue
             pred = [np.interp(t.d, d, f) for t, (d, f) in zip(tests, curves)]
             gap, phi_gap = self.rmse(pred), self.rmse_porosity(phi)
             chi = self.chi2(pred) + self.chi2_porosity(phi)
-            ok = self._bears_out(gap_before, gap, real_chi2["baseline"], chi, phi_gap_before, phi_gap)
+            ok = self._bears_out(ref["gap"], gap, ref["chi2"], chi, ref["phi_gap"], phi_gap)
             verification.append({"effect": e, "strength": cand["strength"], "friction": round(cand["friction"], 4),
-                                 "gap_after": gap, "porosity_gap_after": phi_gap, "real_runs_chi2": chi,
-                                 "borne_out": ok})
+                                 "seeds": list(seeds), "gap_before": ref["gap"], "gap_after": gap,
+                                 "porosity_gap_after": phi_gap, "real_runs_chi2": chi, "borne_out": ok})
             if ok:
                 winner, imp_curves, imp_phi, gap_after, phi_gap_after = cand, curves, phi, gap, phi_gap
-                real_chi2["improved"] = chi
+                real_chi2 = {"baseline": ref["chi2"], "improved": chi}
+                # before and after on the same packings
+                base_curves, base_phi, base_pred = ref["curves"], ref["phi"], ref["pred"]
+                gap_before, phi_gap_before, seeds_used = ref["gap"], ref["phi_gap"], list(seeds)
                 break
             # the surrogate chose it, the real runs do not bear it out
-            self.log(f"{e} does not shrink the gap in real runs ({gap_before:.3g} -> {gap:.3g} N)")
+            self.log(f"{e} does not shrink the gap in real runs ({ref['gap']:.3g} -> {gap:.3g} N)")
         rejected = [v for v in verification if not v["borne_out"]]
         if winner is not None and winner is not first:
             tie["indistinguishable"] = [c["effect"] for c in [first] + alike if c is not winner]
@@ -1036,17 +1057,18 @@ class Discovery:
         for c in cands:
             c.pop("_param")
         if rejected and winner is None:
-            gaps = ", ".join("unstable runs" if r["gap_after"] is None else f"{r['gap_after']:.3g} N" for r in rejected)
+            gaps = ", ".join("unstable runs" if r["gap_after"] is None else
+                             f"{r['gap_before']:.3g} -> {r['gap_after']:.3g} N" for r in rejected)
             if len(rejected) == 1 and rejected[0].get("unstable"):
                 reason = (f"{rejected[0]['effect']} scored best on the surrogate, but its real runs became unstable "
                           "(see the runs left out below)")
             elif len(rejected) == 1:
                 reason = (f"{rejected[0]['effect']} scored best on the surrogate but did not shrink the gap in "
-                          f"real runs ({gap_before:.3g} N -> {gaps})")
+                          f"real runs ({gaps})")
             else:
                 others = ", ".join(r["effect"] for r in rejected[1:])
                 reason = (f"{rejected[0]['effect']} scored best on the surrogate and {others} could not be told "
-                          f"from it, but none of them shrank the gap in real runs ({gap_before:.3g} N -> {gaps})")
+                          f"from it, but none of them shrank the gap in real runs ({gaps})")
         elif winner is None and within_noise:
             reason = (f"the baseline fits within the noise (p = {p_b:.2g}) and no candidate beats it by the AIC "
                       "margin and on held-out conditions")
@@ -1083,7 +1105,10 @@ class Discovery:
             "gap_before": gap_before, "gap_after": gap_after,
             "porosity_gap_before": phi_gap_before, "porosity_gap_after": phi_gap_after,
             "real_runs_chi2": real_chi2,
-            "verification": verification, "verification_seeds": self.verify_seeds,
+            "verification": verification, "verification_seeds": seeds_used,
+            "verification_baselines": [{"seeds": list(k), "design_packings": list(k) == design_packings,
+                                        "gap": v["gap"], "porosity_gap": v["phi_gap"], "chi2": v["chi2"]}
+                                       for k, v in baselines.items()],
             "confidence": self._confidence(winner, tie, cands, baseline, rejected),
             "reason": reason, "rejected_after_verification": rejected or None, "tie": tie, "noise": noise,
             "unstable": self.dropped or None,
@@ -1157,10 +1182,20 @@ class Discovery:
         first = len(self.seeds)
         return [self.cfg.seed + 1000 * (first + j) for j in range(k)]
 
-    def _verify(self, stage: str, friction: float, effects: dict) -> tuple[list[tuple], np.ndarray]:
-        """Real runs of a model at its fitted settings: per test, the mean curve over verify_seeds
-        and the mean porosity of their beds, (n_tests,)."""
-        seeds = self.verify_seeds
+    def verify_seeds_for(self, effect: str) -> tuple:
+        """The packings the real runs of an effect are compared on, with the baseline's on the same:
+        verify_seeds, but the design's own for an effect that lays no bed (the machine's compliance).
+        Its beds are the baseline's, so its design runs are exact there and real runs on them replay
+        no draw; on fresh packings their own scatter would be charged to it."""
+        if effect in ANALYTIC:
+            return tuple(self.seeds[:self.s.design_seeds])
+        return tuple(self.verify_seeds)
+
+    def _verify(self, stage: str, friction: float, effects: dict, seeds: list[int] | None = None
+                ) -> tuple[list[tuple], np.ndarray]:
+        """Real runs of a model at its fitted settings: per test, the mean curve over seeds (default
+        verify_seeds) and the mean porosity of their beds, (n_tests,)."""
+        seeds = self.verify_seeds if seeds is None else seeds
         n = len(self.tests)
         curves, phi = self._press(stage, [self._config(t, seed=sd, friction=friction, effects=effects)
                                           for sd in seeds for t in self.tests])
@@ -1443,26 +1478,35 @@ def report_markdown(rep: dict) -> str:
                   "out, so the candidates qualify on the AIC alone; tests at a second velocity or thickness "
                   "would check that an effect predicts conditions it was not fitted to."]
     phi = bool(rep.get("porosity"))
-    seeds = rep.get("verification_seeds")
-    fresh = bool(rep.get("porosity")) and seeds is not None
-    lines += ["", "## Verification (real runs on " + (f"{len(seeds)} packings the design did not use, seeds "
-              f"{', '.join(map(str, seeds))}: beds laid with an effect are new packings)" if fresh
-              else "the design's packings)"), ""]
+    refs = rep.get("verification_baselines") or [
+        {"seeds": rep.get("verification_seeds") or [], "design_packings": not rep.get("porosity"),
+         "gap": rep["gap_before"], "porosity_gap": rep["porosity_gap_before"], "chi2": rep["real_runs_chi2"]["baseline"]}]
+
+    def packings(seeds, design) -> str:
+        return ", ".join(map(str, seeds)) + (" (the design's)" if design else "")
+
+    lines += ["", "## Verification (real runs)", ""]
+    if phi:
+        lines += ["Beds laid with an effect are new packings, so their real runs are made on packings the design did "
+                  "not use; an effect that lays no bed (the machine's compliance) is run on the design's own, against "
+                  "the baseline on the same packings.", ""]
     if rep.get("verification"):
-        rc = rep["real_runs_chi2"]
-        lines += ["| model | strength | friction | gap [N] | porosity gap | chi-square | borne out |",
-                  "|---|---|---|---|---|---|---|",
-                  f"| baseline | - | {b['friction']:.3f} | {rep['gap_before']:.4g} | {_num4(rep['porosity_gap_before'])} | "
-                  f"{rc['baseline']:.1f} | - |"]
+        lines += ["| model | packings | strength | friction | gap [N] | porosity gap | chi-square | borne out |",
+                  "|---|---|---|---|---|---|---|---|"]
+        lines += [f"| baseline | {packings(r['seeds'], r['design_packings'])} | - | {b['friction']:.3f} | "
+                  f"{r['gap']:.4g} | {_num4(r['porosity_gap'])} | {r['chi2']:.1f} | - |" for r in refs]
+        design = {tuple(r["seeds"]): r["design_packings"] for r in refs}
         for v in rep["verification"]:
+            where = packings(v.get("seeds", refs[0]["seeds"]), design.get(tuple(v.get("seeds", refs[0]["seeds"]))))
             if v.get("unstable"):
-                lines.append(f"| {v['effect']} | {v['strength']:.4g} | {v['friction']:.3f} | unstable | - | - | no |")
+                lines.append(f"| {v['effect']} | {where} | {v['strength']:.4g} | {v['friction']:.3f} | unstable | - | "
+                             "- | no |")
                 continue
-            lines.append(f"| {v['effect']} | {v['strength']:.4g} | {v['friction']:.3f} | {v['gap_after']:.4g} | "
-                         f"{_num4(v['porosity_gap_after'])} | {v['real_runs_chi2']:.1f} | "
+            lines.append(f"| {v['effect']} | {where} | {v['strength']:.4g} | {v['friction']:.3f} | "
+                         f"{v['gap_after']:.4g} | {_num4(v['porosity_gap_after'])} | {v['real_runs_chi2']:.1f} | "
                          f"{'yes' if v['borne_out'] else 'no'} |")
         st = rep["settings"]
-        lines += ["", f"Borne out: the gap falls below {st['verify_ratio']:g} x the baseline's, or (porosities "
+        lines += ["", f"Borne out: the gap falls below {st['verify_ratio']:g} x the baseline's on the same packings, or (porosities "
                   f"scored) the porosity gap below {st.get('porosity_verify_ratio', 0.5):g} x and the chi-square by "
                   f"{st['aic_margin']:g}. Candidates after the first are those a tie declares indistinguishable "
                   "from it."]

@@ -698,6 +698,26 @@ def test_an_effect_that_loosens_the_laid_bed_is_found_through_its_porosity(laid_
     assert chi["baseline"] - chi["improved"] >= LAID_SETTINGS.aic_margin
 
 
+
+def test_a_machine_hidden_in_a_laid_file_is_verified_on_the_designs_own_packings(laid_scene):
+    """The machine lays no bed: its real runs, and the baseline's it is compared with, are made on
+    the design's packings, where its design runs are exact (on fresh packings their draw would be
+    charged to it); named, within 30 % and the gap at least halved."""
+    rep = _discover_laid(laid_scene, {"rig_compliance": 1e5}, "rig")
+    assert rep["missing_effect"] == "rig_compliance", json.dumps(rep["candidates"], indent=1)[:2000]
+    assert rep["strength"] == pytest.approx(1e5, rel=0.3)
+    assert rep["gap_after"] <= 0.5 * rep["gap_before"]
+    cfg = laid_scene[0]
+    design = [cfg.seed] + [cfg.seed + 1000 * (k + 1) for k in range(LAID_SETTINGS.design_seeds - 1)]
+    fresh = [cfg.seed + 1000 * (LAID_SETTINGS.noise_seeds + 1 + j) for j in range(LAID_SETTINGS.design_seeds)]
+    assert rep["verification"][-1]["seeds"] == rep["verification_seeds"] == design
+    refs = {tuple(r["seeds"]): r for r in rep["verification_baselines"]}
+    assert refs[tuple(design)]["design_packings"] and not refs[tuple(fresh)]["design_packings"]
+    assert rep["gap_before"] == refs[tuple(design)]["gap"]  # before and after on the same packings
+    assert rep["porosity_gap_after"] == rep["porosity_gap_before"]  # a machine lays no bed
+    md = (laid_scene[1] / "out_laid_rig" / "report.md").read_text()
+    assert f"| rig_compliance | {', '.join(map(str, design))} (the design's) |" in md
+
 # ----- the same scene poured as a real gravel is (the tiny_poured preset) --------------------------
 # Rained with friction 0.2 and a local damping of 0.05 (rain_damping), every effect on while the bed
 # is laid: the contact law, not the numerics, decides how the falling pebbles come to rest. In the
