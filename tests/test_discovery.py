@@ -629,6 +629,41 @@ def test_a_bed_that_blows_up_leaves_out_its_runs_or_raises(tmp_path, monkeypatch
         studies.run_presses(runs, tmp_path / "runs", cfg, workers=1, log=lambda m: None)
 
 
+
+def test_a_study_stopped_from_its_progress_callback_keeps_the_runs_done(tmp_path, monkeypatch):
+    """The workbench's Stop raises from the progress callback: the runs pressed so far stay
+    complete and a new call presses only the others."""
+    import dem.studies as studies
+    cfg = apply_overrides(preset("quick"), list(TINY_SCENE)).check()
+    pressed = []
+
+    def lay(c, path, progress=None):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(b"bed")
+        return path
+
+    def press(cfg_dict, bed_path, folder, threads, plot=True):
+        from pathlib import Path
+        pressed.append(cfg_dict["seed"])
+        Path(folder).mkdir(parents=True, exist_ok=True)
+        (Path(folder) / "summary.json").write_text(json.dumps({"seed": cfg_dict["seed"]}))
+        return {}
+
+    class Stopped(Exception):
+        pass
+
+    def stop(done, total):
+        raise Stopped()
+
+    monkeypatch.setattr(studies, "ensure_bed", lay)
+    monkeypatch.setattr(studies, "_press_job", press)
+    runs = [(f"run{k}", apply_overrides(cfg, [f"seed={k}"]).check()) for k in (1, 2, 3)]
+    with pytest.raises(Stopped):
+        studies.run_presses(runs, tmp_path / "runs", cfg, workers=1, log=lambda m: None, progress=stop)
+    assert pressed == [1] and (tmp_path / "runs" / "run1" / "summary.json").exists()
+    out = studies.run_presses(runs, tmp_path / "runs", cfg, workers=1, log=lambda m: None)
+    assert pressed == [1, 2, 3] and [o["seed"] for o in out] == [1, 2, 3]
+
 # ----- hidden effects that act while the bed is laid (the porosity column) -----------------------
 # The same tiny scene with laying_effects: the synthetic beds are laid with the hidden effect on, so
 # the files' porosities carry it, and the workflow lays its design's beds with each effect on and

@@ -226,6 +226,42 @@ def test_run_error_is_shown_and_tab_stays_usable(server, tmp_path):
         panel.stop()
 
 
+
+def test_stop_ends_a_running_discovery_at_its_next_message_and_the_tab_stays_usable(server, tmp_path):
+    presses, started = [], threading.Event()
+
+    def endless(cfg, tests, out, settings, log=print, progress=None, **kw):
+        started.set()
+        for done in range(10 ** 6):  # a discovery that would run for hours
+            presses.append(done)
+            progress("design", done, 10 ** 6)
+            if done % 50 == 0:
+                log(f"design: press {done}")
+            threading.Event().wait(0.002)
+        return fake_report(out, tests)
+
+    panel = DiscoverPanel(server, tmp_path / "work", discover_fn=endless)
+    try:
+        assert panel.stop_button.disabled and panel.request_stop() is False  # nothing to stop
+        panel.receive("m.csv", measured_csv())
+        assert panel.run() and started.wait(10)
+        assert not panel.stop_button.disabled and panel.run_button.disabled
+        assert panel.request_stop() is True
+        assert panel.wait_idle(10), "the discovery did not stop"
+        assert len(presses) < 10 ** 5
+        assert "**stopped**" in panel.status.content and "reuses them" in panel.status.content
+        assert panel.last_error is None and panel.last_report is None and not panel.error_box.visible
+        assert not panel.answer.visible and not panel.progress.visible
+        assert panel.stop_button.disabled and not panel.run_button.disabled
+        assert not (tmp_path / "work" / "discover" / "run_1" / "report.json").exists()
+        # a stop asked for one run does not stop the next
+        panel.discover_fn = lambda cfg, tests, out, settings, progress=None, **kw: (
+            progress("design", 1, 1), fake_report(out, tests))[1]
+        assert panel.run() and panel.wait_idle(10)
+        assert "**done**" in panel.status.content and panel.last_report["missing_effect"] == "rolling_resistance"
+    finally:
+        panel.stop()
+
 def test_report_for_page_strips_image_and_escapes_html():
     md = "# Discovery report\n\n| <img src=x onerror=alert(1)> | 1 |\n\n![curves](discovery.png)\n"
     out = report_for_page(md)

@@ -169,6 +169,7 @@ class DiscoverPanel:
         self.last_error: str | None = None
         self._lock = threading.Lock()
         self._running = False
+        self._stop_asked = threading.Event()
         self.idle = threading.Event()
         self.idle.set()
         self._log: list[str] = []
@@ -202,6 +203,9 @@ class DiscoverPanel:
                                                   "effect level and packing: slower)")
         self.run_button = gui.add_button("Run discovery", color="green", disabled=True,
                                          hint="the uploaded tests with these settings; one run at a time")
+        self.stop_button = gui.add_button("Stop discovery", color="red", disabled=True,
+                                          hint="stop the running discovery after the press under way; the "
+                                               "presses done are kept, and a new run reuses them")
         self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
         self.status = gui.add_markdown("_idle_")
         self.log_box = gui.add_markdown("", visible=False)
@@ -214,6 +218,7 @@ class DiscoverPanel:
         self.scene.on_update(self._on_scene)
         self.use_porosity.on_update(lambda _: self._suggest_friction_range())
         self.run_button.on_click(lambda _: self.run())
+        self.stop_button.on_click(lambda _: self.request_stop())
         self._thread = threading.Thread(target=self._worker, name="arrester-discover", daemon=True)
         self._thread.start()
 
@@ -321,8 +326,10 @@ class DiscoverPanel:
         if tests is None:
             self._error("upload a measured CSV first")
             return False
+        self._stop_asked.clear()
         with self.server.atomic():
             self.run_button.disabled = True
+            self.stop_button.disabled = False
             self._error(None)
             self.progress.value = 0.0
             self.progress.visible = True
@@ -330,11 +337,28 @@ class DiscoverPanel:
         self._commands.put(("run", (cfg, settings, tests, measured)))
         return True
 
+    def request_stop(self) -> bool:
+        """Ask the running discovery to stop: it ends at its next progress or log message (after the
+        press under way); False when none is running."""
+        with self._lock:
+            if not self._running:
+                return False
+            self._stop_asked.set()
+        with self.server.atomic():
+            self.stop_button.disabled = True
+            self.status.content = "**stopping** · after the press under way"
+        return True
+
+    def _check_stop(self) -> None:
+        if self._stop_asked.is_set():
+            raise DiscoveryStopped()
+
     def wait_idle(self, timeout: float) -> bool:
         return self.idle.wait(timeout)
 
     def stop(self, timeout: float = 5.0) -> None:
-        """End the worker after the current command (a running discovery is not interrupted)."""
+        """End the worker: a running discovery is asked to stop (request_stop), then the thread ends."""
+        self.request_stop()
         self._commands.put(("stop", None))
         self._thread.join(timeout)
 
@@ -381,6 +405,15 @@ class DiscoverPanel:
             md = (out / "report.md").read_text(encoding="utf-8") if (out / "report.md").exists() else ""
             png = out / "discovery.png"
             img = read_png_rgb(png) if png.exists() else None
+        except DiscoveryStopped:
+            minutes = (time.monotonic() - t0) / 60.0
+            with self.server.atomic():
+                self.progress.visible = False
+                self.status.content = (f"**stopped** after {minutes:.1f} min · no report; the presses done so far "
+                                       "are kept, and a new run reuses them")
+            self.last_report, self.last_out, self.last_error = None, out, None
+            self._set_idle()
+            return
         except InputError as exc:
             self._finish_error(str(exc))
             return
@@ -405,6 +438,7 @@ class DiscoverPanel:
         self._set_idle()
 
     def _on_progress(self, stage: str, done: int, total: int) -> None:
+        self._check_stop()
         frac = done / total if total else 0.0
         with self.server.atomic():
             self.progress.value = float(np.clip(frac * 100.0, 0.0, 100.0))
@@ -412,6 +446,7 @@ class DiscoverPanel:
             self.status.content = f"**{stage}** · {done} / {total} presses"
 
     def _on_log(self, message: str) -> None:
+        self._check_stop()
         self._log = (self._log + [str(message)])[-LOG_LINES:]
         self.log_box.content = "  \n".join(f"<small>{_escape(m)}</small>" for m in self._log)
         self.log_box.visible = True
@@ -428,12 +463,19 @@ class DiscoverPanel:
         with self._lock:
             self._running = False
             has_tests = bool(self.tests)
-        self.run_button.disabled = not has_tests
+        self._stop_asked.clear()
+        with self.server.atomic():
+            self.run_button.disabled = not has_tests
+            self.stop_button.disabled = True
         self.idle.set()
 
     def _error(self, text: str | None) -> None:
         self.error_box.content = f"**discover error:** {_escape(text)}" if text else ""
         self.error_box.visible = bool(text)
+
+
+class DiscoveryStopped(Exception):
+    """Raised in the discovery's thread, from its progress or log callback, when the user stops it."""
 
 
 def _escape(text: str) -> str:
