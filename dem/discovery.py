@@ -330,7 +330,8 @@ class Discovery:
     """One discovery run: Discovery(cfg, tests, settings, out).run() -> report dict."""
 
     def __init__(self, cfg: CompressionConfig, tests: list[MeasuredTest], settings: DiscoverySettings, out,
-                 runs_dir=None, beds_dir=None, workers=None, scheduler=None, log=print, progress=None, source=None):
+                 runs_dir=None, beds_dir=None, workers=None, scheduler=None, log=print, progress=None, source=None,
+                 should_stop=None):
         self.cfg, self.tests, self.s = cfg.check(), tests, settings.check()
         self.source = str(source) if source else "the measured file"
         self.out = Path(out)
@@ -338,6 +339,7 @@ class Discovery:
         self.beds_dir = Path(beds_dir) if beds_dir else self.out / "beds"
         self.workers, self.scheduler, self.log = workers, scheduler, log
         self.progress = progress
+        self.should_stop = should_stop  # () -> bool: stop the simulations at once (dem.errors.Stopped)
         self.used: set[str] = set()
         self.candidates = [e for e in self.s.effects if e not in cfg.effects or cfg.effects[e] == 0]
         self.levels = {e: list(self.s.levels[e]) for e in self.candidates if e in self.s.levels}
@@ -387,7 +389,7 @@ class Discovery:
                 self.progress(stage, done, total)
         run_presses([(n, byname[n]) for n in unique], self.runs_dir, self.cfg, self.scheduler, self.workers,
                     log=lambda m: self.log(f"{stage}: {m}"), beds_dir=self.beds_dir, progress=prog, plot=False,
-                    failures=failures)
+                    failures=failures, should_stop=self.should_stop)
         ok = [n for n in unique if not failures or n not in failures]
         self.used.update(ok)
         curves = {n: read_record(self.runs_dir / n / "force_displacement.csv") for n in ok}

@@ -7,3 +7,7 @@ class InputError(ValueError):
 
 class SimulationError(RuntimeError):
     """The run became unstable or invalid; the message names the likely cause."""
+
+
+class Stopped(Exception):
+    """A study or discovery stopped at its caller's request (should_stop); the runs finished are kept."""

@@ -21,7 +21,7 @@ import numpy as np
 from shapes.template import atomic_write
 
 from .config import CompressionConfig, apply_overrides
-from .errors import InputError, SimulationError
+from .errors import InputError, SimulationError, Stopped
 from .procedure import CompressionTest
 
 # settings that define the bed; everything else only changes the pressing
@@ -164,15 +164,17 @@ def sweep_runs(cfg: CompressionConfig, vary: dict[str, list[str]]):
     return runs
 
 
-def _press_job(cfg_dict: dict, bed_path: str, folder: str, threads: int, plot: bool = True) -> dict:
-    """Worker entry (process pool or Dask): press and write one run; returns its summary."""
+def _press_job(cfg_dict: dict, bed_path: str, folder: str, threads: int, plot: bool = True,
+               progress=None) -> dict:
+    """Worker entry (process pool or Dask): press and write one run; returns its summary.
+    progress(phase, fraction) per chunk (in this process only)."""
     import numba
     if threads:
         numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
     from .config import from_mapping
     cfg = from_mapping(cfg_dict)
     try:
-        record, summary = press_from_bed(cfg, bed_path)
+        record, summary = press_from_bed(cfg, bed_path, progress)
     except SimulationError as exc:
         raise SimulationError(f"pressing {Path(folder).name} ({_run_settings(cfg)}): {exc}") from None
     write_run(folder, cfg, record, summary, title=Path(folder).name, plot=plot)
@@ -228,20 +230,49 @@ def _pool_for(jobs: int, workers: int | None):
     return _SHARED_POOL["pool"], max(1, (os.cpu_count() or 1) // min(jobs, n))
 
 
-def _drop_shared_pool(wait: bool = True) -> None:
-    """Shut the shared pool down (a later call starts a new one)."""
+def _drop_shared_pool(wait: bool = True, kill: bool = False) -> None:
+    """Shut the shared pool down (a later call starts a new one); kill: end its workers now, with
+    whatever job they run (every output is written atomically, so none is left half-written)."""
     pool, _SHARED_POOL["pool"], _SHARED_POOL["workers"] = _SHARED_POOL["pool"], None, 0
-    if pool is not None:
-        pool.shutdown(wait=wait, cancel_futures=True)
+    if pool is None:
+        return
+    procs = list((getattr(pool, "_processes", None) or {}).values()) if kill else []
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        proc.terminate()
+    for proc in procs:
+        proc.join(5)
+    if wait and not kill:
+        pool.shutdown(wait=True)
 
 
-def _map_on_pool(fn, jobs: int, workers: int | None, *columns, tail=()):
-    """pool.map(fn, *columns, threads, *tail) on the shared pool, in order, lazily. If anything goes
-    wrong (a job's exception, an interrupt, a worker killed), the pool is dropped: a broken pool is
-    never reused, and the next call starts a fresh one."""
+def _map_on_pool(fn, jobs: int, workers: int | None, *columns, tail=(), should_stop=None, poll_s: float = 0.25):
+    """fn(*column values, threads, *tail values) for every job on the shared pool: the results in
+    order, lazily. If anything goes wrong (a job's exception, an interrupt, a worker killed), the pool
+    is dropped: a broken pool is never reused, and the next call starts a fresh one. should_stop()
+    is asked every poll_s while waiting: when true, the pool's workers are ended and Stopped raised."""
+    from concurrent.futures import TimeoutError as FutureTimeout
     pool, threads = _pool_for(jobs, workers)
+    futures = []
     try:
-        yield from pool.map(fn, *columns, [threads] * jobs, *tail)
+        futures += [pool.submit(fn, *args) for args in zip(*columns, [threads] * jobs, *tail)]
+        for fut in futures:
+            while True:
+                if should_stop is not None and should_stop():
+                    _drop_shared_pool(kill=True)
+                    raise Stopped("stopped on request")
+                try:
+                    result = fut.result(timeout=poll_s if should_stop is not None else None)
+                    break
+                except FutureTimeout:
+                    continue
+            yield result
+    except Stopped:
+        raise
+    except GeneratorExit:  # the caller stopped reading (its own exception): the jobs not started are dropped
+        for fut in futures:
+            fut.cancel()
+        raise
     except (Exception, KeyboardInterrupt):
         _drop_shared_pool(wait=False)
         raise
@@ -258,10 +289,15 @@ def _caught(job, *args):
 
 def run_presses(runs, out, settle_with: CompressionConfig, scheduler=None, workers: int | None = None,
                 log=print, beds_dir=None, progress=None, plot: bool = True,
-                failures: dict | None = None) -> list[dict | None]:
+                failures: dict | None = None, should_stop=None) -> list[dict | None]:
     """Press every (name, config) in runs that has no out/name/summary.json yet; returns every run's
     summary in order. Beds live in beds_dir (default out/beds), one per distinct set of bed settings,
     settled with settle_with's friction and damping. progress(done, total) after each press.
+
+    should_stop() (optional) is asked while beds and presses run (per simulation chunk in this
+    process, every quarter second while the pool works): when it answers true, the study raises
+    Stopped at once, ending the pool's workers. The beds and runs finished are kept (each is
+    written atomically, a run's summary.json last), so a later call does only the rest.
 
     A bed or press that becomes unstable raises its SimulationError, unless failures (a dict) is
     given: then its runs are left out, failures[name] gets the message, their summaries are None
@@ -277,6 +313,10 @@ def run_presses(runs, out, settle_with: CompressionConfig, scheduler=None, worke
         log(f"building bed {key} (layer {bc.layer_thickness} m, seed {bc.seed})")
     failed_beds: dict[str, str] = {}
 
+    def check_stop(*_):
+        if should_stop is not None and should_stop():
+            raise Stopped("stopped on request")
+
     def outcome(result, on_fail):
         if isinstance(result, SimulationError):
             if failures is None:
@@ -286,10 +326,13 @@ def run_presses(runs, out, settle_with: CompressionConfig, scheduler=None, worke
 
     if scheduler or min(len(missing), workers or os.cpu_count() or 1) <= 1:
         for key, bc in missing:
-            outcome(_caught(ensure_bed, bc, beds_dir / f"bed_{key}.npz"), lambda m, k=key: failed_beds.update({k: m}))
+            check_stop()
+            outcome(_caught(ensure_bed, bc, beds_dir / f"bed_{key}.npz", check_stop),
+                    lambda m, k=key: failed_beds.update({k: m}))
     else:  # several beds: one process each, one thread each (a small bed does not use two cores well)
         results = _map_on_pool(_caught, len(missing), workers, [_bed_job] * len(missing),
-                               [bc.to_dict() for _, bc in missing], [str(beds_dir / f"bed_{key}.npz") for key, _ in missing])
+                               [bc.to_dict() for _, bc in missing], [str(beds_dir / f"bed_{key}.npz") for key, _ in missing],
+                               should_stop=should_stop)
         for (key, _), result in zip(missing, results):
             outcome(result, lambda m, k=key: failed_beds.update({k: m}))
     todo = []
@@ -318,17 +361,23 @@ def run_presses(runs, out, settle_with: CompressionConfig, scheduler=None, worke
             client = Client(scheduler) if isinstance(scheduler, str) else scheduler
             try:
                 futures = {client.submit(_caught, _press_job, *j, 1, plot, pure=False): n for n, j in zip(names, jobs)}
-                for f in as_completed(futures):
-                    finished(futures[f], f.result())
+                try:
+                    for f in as_completed(futures):
+                        check_stop()
+                        finished(futures[f], f.result())
+                except (Exception, KeyboardInterrupt):
+                    client.cancel(list(futures))
+                    raise
             finally:
                 if isinstance(scheduler, str):
                     client.close()
         elif workers == 1 or len(jobs) == 1:  # in this process, on every core: no start-up cost
             for n, j in zip(names, jobs):
-                finished(n, _caught(_press_job, *j, 0, plot))
+                check_stop()
+                finished(n, _caught(_press_job, *j, 0, plot, check_stop))
         else:
             results = _map_on_pool(_caught, len(jobs), workers, [_press_job] * len(jobs), *zip(*jobs),
-                                   tail=([plot] * len(jobs),))
+                                   tail=([plot] * len(jobs),), should_stop=should_stop)
             for n, result in zip(names, results):
                 finished(n, result)
     failed = failures or {}

@@ -611,7 +611,7 @@ def test_a_bed_that_blows_up_leaves_out_its_runs_or_raises(tmp_path, monkeypatch
         path.write_bytes(b"bed")
         return path
 
-    def press(cfg_dict, bed_path, folder, threads, plot=True):
+    def press(cfg_dict, bed_path, folder, threads, plot=True, progress=None):
         from pathlib import Path
         Path(folder).mkdir(parents=True, exist_ok=True)
         (Path(folder) / "summary.json").write_text(json.dumps({"seed": cfg_dict["seed"]}))
@@ -630,10 +630,12 @@ def test_a_bed_that_blows_up_leaves_out_its_runs_or_raises(tmp_path, monkeypatch
 
 
 
-def test_a_study_stopped_from_its_progress_callback_keeps_the_runs_done(tmp_path, monkeypatch):
-    """The workbench's Stop raises from the progress callback: the runs pressed so far stay
-    complete and a new call presses only the others."""
+def test_a_study_stopped_on_request_keeps_the_runs_done(tmp_path, monkeypatch):
+    """should_stop (the workbench's Stop) is asked while the presses run: the study raises Stopped,
+    the runs pressed so far stay complete and a new call presses only the others; a progress
+    callback that raises stops it the same way."""
     import dem.studies as studies
+    from dem.errors import Stopped
     cfg = apply_overrides(preset("quick"), list(TINY_SCENE)).check()
     pressed = []
 
@@ -642,27 +644,36 @@ def test_a_study_stopped_from_its_progress_callback_keeps_the_runs_done(tmp_path
         path.write_bytes(b"bed")
         return path
 
-    def press(cfg_dict, bed_path, folder, threads, plot=True):
+    def press(cfg_dict, bed_path, folder, threads, plot=True, progress=None):
         from pathlib import Path
-        pressed.append(cfg_dict["seed"])
+        for fraction in (0.5, 1.0):
+            progress("pressing", fraction)  # the engine's per-chunk callback
+            pressed.append((cfg_dict["seed"], fraction))
         Path(folder).mkdir(parents=True, exist_ok=True)
         (Path(folder) / "summary.json").write_text(json.dumps({"seed": cfg_dict["seed"]}))
         return {}
 
-    class Stopped(Exception):
-        pass
-
-    def stop(done, total):
-        raise Stopped()
-
     monkeypatch.setattr(studies, "ensure_bed", lay)
     monkeypatch.setattr(studies, "_press_job", press)
     runs = [(f"run{k}", apply_overrides(cfg, [f"seed={k}"]).check()) for k in (1, 2, 3)]
-    with pytest.raises(Stopped):
-        studies.run_presses(runs, tmp_path / "runs", cfg, workers=1, log=lambda m: None, progress=stop)
-    assert pressed == [1] and (tmp_path / "runs" / "run1" / "summary.json").exists()
+    with pytest.raises(Stopped):  # asked for in the middle of the second press
+        studies.run_presses(runs, tmp_path / "runs", cfg, workers=1, log=lambda m: None,
+                            should_stop=lambda: len(pressed) >= 3)
+    assert pressed == [(1, 0.5), (1, 1.0), (2, 0.5)]
+    assert (tmp_path / "runs" / "run1" / "summary.json").exists() and not (tmp_path / "runs" / "run2").exists()
+
+    class Halt(Exception):
+        pass
+
+    def halt(done, total):
+        raise Halt()
+
+    with pytest.raises(Halt):
+        studies.run_presses(runs, tmp_path / "runs", cfg, workers=1, log=lambda m: None, progress=halt)
+    assert (tmp_path / "runs" / "run2" / "summary.json").exists() and not (tmp_path / "runs" / "run3").exists()
+    pressed.clear()
     out = studies.run_presses(runs, tmp_path / "runs", cfg, workers=1, log=lambda m: None)
-    assert pressed == [1, 2, 3] and [o["seed"] for o in out] == [1, 2, 3]
+    assert pressed == [(3, 0.5), (3, 1.0)] and [o["seed"] for o in out] == [1, 2, 3]
 
 # ----- hidden effects that act while the bed is laid (the porosity column) -----------------------
 # The same tiny scene with laying_effects: the synthetic beds are laid with the hidden effect on, so

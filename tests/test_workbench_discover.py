@@ -10,7 +10,7 @@ import threading
 import numpy as np
 import pytest
 
-from dem.errors import InputError
+from dem.errors import InputError, Stopped
 from workbench.discover_panel import (MAX_UPLOAD_BYTES, DiscoverPanel, check_csv_upload, report_for_page,
                                       scene_config)
 
@@ -230,13 +230,13 @@ def test_run_error_is_shown_and_tab_stays_usable(server, tmp_path):
 def test_stop_ends_a_running_discovery_at_its_next_message_and_the_tab_stays_usable(server, tmp_path):
     presses, started = [], threading.Event()
 
-    def endless(cfg, tests, out, settings, log=print, progress=None, **kw):
+    def endless(cfg, tests, out, settings, log=print, progress=None, should_stop=None, **kw):
         started.set()
         for done in range(10 ** 6):  # a discovery that would run for hours
+            if should_stop():  # as run_presses asks it while the simulations run
+                presses.append("asked")
+                raise Stopped("stopped on request")
             presses.append(done)
-            progress("design", done, 10 ** 6)
-            if done % 50 == 0:
-                log(f"design: press {done}")
             threading.Event().wait(0.002)
         return fake_report(out, tests)
 
@@ -248,7 +248,7 @@ def test_stop_ends_a_running_discovery_at_its_next_message_and_the_tab_stays_usa
         assert not panel.stop_button.disabled and panel.run_button.disabled
         assert panel.request_stop() is True
         assert panel.wait_idle(10), "the discovery did not stop"
-        assert len(presses) < 10 ** 5
+        assert len(presses) < 10 ** 5 and presses[-1] == "asked"
         assert "**stopped**" in panel.status.content and "reuses them" in panel.status.content
         assert panel.last_error is None and panel.last_report is None and not panel.error_box.visible
         assert not panel.answer.visible and not panel.progress.visible

@@ -66,3 +66,37 @@ def test_the_study_pool_is_kept_between_calls_and_dropped_when_a_job_fails():
     fresh, _ = studies._pool_for(2, 2)
     assert fresh is not first and list(studies._map_on_pool(max, 1, 2, [0])) == [os.cpu_count() or 1]
     studies._drop_shared_pool()
+
+
+def test_a_stop_request_ends_the_pools_jobs_at_once():
+    """should_stop is asked while the pool works: Stopped comes within a second, the workers running
+    jobs are ended, and the next call gets a fresh pool."""
+    import pytest
+    from dem import studies
+    from dem.errors import Stopped
+    studies._drop_shared_pool()
+    pool, _ = studies._pool_for(2, 2)
+    workers, asked = set(), []
+
+    def should_stop():  # the running workers' pids while it waits; yes at the fifth question
+        workers.update(p.pid for p in pool._processes.values())
+        asked.append(1)
+        return len(asked) > 4
+
+    t0 = time.monotonic()
+    with pytest.raises(Stopped):
+        list(studies._map_on_pool(_sleep_job, 4, 2, [60.0] * 4, should_stop=should_stop))
+    assert time.monotonic() - t0 < 10 and len(asked) == 5
+    assert workers and all(isinstance(p, int) for p in workers)
+    assert studies._SHARED_POOL["pool"] is None
+    deadline = time.monotonic() + 10
+    while any(_alive(p) for p in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(_alive(p) for p in workers)
+    assert list(studies._map_on_pool(max, 1, 2, [0])) == [os.cpu_count() or 1]
+    studies._drop_shared_pool()
+
+
+def _sleep_job(seconds: float, threads: int) -> float:
+    time.sleep(seconds)
+    return seconds

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dem.errors import InputError
+from dem.errors import InputError, Stopped
 
 MAX_UPLOAD_BYTES = 20 * 1024 * 1024
 SCENE_CHOICES = ("tiny test scene", "tiny poured scene", "quick preset", "paper preset")
@@ -204,8 +204,8 @@ class DiscoverPanel:
         self.run_button = gui.add_button("Run discovery", color="green", disabled=True,
                                          hint="the uploaded tests with these settings; one run at a time")
         self.stop_button = gui.add_button("Stop discovery", color="red", disabled=True,
-                                          hint="stop the running discovery after the press under way; the "
-                                               "presses done are kept, and a new run reuses them")
+                                          hint="stop the running discovery now; the beds and presses "
+                                               "finished are kept, and a new run reuses them")
         self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
         self.status = gui.add_markdown("_idle_")
         self.log_box = gui.add_markdown("", visible=False)
@@ -338,20 +338,20 @@ class DiscoverPanel:
         return True
 
     def request_stop(self) -> bool:
-        """Ask the running discovery to stop: it ends at its next progress or log message (after the
-        press under way); False when none is running."""
+        """Ask the running discovery to stop: its simulations end within a second (should_stop), and
+        it ends at its next progress or log message otherwise; False when none is running."""
         with self._lock:
             if not self._running:
                 return False
             self._stop_asked.set()
         with self.server.atomic():
             self.stop_button.disabled = True
-            self.status.content = "**stopping** · after the press under way"
+            self.status.content = "**stopping**"
         return True
 
     def _check_stop(self) -> None:
         if self._stop_asked.is_set():
-            raise DiscoveryStopped()
+            raise Stopped("stopped on request")
 
     def wait_idle(self, timeout: float) -> bool:
         return self.idle.wait(timeout)
@@ -401,15 +401,16 @@ class DiscoverPanel:
         try:
             rep = self.discover_fn(cfg, tests, out, settings, runs_dir=self.folder / "runs",
                                    beds_dir=self.folder / "beds", workers=self.workers, scheduler=self.scheduler,
-                                   log=self._on_log, progress=self._on_progress)
+                                   log=self._on_log, progress=self._on_progress,
+                                   should_stop=self._stop_asked.is_set)
             md = (out / "report.md").read_text(encoding="utf-8") if (out / "report.md").exists() else ""
             png = out / "discovery.png"
             img = read_png_rgb(png) if png.exists() else None
-        except DiscoveryStopped:
+        except Stopped:
             minutes = (time.monotonic() - t0) / 60.0
             with self.server.atomic():
                 self.progress.visible = False
-                self.status.content = (f"**stopped** after {minutes:.1f} min · no report; the presses done so far "
+                self.status.content = (f"**stopped** after {minutes:.1f} min · no report; the beds and presses finished "
                                        "are kept, and a new run reuses them")
             self.last_report, self.last_out, self.last_error = None, out, None
             self._set_idle()
@@ -472,10 +473,6 @@ class DiscoverPanel:
     def _error(self, text: str | None) -> None:
         self.error_box.content = f"**discover error:** {_escape(text)}" if text else ""
         self.error_box.visible = bool(text)
-
-
-class DiscoveryStopped(Exception):
-    """Raised in the discovery's thread, from its progress or log callback, when the user stops it."""
 
 
 def _escape(text: str) -> str:
