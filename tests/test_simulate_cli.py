@@ -87,7 +87,7 @@ def test_an_unstable_bed_or_press_of_a_study_names_its_run(tmp_path, monkeypatch
                                               r"effects none\): simulation unstable"):
         studies.ensure_bed(cfg, tmp_path / "bed_x.npz")
     assert not (tmp_path / "bed_x.npz").exists()
-    monkeypatch.setattr(studies, "press_from_bed", lambda c, p: blow_up(None))
+    monkeypatch.setattr(studies, "press_from_bed", lambda c, p, progress=None: blow_up(None))
     with pytest.raises(SimulationError, match=r"pressing run_y \(.*effects viscous_damping 0\.9\)"):
         studies._press_job({**cfg.to_dict(), "effects": {"viscous_damping": 0.9}}, "bed.npz",
                            str(tmp_path / "run_y"), 0)
