@@ -115,8 +115,10 @@ class CompressionConfig:
         if self.dt_safety > 1:
             raise InputError(f"setting dt_safety = {self.dt_safety} above 1 would be unstable")
         if self.layer_thickness >= self.box_size[2]:
+            bx, by, _ = self.box_size
             raise InputError(f"setting layer_thickness = {self.layer_thickness} m is not below the box "
-                             f"height {self.box_size[2]} m")
+                             f"height {self.box_size[2]} m: choose a thinner layer or a taller box, e.g. "
+                             f"--set box_size={bx:g},{by:g},{round(1.6 * self.layer_thickness, 4):g}")
         if self.plate_size[0] > self.box_size[0] or self.plate_size[1] > self.box_size[1]:
             raise InputError(f"setting plate_size = {list(self.plate_size)} m is larger than the box "
                              f"{list(self.box_size[:2])} m")

@@ -37,6 +37,8 @@ def test_toml_round_trip(tmp_path):
     ("friction=nan", "friction"),
     ("friction=-0.1", "friction"),
     ("layer_thickness=0.2", "layer_thickness"),
+    ("layer_thickness=0.3", "not below the box height 0.08 m: choose a thinner layer or a taller box, e.g. "
+                            "--set box_size=0.12,0.1,0.48"),
     ("plate_size=0.5,0.1", "plate_size"),
     ("plate_velocity=0", "plate_velocity"),
     ("n_main=2.5", "n_main"),
