@@ -295,8 +295,8 @@ def run_presses(runs, out, settle_with: CompressionConfig, scheduler=None, worke
     settled with settle_with's friction and damping. progress(done, total) after each press.
 
     should_stop() (optional) is asked while beds and presses run (per simulation chunk in this
-    process, every quarter second while the pool works): when it answers true, the study raises
-    Stopped at once, ending the pool's workers. The beds and runs finished are kept (each is
+    process, every quarter second while the process pool works, after each run on Dask): when it
+    answers true, the study raises Stopped, ending the pool's workers (Dask's futures are cancelled). The beds and runs finished are kept (each is
     written atomically, a run's summary.json last), so a later call does only the rest.
 
     A bed or press that becomes unstable raises its SimulationError, unless failures (a dict) is
