@@ -979,15 +979,7 @@ class Discovery:
         for c in cands:
             c["qualifies"] = c in qualified
         winner, tie = choose_effect(qualified, s.tie_aic)
-        alike = self._alike(sur, winner, qualified) if winner else []
-        if alike:
-            tie = tie or {"contenders": [{k: winner[k] for k in ("effect", "aic", "strength", "fit_on_design_edge")}],
-                          "tie_aic": s.tie_aic, "decided_by_design_edge": False}
-            have = {c["effect"] for c in tie["contenders"]}
-            tie["contenders"] += [{k: c[k] for k in ("effect", "aic", "strength", "fit_on_design_edge")}
-                                  for c in alike if c["effect"] not in have]
-            tie["contenders"].sort(key=lambda c: c["aic"])
-            tie["indistinguishable"] = [c["effect"] for c in alike]
+        tie, alike_all, alike = self._declare_alike(sur, winner, tie, cands, qualified)
         if tie and tie.get("indistinguishable"):
             self.log(f"tie: {', '.join(tie['indistinguishable'])} reproduce(s) {winner['effect']}'s fitted "
                      f"prediction within a chi-square of {s.aic_margin:g}: indistinguishable with these tests")
@@ -1054,7 +1046,7 @@ class Discovery:
             self.log(f"{e} does not shrink the gap in real runs ({ref['gap']:.3g} -> {gap:.3g} N)")
         rejected = [v for v in verification if not v["borne_out"]]
         if winner is not None and winner is not first:
-            tie["indistinguishable"] = [c["effect"] for c in [first] + alike if c is not winner]
+            tie["indistinguishable"] = [c["effect"] for c in [first] + alike_all if c is not winner]
             tie["verified"] = winner["effect"]
         for c in cands:
             c.pop("_param")
@@ -1154,8 +1146,27 @@ class Discovery:
             return float(sum(c["akaike_weight"] for c in cands if c["effect"] in names))
         return winner["akaike_weight"]
 
-    def _alike(self, sur: Surrogate, winner: dict, qualified: list[dict]) -> list[dict]:
-        """The qualifying candidates these tests cannot tell from the winner: fitted to the winner's
+    def _declare_alike(self, sur: Surrogate, winner: dict | None, tie: dict | None, cands: list[dict],
+                       qualified: list[dict]) -> tuple[dict | None, list[dict], list[dict]]:
+        """(tie, every candidate these tests cannot tell from the winner, the qualified ones of them).
+        All of them are declared in the tie (contenders and indistinguishable), qualified or not: an
+        effect whose own fit fell short of the AIC margin on this noise explains what was named as
+        well. Only the qualified ones are run for real when the winner is not borne out."""
+        if winner is None:
+            return tie, [], []
+        alike_all = self._alike(sur, winner, cands)
+        if alike_all:
+            keys = ("effect", "aic", "strength", "fit_on_design_edge")
+            tie = tie or {"contenders": [{k: winner[k] for k in keys}], "tie_aic": self.s.tie_aic,
+                          "decided_by_design_edge": False}
+            have = {c["effect"] for c in tie["contenders"]}
+            tie["contenders"] += [{k: c[k] for k in keys} for c in alike_all if c["effect"] not in have]
+            tie["contenders"].sort(key=lambda c: c["aic"])
+            tie["indistinguishable"] = [c["effect"] for c in alike_all]
+        return tie, alike_all, [c for c in alike_all if c in qualified]
+
+    def _alike(self, sur: Surrogate, winner: dict, others: list[dict]) -> list[dict]:
+        """The candidates (of those given) these tests cannot tell from the winner: fitted to the winner's
         own prediction (its fitted curves and porosities on the surrogate, no noise), they leave a
         chi-square below the AIC margin. Then the data's AIC difference between the two is the noise's
         and the design's scatter, not evidence. Each candidate gets its distance as
@@ -1163,7 +1174,7 @@ class Discovery:
         mu, p = winner["friction"], winner["_param"]
         ref = (sur.predict(winner["effect"], mu, p), sur.predict_porosity(winner["effect"], mu, p))
         alike = []
-        for c in qualified:
+        for c in others:
             if c is winner:
                 continue
             c["delta_chi2_to_named"] = self._fit(sur, c["effect"], reference=ref)[2]

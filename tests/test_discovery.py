@@ -365,6 +365,42 @@ def test_real_runs_bear_out_an_effect_by_the_force_gap_or_by_closing_the_porosit
     assert not plain._bears_out(20.0, 26.0, 50.0, 20.0, 0.04, 0.01)  # porosities not scored
 
 
+
+def test_every_candidate_that_can_reproduce_the_answer_is_declared_qualified_or_not(tmp_path):
+    """Side walls that scale the force as rolling resistance does are declared indistinguishable
+    from a rolling-resistance answer even where their own fit fell short of the AIC margin; soft
+    contacts, which change the curve's shape, are not."""
+    from dem.discovery import Discovery, MeasuredTest
+    cfg = apply_overrides(preset("quick"), list(TINY_SCENE)).check()
+    d = np.linspace(0.05, 2.0, 60)
+    tests = [MeasuredTest(n, v, 0.06, d, 50 * d) for n, v in (("A", 0.2), ("B", 0.5))]
+    disc = Discovery(cfg, tests, tiny_settings(use_porosity=False), tmp_path / "a", log=lambda m: None)
+    bins = disc.s.bins
+    disc.rho = 0.5
+    disc._set_weights([np.full(bins, 2.0)] * 2, [np.full(bins, 0.5)] * 2)
+    sur = Surrogate(tests, np.array([0.2, 0.6]), 200, force_scale=0.05)
+    g = np.linspace(0, 2.2, 221)
+    for row, shape in ((0, g), (1, g ** 2)):  # friction bends the curve; it does not scale it
+        sur.add(None, row, 0.0, [(g, 40 * shape)] * 2)
+        for effect, top in (("rolling_resistance", 1.0), ("wall_friction", 2.0)):
+            sur.add(effect, row, 0.0, [(g, 40 * shape)] * 2)
+            sur.add(effect, row, top, [(g, 52 * shape)] * 2)
+        sur.add("hertz_contact", row, 1e7, [(g, 40 * shape ** 1.5)] * 2)
+        sur.add("hertz_contact", row, 1e8, [(g, 40 * shape ** 1.25)] * 2)
+    def cand(effect, aic, param=0.0):
+        return {"effect": effect, "aic": aic, "strength": param, "fit_on_design_edge": False, "_param": param,
+                "friction": 0.2}
+    winner, walls, hertz = cand("rolling_resistance", 20.0, 0.5), cand("wall_friction", 23.0), cand("hertz_contact", 30.0)
+    # side walls short of the AIC margin (not qualified): declared all the same, but not to be run
+    tie, alike_all, to_run = disc._declare_alike(sur, winner, None, [winner, walls, hertz], [winner, hertz])
+    assert alike_all == [walls] and to_run == [] and walls["delta_chi2_to_named"] < 0.1
+    assert hertz["delta_chi2_to_named"] > disc.s.aic_margin
+    assert tie["indistinguishable"] == ["wall_friction"]
+    assert [c["effect"] for c in tie["contenders"]] == ["rolling_resistance", "wall_friction"]
+    tie, alike_all, to_run = disc._declare_alike(sur, winner, None, [winner, walls, hertz], [winner, walls])
+    assert to_run == [walls]
+    assert disc._declare_alike(sur, None, None, [walls], [walls]) == (None, [], [])
+
 def test_cross_correlation_recovers_the_correlation_between_two_tests():
     rng = np.random.default_rng(4)
     for c in (0.0, 0.4, 0.8):
