@@ -1151,10 +1151,11 @@ class Discovery:
         """(tie, every candidate these tests cannot tell from the winner, the qualified ones of them).
         All of them are declared in the tie (contenders and indistinguishable), qualified or not: an
         effect whose own fit fell short of the AIC margin on this noise explains what was named as
-        well. Only the qualified ones are run for real when the winner is not borne out."""
+        well, provided it fits the data better than the baseline (a lower AIC). Only the qualified
+        ones are run for real when the winner is not borne out."""
         if winner is None:
             return tie, [], []
-        alike_all = self._alike(sur, winner, cands)
+        alike_all = self._alike(sur, winner, [c for c in cands if c in qualified or c["delta_aic"] > 0])
         if alike_all:
             keys = ("effect", "aic", "strength", "fit_on_design_edge")
             tie = tie or {"contenders": [{k: winner[k] for k in keys}], "tie_aic": self.s.tie_aic,

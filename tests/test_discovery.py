@@ -387,10 +387,10 @@ def test_every_candidate_that_can_reproduce_the_answer_is_declared_qualified_or_
             sur.add(effect, row, top, [(g, 52 * shape)] * 2)
         sur.add("hertz_contact", row, 1e7, [(g, 40 * shape ** 1.5)] * 2)
         sur.add("hertz_contact", row, 1e8, [(g, 40 * shape ** 1.25)] * 2)
-    def cand(effect, aic, param=0.0):
-        return {"effect": effect, "aic": aic, "strength": param, "fit_on_design_edge": False, "_param": param,
-                "friction": 0.2}
-    winner, walls, hertz = cand("rolling_resistance", 20.0, 0.5), cand("wall_friction", 23.0), cand("hertz_contact", 30.0)
+    def cand(effect, aic, param=0.0):  # the baseline's AIC is 33
+        return {"effect": effect, "aic": aic, "delta_aic": 33.0 - aic, "strength": param,
+                "fit_on_design_edge": False, "_param": param, "friction": 0.2}
+    winner, walls, hertz = cand("rolling_resistance", 20.0, 0.5), cand("wall_friction", 27.0), cand("hertz_contact", 30.0)
     # side walls short of the AIC margin (not qualified): declared all the same, but not to be run
     tie, alike_all, to_run = disc._declare_alike(sur, winner, None, [winner, walls, hertz], [winner, hertz])
     assert alike_all == [walls] and to_run == [] and walls["delta_chi2_to_named"] < 0.1
@@ -399,6 +399,9 @@ def test_every_candidate_that_can_reproduce_the_answer_is_declared_qualified_or_
     assert [c["effect"] for c in tie["contenders"]] == ["rolling_resistance", "wall_friction"]
     tie, alike_all, to_run = disc._declare_alike(sur, winner, None, [winner, walls, hertz], [winner, walls])
     assert to_run == [walls]
+    # an effect that fits the data no better than the baseline is no explanation, alike or not
+    worse = cand("wall_friction", 34.0)
+    assert disc._declare_alike(sur, winner, None, [winner, worse], [winner]) == (None, [], [])
     assert disc._declare_alike(sur, None, None, [walls], [walls]) == (None, [], [])
 
 def test_cross_correlation_recovers_the_correlation_between_two_tests():
