@@ -864,9 +864,11 @@ class Discovery:
         return {"low": a, "high": b, "delta_chi2": delta, "reaches_design_edge": edge}
 
     def _fit_bounds_rig(self) -> float:
-        """Largest rig compliance [m/N] fitted: the whole last displacement at the largest force."""
+        """Largest rig compliance [m/N] fitted: a machine that takes the whole last displacement over
+        the largest force rise above a test's first sample (the machine is zeroed there, at the
+        seating load: Surrogate.predict)."""
         dmax = max(float(t.d[-1]) for t in self.tests) * 1e-3
-        return dmax / max(max(float(np.max(t.f)) for t in self.tests), 1e-9)
+        return dmax / max(max(float(np.max(t.f) - t.f[0]) for t in self.tests), 1e-9)
 
     def _level_ratio(self, preds) -> float:
         """Sum of the measured |force| over that of a prediction (one list per test)."""

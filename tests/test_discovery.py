@@ -205,6 +205,18 @@ def test_surrogate_interpolates_between_design_points_and_maps_rig_compliance_ex
     assert np.allclose(rig, 10 * d / 1.2, rtol=2e-3)
 
 
+
+def test_the_machines_compliance_is_bounded_by_the_force_rise_above_the_seating_load(tmp_path):
+    """The machine is zeroed at the first sample (the seating load), so the softest machine the fit
+    may reach takes the whole displacement over the force rise, 2 mm over 100 N, not over 140 N."""
+    from dem.discovery import Discovery, MeasuredTest
+    cfg = apply_overrides(preset("quick"), list(TINY_SCENE)).check()
+    d = np.linspace(0.0, 2.0, 41)
+    tests = [MeasuredTest("A", 0.2, 0.06, d, 40 + 50 * d), MeasuredTest("B", 0.5, 0.06, d[:30], 40 + 40 * d[:30])]
+    disc = Discovery(cfg, tests, tiny_settings(use_porosity=False), tmp_path / "a", log=lambda m: None)
+    assert disc._fit_bounds_rig() == pytest.approx(2e-3 / 100.0)
+    assert disc._strength_bounds(None, "rig_compliance") == (0.0, pytest.approx(2e-5), False)
+
 def test_surrogate_interpolates_the_bed_porosity_over_friction_and_strength():
     from dem.discovery import MeasuredTest
     d = np.linspace(0.02, 2.0, 50)

@@ -79,6 +79,7 @@ class WorkbenchApp:
         self._stop.set()
         self._ui_thread.join(5)
         self.controller.stop()
+        self.discover_panel.stop()  # a running discovery stops too, and its pool's workers end
         self.server.stop()
 
     # ----- GUI --------------------------------------------------------------------------------
