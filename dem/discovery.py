@@ -1442,7 +1442,13 @@ def report_markdown(rep: dict) -> str:
              + (f" **Its fit sits at the end of the friction range ({rep['friction_with_effect']:.3g}): the "
                 "strength and its range hold for frictions within the range only; where friction and strength "
                 "trade off (soft contacts with more friction), a wider `--friction-range` moves them.**"
-                if named and named.get("friction_at_range_end") else ""), "",
+                if named and named.get("friction_at_range_end") else "")
+             + (" With one layer thickness the machine's compliance trades against the bed's stiffness (a "
+                "softer machine under a stiffer bed): read its strength range rather than the value. The "
+                "bed's share of the displacement grows with the layer and the machine's does not, so tests "
+                "at a second, clearly different thickness separate the two."
+                if rep["missing_effect"] == RIG and len({t["layer_thickness_m"] for t in rep["tests"]}) == 1
+                else ""), "",
              f"- Gap (RMSE over all tests, real runs): {rep['gap_before']:.4g} N before, "
              f"{rep['gap_after']:.4g} N after.",
              f"- Baseline: friction {b['friction']:.3f}, chi-square {b['chi2']:.1f} on {b['dof']} bins "

@@ -585,7 +585,9 @@ def test_hidden_effect_is_named_recovered_and_closes_the_gap(scene, effect):
         assert seen and max(seen) >= strength  # softer machines than the hidden one are seen too
     else:
         assert seen and min(seen) <= strength
-    assert det["detectable"] in (scene[1] / f"out_{effect}" / "report.md").read_text()
+    md = (scene[1] / f"out_{effect}" / "report.md").read_text()
+    assert det["detectable"] in md
+    assert "second, clearly different thickness" not in md  # these tests have two layer thicknesses
 
 
 @pytest.mark.parametrize("effect", list(BELOW_LIMIT))
@@ -814,6 +816,7 @@ def test_a_machine_hidden_in_a_laid_file_is_verified_on_the_designs_own_packings
     assert rep["porosity_gap_after"] == rep["porosity_gap_before"]  # a machine lays no bed
     md = (laid_scene[1] / "out_laid_rig" / "report.md").read_text()
     assert f"| rig_compliance | {', '.join(map(str, design))} (the design's) |" in md
+    assert "tests at a second, clearly different thickness separate the two" in md  # one layer here
 
 # ----- the same scene poured as a real gravel is (the tiny_poured preset) --------------------------
 # Rained with friction 0.2 and a local damping of 0.05 (rain_damping), every effect on while the bed
