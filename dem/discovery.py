@@ -1519,7 +1519,8 @@ def report_markdown(rep: dict) -> str:
                   f"{r['gap']:.4g} | {_num4(r['porosity_gap'])} | {r['chi2']:.1f} | - |" for r in refs]
         design = {tuple(r["seeds"]): r["design_packings"] for r in refs}
         for v in rep["verification"]:
-            where = packings(v.get("seeds", refs[0]["seeds"]), design.get(tuple(v.get("seeds", refs[0]["seeds"]))))
+            seeds = v.get("seeds", refs[0]["seeds"])
+            where = packings(seeds, design.get(tuple(seeds)))
             if v.get("unstable"):
                 lines.append(f"| {v['effect']} | {where} | {v['strength']:.4g} | {v['friction']:.3f} | unstable | - | "
                              "- | no |")

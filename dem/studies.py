@@ -237,13 +237,11 @@ def _drop_shared_pool(wait: bool = True, kill: bool = False) -> None:
     if pool is None:
         return
     procs = list((getattr(pool, "_processes", None) or {}).values()) if kill else []
-    pool.shutdown(wait=False, cancel_futures=True)
+    pool.shutdown(wait=wait and not kill, cancel_futures=True)
     for proc in procs:
         proc.terminate()
     for proc in procs:
         proc.join(5)
-    if wait and not kill:
-        pool.shutdown(wait=True)
 
 
 def _map_on_pool(fn, jobs: int, workers: int | None, *columns, tail=(), should_stop=None, poll_s: float = 0.25):
