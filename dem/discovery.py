@@ -38,7 +38,7 @@ from shapes.template import atomic_write
 
 from .config import TINY_SCENE, CompressionConfig  # noqa: F401 (TINY_SCENE: the tiny scene's overrides, re-exported)
 from .effects import EFFECTS
-from .errors import InputError, SimulationError
+from .errors import InputError, SimulationError, Stopped
 from .studies import read_measured, read_record, run_presses
 
 # Strength levels of each candidate's design (its "off" point is added where it has one).
@@ -380,6 +380,7 @@ class Discovery:
         """Run (or reuse) configs; returns their (d_mm, F_N) curves and their beds' porosities. With
         failures (a dict), a run that becomes unstable is left out: failures[name] gets its message,
         its curve is None and its porosity nan."""
+        self._check_stop()
         names = [run_name(c) for c in configs]
         unique = list(dict.fromkeys(names))
         byname = dict(zip(names, configs))
@@ -396,6 +397,12 @@ class Discovery:
         phi = {n: json.loads((self.runs_dir / n / "summary.json").read_text()).get("porosity") for n in ok}
         return [curves.get(n) for n in names], np.array([np.nan if phi.get(n) is None else phi[n] for n in names],
                                                         float)
+
+    def _check_stop(self) -> None:
+        """Raise Stopped when should_stop says so: at every stage, cached or not, and before the
+        report is written (a stopped discovery leaves no report)."""
+        if self.should_stop is not None and self.should_stop():
+            raise Stopped("stopped on request")
 
     def _design(self) -> Surrogate:
         """The design's runs and their surrogate. The baseline is pressed on design_seeds packings
@@ -1133,6 +1140,7 @@ class Discovery:
                          "porosity_floor": s.porosity_floor},
             "config": cfg.to_dict(),
         }
+        self._check_stop()
         self._write(report, base_curves, imp_curves)
         return report
 

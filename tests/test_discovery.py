@@ -514,6 +514,36 @@ def test_negative_control_answers_none(scene):
     assert f"frictions within chi-square + 4: {fr['low']:.3f}-{fr['high']:.3f}" in (scene[1] / "out_none" / "report.md").read_text()
 
 
+def test_a_discovery_asked_to_stop_ends_at_its_next_stage_and_writes_no_report(scene):
+    """should_stop is asked at every stage, cached or not, and last before the report is written."""
+    from dem.errors import Stopped
+    cfg, root = scene
+    # the control's file: after test_negative_control_answers_none every run it needs is cached
+    csv = synthesize(cfg, TINY_CONDITIONS, root / "measured_none.csv", effects={}, seed=TINY_MEASURED_SEEDS,
+                     noise=0.02, runs_dir=root / "runs", beds_dir=root / "beds", log=lambda m: None)
+    calls = []
+
+    def asked(answer_at=None):
+        def should_stop():
+            calls.append(1)
+            return len(calls) == answer_at
+        return should_stop
+
+    out = root / "out_stop"
+    for should_stop in (None, asked()):  # the first makes sure every run is cached
+        discover(cfg, csv, out, SETTINGS, runs_dir=root / "runs", beds_dir=root / "beds", log=lambda m: None,
+                 should_stop=should_stop)
+    asks = len(calls)
+    assert asks >= 3 and (out / "report.json").exists()  # the design, the real runs, the report
+    for at in (1, asks):  # at the design, and at the report
+        calls.clear()
+        stopped = root / f"out_stop_{at}"
+        with pytest.raises(Stopped):
+            discover(cfg, csv, stopped, SETTINGS, runs_dir=root / "runs", beds_dir=root / "beds",
+                     log=lambda m: None, should_stop=asked(at))
+        assert len(calls) == at and not (stopped / "report.json").exists()
+
+
 def test_forces_in_kilonewtons_are_pointed_out(scene):
     cfg, root = scene
     csv = synthesize(cfg, TINY_CONDITIONS, root / "measured_none.csv", effects={}, seed=TINY_MEASURED_SEEDS,
