@@ -39,7 +39,7 @@ from shapes.template import atomic_write
 from .config import TINY_SCENE, CompressionConfig  # noqa: F401 (TINY_SCENE: the tiny scene's overrides, re-exported)
 from .effects import EFFECTS
 from .errors import InputError, SimulationError, Stopped
-from .studies import read_measured, read_record, run_presses
+from .studies import bed_config, bed_key, read_measured, read_record, run_presses
 
 # Strength levels of each candidate's design (its "off" point is added where it has one).
 DEFAULT_LEVELS: dict[str, tuple[float, ...]] = {
@@ -338,7 +338,7 @@ class Discovery:
         self.runs_dir = Path(runs_dir) if runs_dir else self.out / "runs"
         self.beds_dir = Path(beds_dir) if beds_dir else self.out / "beds"
         self.workers, self.scheduler, self.log = workers, scheduler, log
-        self.progress = progress
+        self.progress = progress  # (stage, done, total[, unit]): after each press; unit "bed" after each bed laid
         self.should_stop = should_stop  # () -> bool: stop the simulations at once (dem.errors.Stopped)
         self.used: set[str] = set()
         self.candidates = [e for e in self.s.effects if e not in cfg.effects or cfg.effects[e] == 0]
@@ -388,9 +388,13 @@ class Discovery:
         def prog(done, total):
             if self.progress:
                 self.progress(stage, done, total)
+
+        def beds(done, total):
+            if self.progress:
+                self.progress(f"{stage}: beds", done, total, "bed")
         run_presses([(n, byname[n]) for n in unique], self.runs_dir, self.cfg, self.scheduler, self.workers,
                     log=lambda m: self.log(f"{stage}: {m}"), beds_dir=self.beds_dir, progress=prog, plot=False,
-                    failures=failures, should_stop=self.should_stop)
+                    failures=failures, should_stop=self.should_stop, bed_progress=beds)
         ok = [n for n in unique if not failures or n not in failures]
         self.used.update(ok)
         curves = {n: read_record(self.runs_dir / n / "force_displacement.csv") for n in ok}
@@ -403,6 +407,37 @@ class Discovery:
         report is written (a stopped discovery leaves no report)."""
         if self.should_stop is not None and self.should_stop():
             raise Stopped("stopped on request")
+
+    def _design_configs(self) -> tuple[list, list, list]:
+        """The design's runs: (baseline configs, friction row x seed x test; the effect points
+        [(effect, row, level)]; [((effect, level), config)] of every point x effect seed x test)."""
+        s, tests = self.s, self.tests
+        seeds = self.seeds[:s.design_seeds]
+        base = [self._config(t, seed=sd, friction=mu) for mu in s.frictions for sd in seeds for t in tests]
+        plan = [(e, row, lv) for e in self.candidates if e not in ANALYTIC
+                for row in range(len(s.frictions)) for lv in self.levels[e]]
+        fx = [((e, lv), self._config(t, seed=sd, friction=s.frictions[row], effects={e: float(lv)}))
+              for e, row, lv in plan for sd in seeds[:s.effect_seeds] for t in tests]
+        return base, plan, fx
+
+    def plan(self) -> dict:
+        """What the design will simulate, before anything runs: its distinct presses, those the runs
+        folder does not hold yet, and the beds they need that the beds folder does not hold. The
+        noise packings (at a friction fitted on the design) and the real runs add later_presses at
+        the least (more for every contender run)."""
+        base, _, fx = self._design_configs()
+        configs = {run_name(c): c for c in base + [c for _, c in fx]}
+        todo = [c for n, c in configs.items() if not (self.runs_dir / n / "summary.json").exists()]
+        beds = {bed_key(bed_config(c)) for c in todo}
+        return {"presses": len(configs), "presses_to_run": len(todo),
+                "beds_to_lay": sum(not (self.beds_dir / f"bed_{k}.npz").exists() for k in beds),
+                "later_presses": self._later_presses()}
+
+    def _later_presses(self) -> int:
+        """Presses after the design, at the least: the noise packings at a fitted friction (when the
+        design has fewer packings than the noise), the baseline's and the named effect's real runs."""
+        noise = len(self.seeds) if self.s.design_seeds < len(self.seeds) else 0
+        return (noise + 2 * self.s.design_seeds) * len(self.tests)
 
     def _design(self) -> Surrogate:
         """The design's runs and their surrogate. The baseline is pressed on design_seeds packings
@@ -417,18 +452,15 @@ class Discovery:
         seeds = self.seeds[:s.design_seeds]
         n = len(tests)
         fx_seeds = seeds[:s.effect_seeds]
-        base_cfgs = [self._config(t, seed=sd, friction=mu)
-                     for mu in s.frictions for sd in seeds for t in tests]
-        base_names = {run_name(c) for c in base_cfgs}
         while True:
-            plan = [(e, row, lv) for e in self.candidates if e not in ANALYTIC
-                    for row in range(len(s.frictions)) for lv in self.levels[e]]
-            fx = [((e, lv), self._config(t, seed=sd, friction=s.frictions[row], effects={e: float(lv)}))
-                  for e, row, lv in plan for sd in fx_seeds for t in tests]
+            base_cfgs, plan, fx = self._design_configs()
+            base_names = {run_name(c) for c in base_cfgs}
             fx_cfgs = [c for _, c in fx]
+            todo = self.plan()
             self.log(f"design: baseline {len(s.frictions)} frictions x {len(seeds)} packings x {n} tests, effects "
-                     f"{len(plan)} points x {len(fx_seeds)} packings x {n} tests: "
-                     f"{len(base_cfgs) + len(fx_cfgs)} presses")
+                     f"{len(plan)} points x {len(fx_seeds)} packings x {n} tests: {todo['presses']} distinct "
+                     f"presses, {todo['presses_to_run']} still to run, {todo['beds_to_lay']} beds still to lay; "
+                     f"at least {todo['later_presses']} presses after the design")
             failures: dict = {}
             curves, phis = self._press("design", base_cfgs + fx_cfgs, failures)
             if not failures:

@@ -287,10 +287,11 @@ def _caught(job, *args):
 
 def run_presses(runs, out, settle_with: CompressionConfig, scheduler=None, workers: int | None = None,
                 log=print, beds_dir=None, progress=None, plot: bool = True,
-                failures: dict | None = None, should_stop=None) -> list[dict | None]:
+                failures: dict | None = None, should_stop=None, bed_progress=None) -> list[dict | None]:
     """Press every (name, config) in runs that has no out/name/summary.json yet; returns every run's
     summary in order. Beds live in beds_dir (default out/beds), one per distinct set of bed settings,
-    settled with settle_with's friction and damping. progress(done, total) after each press.
+    settled with settle_with's friction and damping. progress(done, total) after each press,
+    bed_progress(done, total) after each bed laid.
 
     should_stop() (optional) is asked while beds and presses run (per simulation chunk in this
     process, every quarter second while the process pool works, after each run on Dask): when it
@@ -322,17 +323,23 @@ def run_presses(runs, out, settle_with: CompressionConfig, scheduler=None, worke
             log(f"unstable, left out: {result}")
             on_fail(str(result))
 
+    def laid(count):
+        if bed_progress:
+            bed_progress(count, len(missing))
+
     if scheduler or min(len(missing), workers or os.cpu_count() or 1) <= 1:
-        for key, bc in missing:
+        for i, (key, bc) in enumerate(missing):
             check_stop()
             outcome(_caught(ensure_bed, bc, beds_dir / f"bed_{key}.npz", check_stop),
                     lambda m, k=key: failed_beds.update({k: m}))
+            laid(i + 1)
     else:  # several beds: one process each, one thread each (a small bed does not use two cores well)
         results = _map_on_pool(_caught, len(missing), workers, [_bed_job] * len(missing),
                                [bc.to_dict() for _, bc in missing], [str(beds_dir / f"bed_{key}.npz") for key, _ in missing],
                                should_stop=should_stop)
-        for (key, _), result in zip(missing, results):
+        for i, ((key, _), result) in enumerate(zip(missing, results)):
             outcome(result, lambda m, k=key: failed_beds.update({k: m}))
+            laid(i + 1)
     todo = []
     for n, c in runs:
         key = bed_key(bed_config(c, settle_with))

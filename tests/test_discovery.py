@@ -739,6 +739,11 @@ def test_a_study_stopped_on_request_keeps_the_runs_done(tmp_path, monkeypatch):
     monkeypatch.setattr(studies, "ensure_bed", lay)
     monkeypatch.setattr(studies, "_press_job", press)
     runs = [(f"run{k}", apply_overrides(cfg, [f"seed={k}"]).check()) for k in (1, 2, 3)]
+    laid = []  # each bed reported as it is laid (the workbench's "beds laid")
+    studies.run_presses(runs[:2], tmp_path / "beds_only", cfg, workers=1, log=lambda m: None,
+                        bed_progress=lambda done, total: laid.append((done, total)))
+    assert laid == [(1, 2), (2, 2)]
+    pressed.clear()
     with pytest.raises(Stopped):  # asked for in the middle of the second press
         studies.run_presses(runs, tmp_path / "runs", cfg, workers=1, log=lambda m: None,
                             should_stop=lambda: len(pressed) >= 3)

@@ -12,7 +12,7 @@ import pytest
 
 from dem.errors import InputError, Stopped
 from workbench.discover_panel import (MAX_UPLOAD_BYTES, DiscoverPanel, check_csv_upload, report_for_page,
-                                      scene_config)
+                                      scene_config, time_left)
 
 HEADER = "test,plate_velocity_m_s,layer_thickness_m,displacement_mm,force_N\n"
 
@@ -138,6 +138,46 @@ def test_a_file_with_porosities_is_designed_with_laid_beds_unless_unticked(serve
         panel.stop()
 
 
+def test_the_tab_shows_what_a_run_will_simulate_and_what_is_cached(server, tmp_path):
+    """The plan follows the file and the settings: the tiny design on two tests of one thickness is
+    4 frictions x 3 packings x 2 tests for the baseline and 10 effect levels x 4 frictions x 3
+    packings x 2 tests (264 presses) on 12 beds (a bed is settled with the friction it is pressed
+    with); a press already in the runs folder is not run again, and its bed not laid."""
+    from dem.discovery import Discovery, run_name
+    panel = DiscoverPanel(server, tmp_path / "work", discover_fn=lambda *a, **k: pytest.fail("must not run"))
+    try:
+        panel.scene.value = "tiny test scene"
+        assert not panel.plan_box.visible  # no file yet
+        assert panel.receive("m.csv", measured_csv()) is not None
+        assert panel.plan_box.visible
+        assert "the design has 264 presses, 264 still to run on 12 beds still to lay;" in panel.plan_box.content
+        # the design's 3 packings are the noise's too; the baseline's and the effect's real runs: 2 x 3 x 2
+        assert "at least 12 presses for the noise and the real runs" in panel.plan_box.content
+        panel.effect_seeds.value = 1
+        panel.design_seeds.value = 1
+        assert "88 presses, 88 still to run on 4 beds" in panel.plan_box.content
+        assert "at least 10 presses" in panel.plan_box.content  # 3 noise packings + 2 real runs, x 2 tests
+        cfg, settings = panel.settings()
+        base, _, _ = Discovery(cfg, panel.tests, settings, tmp_path / "x")._design_configs()
+        done = tmp_path / "work" / "discover" / "runs" / run_name(base[0])
+        done.mkdir(parents=True)
+        (done / "summary.json").write_text("{}")
+        panel.noise_seeds.value = 3  # any change plans again
+        assert "88 presses, 87 still to run on 4 beds still to lay (1 reused" in panel.plan_box.content
+        panel.friction_range.value = "abc"
+        assert "cannot plan a run" in panel.plan_box.content and "expected LO:HI" in panel.plan_box.content
+    finally:
+        panel.stop()
+
+
+def test_time_left_follows_the_pace_of_the_presses_done():
+    assert time_left(5.0, 3, 10) is None and time_left(30.0, 1, 10) is None  # too early to tell
+    assert time_left(20.0, 4, 0) is None
+    assert time_left(20.0, 4, 12) == "about 60 s left"
+    assert time_left(60.0, 2, 100) == "about 50 min left"
+    assert time_left(600.0, 10, 1000) == "about 16.7 h left"
+
+
 def test_run_on_worker_thread_shows_progress_answer_report_and_plot(server, tmp_path):
     seen, started, release = [], threading.Event(), threading.Event()
 
@@ -147,6 +187,8 @@ def test_run_on_worker_thread_shows_progress_answer_report_and_plot(server, tmp_
         started.set()
         assert release.wait(10)
         log("design: 12 runs, 0 already done, 12 to run")
+        progress("design: beds", 2, 5, "bed")
+        seen.append((panel.progress.value, panel.status.content, panel.run_button.disabled))
         for done in (0, 3, 6):
             progress("design", done, 12)
             seen.append((panel.progress.value, panel.status.content, panel.run_button.disabled))
@@ -180,8 +222,9 @@ def test_run_on_worker_thread_shows_progress_answer_report_and_plot(server, tmp_
         assert s.levels == TINY_LEVELS and call["cfg"] == scene_config("tiny test scene")[0]
         assert call["cfg"].kn == pytest.approx(1e5)
         # progress reached the handles while running
-        assert [v for v, _, _ in seen[1:]] == pytest.approx([0.0, 25.0, 50.0, 100 / 3])
-        assert "**design** · 6 / 12 presses" in seen[3][1] and "**noise** · 1 / 3" in seen[4][1]
+        assert [v for v, _, _ in seen[1:]] == pytest.approx([40.0, 0.0, 25.0, 50.0, 100 / 3])
+        assert "**design: beds** · 2 / 5 beds laid" in seen[1][1]
+        assert "**design** · 6 / 12 presses" in seen[4][1] and "**noise** · 1 / 3" in seen[5][1]
         assert all(disabled for _, _, disabled in seen[1:])
         assert "12 to run" in panel.log_box.content
         # the answer, the report without its image link, the plot, Run back on
@@ -198,7 +241,7 @@ def test_run_on_worker_thread_shows_progress_answer_report_and_plot(server, tmp_
         # a second run gets its own folder
         release.set()
         assert panel.run() is True and panel.wait_idle(15)
-        assert seen[5]["out"] == work / "run_2" and (work / "run_2" / "report.md").exists()
+        assert seen[6]["out"] == work / "run_2" and (work / "run_2" / "report.md").exists()
     finally:
         panel.stop()
 

@@ -70,14 +70,14 @@ class _StageBar:
         self.bar, self.stage = None, None
         self.enabled = sys.stderr.isatty()
 
-    def __call__(self, stage, done, total):
+    def __call__(self, stage, done, total, unit="press"):
         if not self.enabled:
             return
         from tqdm import tqdm
         if stage != self.stage:
             self.close()
             self.stage = stage
-            self.bar = tqdm(total=total, desc=stage, file=sys.stderr, unit="press")
+            self.bar = tqdm(total=total, desc=stage, file=sys.stderr, unit=unit)
         self.bar.n = done
         self.bar.refresh()
 

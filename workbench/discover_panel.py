@@ -173,6 +173,7 @@ class DiscoverPanel:
         self.idle = threading.Event()
         self.idle.set()
         self._log: list[str] = []
+        self._pace = None  # ((stage, total), time, done) at the first progress report of a batch
         self._commands: queue.Queue = queue.Queue()
         gui = server.gui
         gui.add_markdown("Find what the model misses: a **long-form CSV** of measured tests, columns `test`, "
@@ -201,6 +202,7 @@ class DiscoverPanel:
                                              hint="when the file gives porosities: lay the design's beds with "
                                                   "each effect on and score every bed's porosity (a bed per "
                                                   "effect level and packing: slower)")
+        self.plan_box = gui.add_markdown("", visible=False)
         self.run_button = gui.add_button("Run discovery", color="green", disabled=True,
                                          hint="the uploaded tests with these settings; one run at a time")
         self.stop_button = gui.add_button("Stop discovery", color="red", disabled=True,
@@ -216,7 +218,9 @@ class DiscoverPanel:
         self.report = gui.add_markdown("", visible=False)
         self.upload.on_upload(self._on_upload)
         self.scene.on_update(self._on_scene)
-        self.use_porosity.on_update(lambda _: self._suggest_friction_range())
+        self.use_porosity.on_update(lambda _: (self._suggest_friction_range(), self._update_plan()))
+        for control in (self.friction_range, self.noise_seeds, self.design_seeds, self.effect_seeds):
+            control.on_update(lambda _: self._update_plan())
         self.run_button.on_click(lambda _: self.run())
         self.stop_button.on_click(lambda _: self.request_stop())
         self._thread = threading.Thread(target=self._worker, name="arrester-discover", daemon=True)
@@ -231,6 +235,28 @@ class DiscoverPanel:
         self.design_seeds.value = design.design_seeds
         self.effect_seeds.value = design.effect_seeds
         self._suggest_friction_range()
+        self._update_plan()
+
+    def _update_plan(self) -> dict | None:
+        """Show what a run with the current file and settings would simulate (Discovery.plan); the
+        plan, or None (no file yet, or settings the run would refuse)."""
+        with self._lock:
+            tests = list(self.tests) if self.tests else None
+        if tests is None:
+            self.plan_box.visible = False
+            return None
+        from dem.discovery import Discovery
+        try:
+            cfg, settings = self.settings()
+            plan = Discovery(cfg, tests, settings, self.folder / "plan", runs_dir=self.folder / "runs",
+                             beds_dir=self.folder / "beds").plan()
+        except InputError as exc:
+            self.plan_box.content = f"_cannot plan a run: {_escape(str(exc))}_"
+            self.plan_box.visible = True
+            return None
+        self.plan_box.content = plan_markdown(plan)
+        self.plan_box.visible = True
+        return plan
 
     def _scores_porosity(self) -> bool:
         """Whether a run now would score porosities: the box is ticked and the file gives them."""
@@ -287,6 +313,7 @@ class DiscoverPanel:
             if not running:
                 self.run_button.disabled = False
         self._suggest_friction_range()
+        self._update_plan()
         return tests
 
     def settings(self):
@@ -391,6 +418,7 @@ class DiscoverPanel:
         if measured is not None and Path(measured).exists():
             shutil.copyfile(measured, out / "measured.csv")
         self._log = []
+        self._pace = None
         t0 = time.monotonic()
         with self.server.atomic():
             self.status.content = f"**running** · output `{out}`"
@@ -438,13 +466,18 @@ class DiscoverPanel:
         self.last_report, self.last_out, self.last_error = rep, out, None
         self._set_idle()
 
-    def _on_progress(self, stage: str, done: int, total: int) -> None:
+    def _on_progress(self, stage: str, done: int, total: int, unit: str = "press") -> None:
         self._check_stop()
+        now = time.monotonic()
+        if self._pace is None or self._pace[0] != (stage, total) or done < self._pace[2]:
+            self._pace = ((stage, total), now, done)  # a new batch of presses: its rate starts here
         frac = done / total if total else 0.0
+        left = time_left(now - self._pace[1], done - self._pace[2], total - done)
         with self.server.atomic():
             self.progress.value = float(np.clip(frac * 100.0, 0.0, 100.0))
             self.progress.visible = True
-            self.status.content = f"**{stage}** · {done} / {total} presses"
+            what = "beds laid" if unit == "bed" else "presses"
+            self.status.content = f"**{stage}** · {done} / {total} {what}" + (f" · {left}" if left else "")
 
     def _on_log(self, message: str) -> None:
         self._check_stop()
@@ -473,6 +506,25 @@ class DiscoverPanel:
     def _error(self, text: str | None) -> None:
         self.error_box.content = f"**discover error:** {_escape(text)}" if text else ""
         self.error_box.visible = bool(text)
+
+
+def plan_markdown(plan: dict) -> str:
+    """The Discovery.plan of a run, for the tab."""
+    done = plan["presses"] - plan["presses_to_run"]
+    return (f"**The run:** the design has {plan['presses']} presses, {plan['presses_to_run']} still to run on "
+            f"{plan['beds_to_lay']} beds still to lay" + (f" ({done} reused from earlier runs)" if done else "")
+            + f"; then at least {plan['later_presses']} presses for the noise and the real runs.")
+
+
+def time_left(elapsed_s: float, done: int, remaining: int) -> str | None:
+    """'about N min left' from the pace of the presses done so far in a batch (done presses in
+    elapsed_s [s]); None until two presses and ten seconds have shown the pace."""
+    if done < 2 or elapsed_s < 10.0 or remaining <= 0:
+        return None
+    seconds = remaining * elapsed_s / done
+    if seconds < 90:
+        return f"about {max(round(seconds / 10) * 10, 10):.0f} s left"
+    return f"about {seconds / 60:.0f} min left" if seconds < 5400 else f"about {seconds / 3600:.1f} h left"
 
 
 def _escape(text: str) -> str:
