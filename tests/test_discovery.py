@@ -578,6 +578,16 @@ def test_synthesize_and_discover_from_the_command_line(scene, capsys):
     rep = json.loads((out / "report.json").read_text())
     assert rep["missing_effect"] == "rig_compliance" and rep["strength"] == pytest.approx(1e5, rel=0.3)
     assert rep["settings"]["design_seeds"] == 3 and rep["gap_after"] <= 0.5 * rep["gap_before"]
+    # --plan: what the same command would simulate now, all of it cached; nothing written
+    capsys.readouterr()
+    planned = root / "cli_plan"
+    assert main(["discover", "--measured", str(cli), "--preset", "tiny", "--design", "tiny", "--ignore-porosity",
+                 "--effects", ",".join(PRESS_EFFECTS), "--out", str(planned), "--plan"] + common) == 0
+    plan = json.loads(capsys.readouterr().out)
+    # 4 frictions x 3 packings x 3 conditions, and every simulated effect level on the same packings
+    levels = sum(len(SETTINGS.levels[e]) for e in PRESS_EFFECTS if e != "rig_compliance")
+    assert plan["presses"] == 4 * 3 * 3 * (1 + levels) and plan["presses_to_run"] == plan["beds_to_lay"] == 0
+    assert not planned.exists()
 
 
 def test_a_single_condition_qualifies_its_candidates_on_the_aic_alone(scene):

@@ -92,6 +92,11 @@ def run_discover(args) -> int:
     tests = load_tests(args.measured)
     settings = settings_from_args(args, tests)
     cfg = _resolve(args)
+    if args.plan:  # what the run would simulate, nothing run and nothing written
+        from dem.discovery import Discovery
+        out = Path(args.out)
+        print(json.dumps(Discovery(cfg, tests, settings, out, runs_dir=args.runs, beds_dir=args.beds).plan()))
+        return 0
     out = _out_dir(args.out)
     bar = _StageBar()
     try:
@@ -187,6 +192,9 @@ def register(sub) -> None:
     p.add_argument("--workers", type=int, help="local worker processes (default: cores)")
     p.add_argument("--scheduler", help="Dask distributed scheduler address")
     p.add_argument("--out", required=True)
+    p.add_argument("--plan", action="store_true",
+                   help="print what the run would simulate (the design's presses, those still to run, the beds "
+                        "still to lay, the presses after the design at the least) as JSON and stop")
     p.set_defaults(handler=run_discover)
 
     from dem.discovery import TINY_CONDITIONS, TINY_MEASURED_SEEDS
