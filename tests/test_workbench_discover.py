@@ -164,6 +164,17 @@ def test_the_tab_shows_what_a_run_will_simulate_and_what_is_cached(server, tmp_p
         (done / "summary.json").write_text("{}")
         panel.noise_seeds.value = 3  # any change plans again
         assert "88 presses, 87 still to run on 4 beds still to lay (1 reused" in panel.plan_box.content
+        # after a run the plan says what the next one still needs
+        def press_everything(cfg, tests, out, settings, runs_dir=None, **kw):
+            base, _, fx = Discovery(cfg, tests, settings, out)._design_configs()
+            for c in base + [c for _, c in fx]:
+                (runs_dir / run_name(c)).mkdir(parents=True, exist_ok=True)
+                (runs_dir / run_name(c) / "summary.json").write_text("{}")
+            raise InputError("the fake discovery ends here")
+
+        panel.discover_fn = press_everything
+        assert panel.run() is True and panel.wait_idle(15)
+        assert "88 presses, 0 still to run on 0 beds still to lay (88 reused" in panel.plan_box.content
         panel.friction_range.value = "abc"
         assert "cannot plan a run" in panel.plan_box.content and "expected LO:HI" in panel.plan_box.content
     finally:

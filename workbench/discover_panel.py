@@ -501,6 +501,7 @@ class DiscoverPanel:
         with self.server.atomic():
             self.run_button.disabled = not has_tests
             self.stop_button.disabled = True
+        self._update_plan()  # the run's presses are cached now
         self.idle.set()
 
     def _error(self, text: str | None) -> None:
