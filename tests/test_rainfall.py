@@ -111,3 +111,23 @@ def test_bed_does_not_depend_on_how_the_run_is_chunked():
     assert a.sim.steps == b.sim.steps and a.sim.n_clumps == b.sim.n_clumps
     np.testing.assert_array_equal(a.sim.c_pos, b.sim.c_pos)
     assert a.porosity == b.porosity
+
+
+def test_one_ball_pebbles_are_shifted_in_their_cells_and_fill_the_bed():
+    """Balls dropped exactly on top of each other stack into columns (before the shift, a bed of
+    one-ball pebbles kept 33 of 513 and had a porosity of 0.96); each is shifted within its rainfall
+    cell, and pebbles of several balls, whose random orientation breaks the symmetry, stay on the
+    grid's centres."""
+    cfg = apply_overrides(preset("quick"), list(TINY_SCENE) + ["n_main=1"]).check()
+    test = CompressionTest(cfg)
+    test.start_build()
+    s = cfg.grid_spacing
+    x, reach = test._pending["pos"][:, 0], test._pending["reach"]  # the box is two cells wide
+    assert np.ptp(x) > s and np.all(np.abs((x % s) - s / 2) <= s / 2 - reach + 1e-12)  # inside its cell
+    assert len(np.unique(np.round(x, 9))) > 100  # not the grid's two columns
+    test.build_bed()
+    assert test.sim.n_clumps > 300 and 0.35 < test.porosity < 0.47
+    grid = CompressionTest(apply_overrides(preset("quick"), list(TINY_SCENE) + ["n_main=2"]).check())
+    grid.start_build()
+    xs = np.concatenate([grid._pending["pos"][:, 0], grid.sim.c_pos[:, 0]])
+    np.testing.assert_allclose(np.sort(np.unique(np.round(xs, 12))), [s / 2, 3 * s / 2], atol=1e-12)
