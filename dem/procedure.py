@@ -278,6 +278,17 @@ class CompressionTest:
             self._settle_stage = "true weight"
         elif self.phase == "settling":
             self._measure_bed()
+            # the trim keeps pebbles whose centre is below the layer: a surface a pebble's size
+            # above that is a pebble in flight
+            reach = max(t.bounding_radius for t in self.templates)
+            if self.bed_height > c.layer_thickness + 2 * reach:
+                _, vmax = self.settle_reached
+                raise InputError(
+                    f"the bed did not come to rest: its surface is at {self.bed_height:.3g} m for a layer of "
+                    f"{c.layer_thickness:g} m, pebbles still moving at up to {vmax:.2g} m/s after settle_max_time "
+                    f"= {c.settle_max_time:g} s; nothing takes their energy. Raise damping (now "
+                    f"{self.laying_damping:g} while the bed is laid; rain_damping sets that alone) or "
+                    "settle_max_time")
             self.phase = "ready"
             self.progress = 1.0
 

@@ -6,6 +6,7 @@ import pytest
 from dem import Material, Simulation, box_walls
 from dem.config import apply_overrides, preset
 from dem.discovery import TINY_SCENE
+from dem.errors import InputError
 from dem.procedure import CompressionTest
 from dem_helpers import asymmetric_template, sphere_template
 
@@ -131,3 +132,15 @@ def test_one_ball_pebbles_are_shifted_in_their_cells_and_fill_the_bed():
     grid.start_build()
     xs = np.concatenate([grid._pending["pos"][:, 0], grid.sim.c_pos[:, 0]])
     np.testing.assert_allclose(np.sort(np.unique(np.round(xs, 12))), [s / 2, 3 * s / 2], atol=1e-12)
+
+
+def test_a_bed_that_cannot_come_to_rest_is_refused_with_the_cause():
+    """No damping and a frictionless rainfall: nothing takes the pebbles' energy, they keep
+    bouncing, and the bed is refused with the setting to change, not handed to the press (whose
+    seating load it could never reach)."""
+    cfg = apply_overrides(preset("quick"), list(TINY_SCENE) + ["damping=0"]).check()
+    test = CompressionTest(cfg)
+    with pytest.raises(InputError, match=r"did not come to rest: its surface is at 0\.\d+ m for a layer of 0\.06 m") as exc:
+        test.build_bed()
+    assert "Raise damping (now 0 while the bed is laid" in str(exc.value)
+    assert test.phase != "ready"
