@@ -260,18 +260,19 @@ def load_config(path) -> CompressionConfig:
     return from_mapping(d, base, source=str(path))
 
 
-def apply_overrides(cfg: CompressionConfig, items) -> CompressionConfig:
-    """Apply ``key=value`` strings (``effects.name=strength`` too)."""
+def apply_overrides(cfg: CompressionConfig, items, source: str = "--set") -> CompressionConfig:
+    """Apply ``key=value`` strings (``effects.name=strength`` too); source names the option they
+    came from in messages."""
     changes, effects = {}, {}
     for item in items or ():
         if "=" not in item:
-            raise InputError(f"--set {item!r}: expected key=value, e.g. --set friction=0.3")
+            raise InputError(f"{source} {item!r}: expected key=value, e.g. {source} friction=0.3")
         key, value = (s.strip() for s in item.split("=", 1))
         if key.startswith("effects."):
-            effects[key[len("effects."):]] = _effect_strength(key[len("effects."):], value, "--set")
+            effects[key[len("effects."):]] = _effect_strength(key[len("effects."):], value, source)
         else:
             changes[key] = value
-    out = from_mapping(changes, cfg, source="--set")
+    out = from_mapping(changes, cfg, source=source)
     if effects:
         out = dataclasses.replace(out, effects={**out.effects, **effects})
     return out

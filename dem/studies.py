@@ -158,7 +158,7 @@ def sweep_runs(cfg: CompressionConfig, vary: dict[str, list[str]]):
     runs = []
     for combo in itertools.product(*(vary[k] for k in keys)):
         values = dict(zip(keys, combo))
-        c = apply_overrides(cfg, [f"{k}={v}" for k, v in values.items()]).check()
+        c = apply_overrides(cfg, [f"{k}={v}" for k, v in values.items()], source="--vary").check()
         name = "_".join(f"{k.replace('effects.', '')}-{v}" for k, v in values.items())
         runs.append((name, values, c))
     return runs
@@ -531,7 +531,7 @@ def calibrate(cfg: CompressionConfig, measured: dict, param: str, lo: float, hi:
     evals = []
 
     def objective(x):
-        c = apply_overrides(base, [f"{param}={x}"]).check()
+        c = apply_overrides(base, [f"{param}={x}"], source="--param").check()
         record, summary = press_from_bed(c, bed)
         err = curve_rmse(record["displacement_mm"], record["force_N"], meas["displacement_mm"], meas["force_N"])
         evals.append({"value": float(x), "rmse_N": err, "record": record})

@@ -66,6 +66,9 @@ def test_cli_bad_input_exits_2_without_traceback(tmp_path, capsys):
     assert not (tmp_path / "o" / "summary.json").exists()
     rc = main(["compress", "--config", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "o")])
     assert rc == 2 and "not found" in capsys.readouterr().err
+    # a sweep's bad value names the option it came from
+    rc = main(["sweep", "--preset", "tiny", "--vary", "friction=0.2,abc", "--out", str(tmp_path / "s")])
+    assert rc == 2 and "error: --vary: setting friction = 'abc' is not a valid float" in capsys.readouterr().err
 
 
 def test_reproduce_reports_the_mean_and_spread_over_packing_seeds(tmp_path, monkeypatch):
