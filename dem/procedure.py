@@ -117,8 +117,8 @@ class CompressionTest:
         quat = self.rng.normal(size=(n, 4))
         # A one-ball pebble has no orientation to break the grid's symmetry: dropped exactly on top of
         # each other, frictionless balls would stack into columns. Each is shifted within its cell.
-        single = np.array([self.templates[t].n_spheres == 1 for t in tid])
-        margin = np.array([s / 2 - self.templates[t].bounding_radius for t in tid])
+        single = np.array([t.n_spheres == 1 for t in self.templates])[tid]
+        margin = s / 2 - np.array([t.bounding_radius for t in self.templates])[tid]
         shift = self.rng.uniform(-1.0, 1.0, (n, 2)) * (margin * single)[:, None]
         pos[:, :2] += shift
         column = float(pos[:, 2].max() + s)
