@@ -203,15 +203,13 @@ def _exit_with_parent(parent_pid: int, period_s: float = 0.5) -> None:
     threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
-def _process_pool(jobs: int, workers: int | None):
-    """(a spawn-context process pool for jobs, numba threads per worker). Its workers exit when this
-    process dies, however it dies."""
+def _process_pool(workers: int):
+    """A spawn-context process pool of workers processes. Its workers exit when this process dies,
+    however it dies."""
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
-    n = min(jobs, workers or os.cpu_count() or 1)
-    pool = ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"), initializer=_exit_with_parent,
+    return ProcessPoolExecutor(max(1, workers), mp_context=mp.get_context("spawn"), initializer=_exit_with_parent,
                                initargs=(os.getpid(),))
-    return pool, max(1, (os.cpu_count() or 1) // n)
 
 
 _SHARED_POOL: dict = {"workers": 0, "pool": None}
@@ -225,7 +223,7 @@ def _pool_for(jobs: int, workers: int | None):
     n = max(1, workers or os.cpu_count() or 1)
     if _SHARED_POOL["pool"] is None or _SHARED_POOL["workers"] != n:
         _drop_shared_pool()
-        _SHARED_POOL["pool"], _ = _process_pool(n, n)
+        _SHARED_POOL["pool"] = _process_pool(n)
         _SHARED_POOL["workers"] = n
     return _SHARED_POOL["pool"], max(1, (os.cpu_count() or 1) // min(jobs, n))
 

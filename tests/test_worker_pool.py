@@ -12,7 +12,7 @@ PARENT = """
 import os, sys, time
 from dem.studies import _process_pool
 if __name__ == "__main__":
-    pool, _ = _process_pool(2, 2)
+    pool = _process_pool(2)
     pids = [pool.submit(os.getpid).result(timeout=120) for _ in range(2)]
     pool.submit(time.sleep, 300)
     print(" ".join(map(str, sorted(set(pids)))), flush=True)
