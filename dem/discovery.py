@@ -426,7 +426,11 @@ class Discovery:
         noise packings (at a friction fitted on the design) and the real runs add later_presses at
         the least (more for every contender run)."""
         base, _, fx = self._design_configs()
-        configs = {run_name(c): c for c in base + [c for _, c in fx]}
+        return self._plan_of(base + [c for _, c in fx])
+
+    def _plan_of(self, design_configs: list) -> dict:
+        """plan() of the given design configs."""
+        configs = {run_name(c): c for c in design_configs}
         todo = [c for n, c in configs.items() if not (self.runs_dir / n / "summary.json").exists()]
         beds = {bed_key(bed_config(c)) for c in todo}
         return {"presses": len(configs), "presses_to_run": len(todo),
@@ -456,7 +460,7 @@ class Discovery:
             base_cfgs, plan, fx = self._design_configs()
             base_names = {run_name(c) for c in base_cfgs}
             fx_cfgs = [c for _, c in fx]
-            todo = self.plan()
+            todo = self._plan_of(base_cfgs + fx_cfgs)
             self.log(f"design: baseline {len(s.frictions)} frictions x {len(seeds)} packings x {n} tests, effects "
                      f"{len(plan)} points x {len(fx_seeds)} packings x {n} tests: {todo['presses']} distinct "
                      f"presses, {todo['presses_to_run']} still to run, {todo['beds_to_lay']} beds still to lay; "
