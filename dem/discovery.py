@@ -39,7 +39,8 @@ from shapes.template import atomic_write
 from .config import TINY_SCENE, CompressionConfig  # noqa: F401 (TINY_SCENE: the tiny scene's overrides, re-exported)
 from .effects import EFFECTS
 from .errors import InputError, SimulationError, Stopped
-from .studies import bed_config, bed_key, read_measured, read_record, run_presses
+from .studies import (bed_config, bed_key, forget_runs_without_base, read_base_record, read_measured, read_record,
+                      run_presses)
 
 # Strength levels of each candidate's design (its "off" point is added where it has one).
 DEFAULT_LEVELS: dict[str, tuple[float, ...]] = {
@@ -78,6 +79,8 @@ ANALYTIC = (RIG,)
 # scatter and the correlation between tests are estimated; with fewer, every test has the pooled level
 # and the tests' shared design error is taken as uncorrelated (beyond the repeats of a condition).
 MIN_LEVEL_SAMPLES = 4
+# Least noise of a test's floor share (base force over plate force): two load cells of about 1 %.
+BASE_SHARE_FLOOR = 0.01
 
 
 def tiny_settings(**kw) -> "DiscoverySettings":
@@ -177,17 +180,29 @@ class MeasuredTest:
     d: np.ndarray
     f: np.ndarray
     porosity: float | None = None
+    base: np.ndarray | None = None  # the box floor's load [N] at each sample, where measured
 
     @property
     def condition(self) -> tuple:
         return (round(self.plate_velocity, 9), round(self.layer_thickness, 9))
+
+    @property
+    def base_share(self) -> float | None:
+        """The floor's share of the plate force over the test: sum(base) / sum(force); None without base."""
+        return None if self.base is None else base_share(self.f, self.base)
+
+
+def base_share(force, base) -> float:
+    """sum(base) / sum(force) over a test's samples: the share of the plate force the box floor carries
+    (the side walls' friction takes the rest, the bed's weight adds to it)."""
+    return float(np.sum(base) / max(float(np.sum(force)), 1e-300))
 
 
 def load_tests(path) -> list[MeasuredTest]:
     """The tests of a long-form measured CSV (see studies.read_measured)."""
     raw = read_measured(path, long_form=True)
     return [MeasuredTest(n, t["plate_velocity_m_s"], t["layer_thickness_m"], t["displacement_mm"], t["force_N"],
-                 t.get("porosity")) for n, t in raw.items()]
+                         t.get("porosity"), t.get("base_force_N")) for n, t in raw.items()]
 
 
 # Press depths of the design are rounded up to this grid [m], so that tests of one condition whose last
@@ -250,8 +265,9 @@ class Surrogate:
     design's runs.
 
     rows[model]: list over friction of sorted [(strength, Y, phi)], Y: per test (grid_points,)
-    asinh(F / scale), phi: (n_tests,) porosity of each test's bed (nan where not known). The
-    baseline is model None with one point per friction row."""
+    asinh(F / scale), phi: (n_tests,) porosity of each test's bed (nan where not known), share:
+    (n_tests,) the floor's share of the plate force (nan where not known). The baseline is model None
+    with one point per friction row."""
 
     def __init__(self, tests: list[MeasuredTest], frictions: np.ndarray, grid_points: int, force_scale: float):
         self.tests = tests
@@ -264,13 +280,16 @@ class Surrogate:
         """asinh(F / scale) on each test's grid; curves: per test (d_mm, F_N)."""
         return [np.arcsinh(np.interp(g, d, f) / self.scale) for g, (d, f) in zip(self.grids, curves)]
 
-    def add(self, model, row: int, strength: float, curves, porosity=None) -> None:
-        """curves: per test (d_mm, F_N) of one run each; porosity: per test, of its bed."""
-        self.add_transformed(model, row, strength, self.transform(curves), porosity)
+    def add(self, model, row: int, strength: float, curves, porosity=None, share=None) -> None:
+        """curves: per test (d_mm, F_N) of one run each; porosity: per test, of its bed; share: per
+        test, the floor's share of the plate force."""
+        self.add_transformed(model, row, strength, self.transform(curves), porosity, share)
 
-    def add_transformed(self, model, row: int, strength: float, y, porosity=None) -> None:
-        phi = np.full(len(self.tests), np.nan) if porosity is None else np.asarray(porosity, float)
-        self.rows.setdefault(model, [[] for _ in self.frictions])[row].append((float(strength), list(y), phi))
+    def add_transformed(self, model, row: int, strength: float, y, porosity=None, share=None) -> None:
+        nan = np.full(len(self.tests), np.nan)
+        phi = nan if porosity is None else np.asarray(porosity, float)
+        sh = nan if share is None else np.asarray(share, float)
+        self.rows.setdefault(model, [[] for _ in self.frictions])[row].append((float(strength), list(y), phi, sh))
         self.rows[model][row].sort(key=lambda e: e[0])
 
     def bounds(self, model) -> tuple[float, float]:
@@ -278,7 +297,7 @@ class Surrogate:
         return min(pts), max(pts)
 
     def _row_value(self, model, row: int, strength: float, log: bool, part: int):
-        """Interpolated part (1: Y, 2: porosity) of one friction row at a strength."""
+        """Interpolated part (1: Y, 2: porosity, 3: floor share) of one friction row at a strength."""
         pts = self.rows[model][row]
         xs = np.array([e[0] for e in pts])
         if len(xs) == 1:
@@ -288,8 +307,8 @@ class Surrogate:
         x = min(max(x, u[0]), u[-1])
         k = int(np.clip(np.searchsorted(u, x) - 1, 0, len(u) - 2))
         w = (x - u[k]) / (u[k + 1] - u[k]) if u[k + 1] > u[k] else 0.0
-        if part == 2:
-            return (1 - w) * pts[k][2] + w * pts[k + 1][2]
+        if part >= 2:
+            return (1 - w) * pts[k][part] + w * pts[k + 1][part]
         return [(1 - w) * a + w * b for a, b in zip(pts[k][1], pts[k + 1][1])]
 
     def _friction_weight(self, friction: float) -> tuple[int, float]:
@@ -323,6 +342,15 @@ class Surrogate:
         log = model == "hertz_contact"
         return ((1 - w) * self._row_value(key, k, strength, log, 2)
                 + w * self._row_value(key, k + 1, strength, log, 2))
+
+    def predict_share(self, model, friction: float, strength: float = 0.0) -> np.ndarray:
+        """The floor's share of the plate force per test, (n_tests,): the machine's compliance leaves
+        it as it is (it shifts the displacements of both forces alike)."""
+        key = None if model == RIG else model
+        k, w = self._friction_weight(friction)
+        log = model == "hertz_contact"
+        return ((1 - w) * self._row_value(key, k, strength, log, 3)
+                + w * self._row_value(key, k + 1, strength, log, 3))
 
 
 # ----- the workflow ---------------------------------------------------------------------------
@@ -366,6 +394,13 @@ class Discovery:
         self.phi_thick = [key[0] for key in beds]
         self.sigma_phi, self.sigma_phi_design = max(0.01, self.s.porosity_floor), 0.0  # provisional
         self._phi_inv: dict = {}
+        # The floor's load, where measured: its share of the plate force, one value per test (each
+        # test its own bed), tells what the side walls carry from what the bed does.
+        self.share_tests = [k for k, t in enumerate(tests) if t.base is not None]
+        self.use_share = bool(self.share_tests)
+        self.share_meas = np.array([np.nan if t.base is None else t.base_share for t in tests])
+        self.sigma_share, self.sigma_share_design = BASE_SHARE_FLOOR, 0.0  # provisional
+        self._share_inv: dict = {}
         if self.use_phi and not self.cfg.laying_effects:
             self.cfg = replace(self.cfg, laying_effects=True)
 
@@ -376,13 +411,17 @@ class Discovery:
         return condition_config(self.cfg, test, last_mm=last, **kw)
 
     def _press(self, stage: str, configs: list[CompressionConfig], failures: dict | None = None
-               ) -> tuple[list[tuple | None], np.ndarray]:
-        """Run (or reuse) configs; returns their (d_mm, F_N) curves and their beds' porosities. With
-        failures (a dict), a run that becomes unstable is left out: failures[name] gets its message,
-        its curve is None and its porosity nan."""
+               ) -> tuple[list[tuple | None], np.ndarray, np.ndarray]:
+        """Run (or reuse) configs, one per test in order, repeated (config i is of test i mod
+        n_tests); returns their (d_mm, F_N) curves, their beds' porosities and (with measured floor
+        loads) the floor's share of the plate force at the test's displacements. With failures (a
+        dict), a run that becomes unstable is left out: failures[name] gets its message, its curve is
+        None and its porosity and share nan."""
         self._check_stop()
         names = [run_name(c) for c in configs]
         unique = list(dict.fromkeys(names))
+        if self.use_share:  # runs cached before the floor's load was recorded are run again
+            forget_runs_without_base(self.runs_dir, unique)
         byname = dict(zip(names, configs))
 
         def prog(done, total):
@@ -399,8 +438,15 @@ class Discovery:
         self.used.update(ok)
         curves = {n: read_record(self.runs_dir / n / "force_displacement.csv") for n in ok}
         phi = {n: json.loads((self.runs_dir / n / "summary.json").read_text()).get("porosity") for n in ok}
-        return [curves.get(n) for n in names], np.array([np.nan if phi.get(n) is None else phi[n] for n in names],
-                                                        float)
+        out = [curves.get(n) for n in names]
+        share = np.full(len(names), np.nan)
+        if self.use_share:
+            bases = {n: read_base_record(self.runs_dir / n / "force_displacement.csv") for n in ok}
+            for i, n in enumerate(names):
+                t = self.tests[i % len(self.tests)]
+                if n in curves and bases[n] is not None:
+                    share[i] = base_share(np.interp(t.d, *curves[n]), np.interp(t.d, *bases[n]))
+        return out, np.array([np.nan if phi.get(n) is None else phi[n] for n in names], float), share
 
     def _check_stop(self) -> None:
         """Raise Stopped when should_stop says so: at every stage, cached or not, and before the
@@ -466,7 +512,7 @@ class Discovery:
                      f"presses, {todo['presses_to_run']} still to run, {todo['beds_to_lay']} beds still to lay; "
                      f"at least {todo['later_presses']} presses after the design")
             failures: dict = {}
-            curves, phis = self._press("design", base_cfgs + fx_cfgs, failures)
+            curves, phis, shares = self._press("design", base_cfgs + fx_cfgs, failures)
             if not failures:
                 break
             hit = [name for name in failures if name in base_names]
@@ -480,39 +526,46 @@ class Discovery:
             for e in [e for e in self.candidates if e in self.levels and not self.levels[e]]:
                 self.candidates.remove(e)
                 self.log(f"design: {e} leaves the candidates, none of its levels could be simulated")
-        self._raw = {"curves": curves, "phis": phis, "plan": plan, "seeds": len(seeds), "fx_seeds": len(fx_seeds),
-                     "base": len(base_cfgs)}
+        self._raw = {"curves": curves, "phis": phis, "shares": shares, "plan": plan, "seeds": len(seeds),
+                     "fx_seeds": len(fx_seeds), "base": len(base_cfgs)}
         m = len(seeds) * n
         self._baseline_sets = []  # per row: [seed][test] curves, for the noise model
         self._baseline_phi_sets = []  # per row: (seeds, tests) porosity
+        self._baseline_share_sets = []  # per row: (seeds, tests) floor share
         for row in range(len(s.frictions)):
             chunk = curves[row * m:(row + 1) * m]
             self._baseline_sets.append([chunk[k * n:(k + 1) * n] for k in range(len(seeds))])
             self._baseline_phi_sets.append(phis[row * m:(row + 1) * m].reshape(len(seeds), n))
+            self._baseline_share_sets.append(shares[row * m:(row + 1) * m].reshape(len(seeds), n))
         return self._surrogate()
 
     def _surrogate(self) -> Surrogate:
         """The surrogate of the design's runs (self._raw)."""
         s, tests, raw = self.s, self.tests, self._raw
         sur = Surrogate(tests, s.frictions, s.grid_points, self.force_scale)
-        n, curves, phis = len(tests), raw["curves"], raw["phis"]
+        n, curves, phis, shares = len(tests), raw["curves"], raw["phis"], raw["shares"]
         m, n_fx = raw["seeds"] * n, raw["fx_seeds"]
-        own = []  # per row, per effect packing: that packing's baseline, transformed, and its porosities
+        own = []  # per row, per effect packing: that packing's baseline, transformed, its porosities and shares
         for row in range(len(s.frictions)):
             chunk, pchunk = curves[row * m:(row + 1) * m], phis[row * m:(row + 1) * m].reshape(raw["seeds"], n)
-            sur.add(None, row, 0.0, [self._mean_curve(t, chunk[j::n]) for j, t in enumerate(tests)], pchunk.mean(axis=0))
-            own.append([(sur.transform(chunk[k * n:(k + 1) * n]), pchunk[k]) for k in range(n_fx)])
-        fx_curves, fx_phis = curves[raw["base"]:], phis[raw["base"]:]
+            schunk = shares[row * m:(row + 1) * m].reshape(raw["seeds"], n)
+            sur.add(None, row, 0.0, [self._mean_curve(t, chunk[j::n]) for j, t in enumerate(tests)], pchunk.mean(axis=0),
+                    schunk.mean(axis=0))
+            own.append([(sur.transform(chunk[k * n:(k + 1) * n]), pchunk[k], schunk[k]) for k in range(n_fx)])
+        fx_curves, fx_phis, fx_shares = curves[raw["base"]:], phis[raw["base"]:], shares[raw["base"]:]
         q = n_fx * n
         for k, (e, row, lv) in enumerate(raw["plan"]):
             block = fx_curves[k * q:(k + 1) * q]
             pblock = fx_phis[k * q:(k + 1) * q].reshape(n_fx, n)
+            sblock = fx_shares[k * q:(k + 1) * q].reshape(n_fx, n)
             changes = [[a - f for a, f in zip(sur.transform(block[j * n:(j + 1) * n]), own[row][j][0])]
                        for j in range(n_fx)]
             phi_change = np.mean([pblock[j] - own[row][j][1] for j in range(n_fx)], axis=0)
-            _, mean, mean_phi = sur.rows[None][row][0]
+            share_change = np.mean([sblock[j] - own[row][j][2] for j in range(n_fx)], axis=0)
+            _, mean, mean_phi, mean_share = sur.rows[None][row][0]
             sur.add_transformed(e, row, lv, [b + np.mean([c[t] for c in changes], axis=0)
-                                             for t, b in enumerate(mean)], mean_phi + phi_change)
+                                             for t, b in enumerate(mean)], mean_phi + phi_change,
+                                mean_share + share_change)
         for e in self.candidates:  # the off point of each effect: the baseline of that row
             if e in ANALYTIC or e == "hertz_contact":
                 continue
@@ -520,8 +573,8 @@ class Discovery:
                 continue  # walls of the pebbles' friction during the rainfall are not the baseline's bed
             for row, mu in enumerate(s.frictions):
                 off = float(mu) if e == "wall_friction" else 0.0
-                _, mean, mean_phi = sur.rows[None][row][0]
-                sur.add_transformed(e, row, off, mean, mean_phi)
+                _, mean, mean_phi, mean_share = sur.rows[None][row][0]
+                sur.add_transformed(e, row, off, mean, mean_phi, mean_share)
         return sur
 
     @staticmethod
@@ -566,12 +619,36 @@ class Discovery:
         r = np.asarray(phi)[rep_k] - np.asarray(ref)[rep_k]
         return float(r @ inv @ r)
 
+    def chi2_share(self, share, which=None, reference=None) -> float:
+        """Chi-square of predicted floor shares (n_tests,) against the measured ones (or reference),
+        one term per test that measured its floor's load (and is in which). Covariance: sigma_share^2
+        per test (a bed of its own) plus the design errors sigma_share_design, correlated fully
+        between the tests of one layer thickness (their prediction is the mean of the same design
+        beds). 0 without floor loads."""
+        if not self.use_share:
+            return 0.0
+        ix = tuple(k for k in self.share_tests if which is None or k in which)
+        if not ix:
+            return 0.0
+        inv = self._share_inv.get(ix)
+        if inv is None:
+            th = np.array([self.tests[k].layer_thickness for k in ix])
+            sig = np.broadcast_to(np.asarray(self.sigma_share, float), (len(self.tests),))[list(ix)]
+            des = np.broadcast_to(np.asarray(self.sigma_share_design, float), (len(self.tests),))[list(ix)]
+            cov = np.diag(sig ** 2) + np.outer(des, des) * (th[:, None] == th[None, :])
+            inv = self._share_inv[ix] = np.linalg.inv(cov)
+        ref = self.share_meas if reference is None else reference
+        r = np.asarray(share)[list(ix)] - np.asarray(ref)[list(ix)]
+        return float(r @ inv @ r)
+
     def score(self, sur: "Surrogate", model, friction: float, strength: float, which=None, reference=None) -> float:
-        """The chi-square of a model on the surrogate: force bins plus bed porosities, against the
-        measurements or reference = (curves per test at the measured displacements, porosities)."""
-        ref_f, ref_phi = reference if reference is not None else (None, None)
+        """The chi-square of a model on the surrogate: force bins plus bed porosities plus floor
+        shares, against the measurements or reference = (curves per test at the measured
+        displacements, porosities, floor shares)."""
+        ref_f, ref_phi, ref_share = reference if reference is not None else (None, None, None)
         return (self.chi2(sur.predict(model, friction, strength), which, ref_f)
-                + self.chi2_porosity(sur.predict_porosity(model, friction, strength), which, ref_phi))
+                + self.chi2_porosity(sur.predict_porosity(model, friction, strength), which, ref_phi)
+                + self.chi2_share(sur.predict_share(model, friction, strength), which, ref_share))
 
     def _set_weights(self, sigma_pack, sigma_free, design_fraction: float = 0.0, c_same: float = 0.0,
                      c_diff: float = 0.0) -> None:
@@ -727,6 +804,34 @@ class Discovery:
         return {"packing_sd": sim, "repeat_sd": rep, "sigma": self.sigma_phi, "design_sigma": self.sigma_phi_design,
                 "floor": self.s.porosity_floor, "tests": len(self.phi_tests), "beds": len(self.phi_beds)}
 
+    def _share_noise(self, share_sets: list[np.ndarray]) -> dict:
+        """The noise of each test's floor share (sets sigma_share, sigma_share_design, (n_tests,)):
+        the larger of the simulation's scatter across packings at the test's condition (share_sets:
+        per friction, (seeds, tests); a fast press scatters more, the floor lagging the plate), that
+        between the measured repeats of the condition and BASE_SHARE_FLOOR; the prediction, a mean
+        over design_seeds packings, adds the packing variance / design_seeds, shared by the tests
+        of one thickness."""
+        n = len(self.tests)
+        sim, rep = np.zeros(n), np.full(n, np.nan)
+        for cond in {self.tests[k].condition for k in self.share_tests}:
+            ks = [k for k in self.share_tests if self.tests[k].condition == cond]
+            var = [np.var(arr[:, k], ddof=1) for arr in share_sets for k in ks
+                   if arr.shape[0] > 1 and np.all(np.isfinite(arr[:, k]))]
+            sim[ks] = math.sqrt(float(np.mean(var))) if var else 0.0
+            if len(ks) > 1:
+                rep[ks] = float(np.std(self.share_meas[ks], ddof=1))
+        self.sigma_share = np.maximum(np.maximum(sim, np.nan_to_num(rep)), BASE_SHARE_FLOOR)
+        self.sigma_share_design = sim / math.sqrt(self.s.design_seeds)
+        self._share_inv = {}
+        ks = self.share_tests
+        reps = rep[ks][np.isfinite(rep[ks])]
+        return {"packing_sd": float(np.sqrt(np.mean(sim[ks] ** 2))),
+                "repeat_sd": float(np.sqrt(np.mean(reps ** 2))) if len(reps) else None,
+                "sigma": float(np.sqrt(np.mean(self.sigma_share[ks] ** 2))),
+                "sigma_per_test": {self.tests[k].name: float(self.sigma_share[k]) for k in ks},
+                "design_sigma": float(np.sqrt(np.mean(self.sigma_share_design[ks] ** 2))),
+                "floor": BASE_SHARE_FLOOR, "tests": len(ks)}
+
     def _fit(self, sur: Surrogate, model, which=None, reference=None) -> tuple[float, float, float]:
         """Least chi-square (friction, strength, chi2) of a model on the tests in which (against the
         measurements, or a reference prediction: see score)."""
@@ -831,6 +936,9 @@ class Discovery:
         if self.use_phi:
             dphi = sur.predict_porosity(model, friction, mid) - sur.predict_porosity(None, friction)
             sig["porosity_change"] = {self.tests[k].name: float(dphi[k]) for k in self.phi_tests}
+        if self.use_share:
+            dsh = sur.predict_share(model, friction, mid) - sur.predict_share(None, friction)
+            sig["base_share_change"] = {self.tests[k].name: float(dsh[k]) for k in self.share_tests}
         return sig
 
     def _detection(self, sur: Surrogate, model, friction: float, points: int = 13) -> dict:
@@ -840,14 +948,15 @@ class Discovery:
         margin plus the penalty of its extra parameter. Strengths over the design's range."""
         lo, hi = self.s.friction_range
         mus = np.linspace(lo, hi, 41)
-        base = [(sur.predict(None, m), sur.predict_porosity(None, m)) for m in mus]
+        base = [(sur.predict(None, m), sur.predict_porosity(None, m), sur.predict_share(None, m)) for m in mus]
         grid = self._strength_grid(sur, model, points)
         threshold = self.s.aic_margin + 2.0
         delta = []
         for p in grid:
             truth, truth_phi = sur.predict(model, friction, float(p)), sur.predict_porosity(model, friction, float(p))
+            truth_share = sur.predict_share(model, friction, float(p))
             delta.append(min(self.chi2(bc, reference=truth) + self.chi2_porosity(bp, reference=truth_phi)
-                             for bc, bp in base))
+                             + self.chi2_share(bs, reference=truth_share) for bc, bp, bs in base))
         strengths = [(1.0 / p if p > 0 else math.inf) if model == RIG else float(p) for p in grid]
         seen = [st for st, d in zip(strengths, delta) if d >= threshold]
         if model == RIG:
@@ -946,10 +1055,12 @@ class Discovery:
         sur = self._design()
         self._check_force_level(sur)
         # observations: the force bins and the measured porosities
-        n_bins = int(sum(np.isfinite(b).sum() for b in self.meas_bins)) + (len(self.phi_beds) if self.use_phi else 0)
+        n_bins = (int(sum(np.isfinite(b).sum() for b in self.meas_bins)) + (len(self.phi_beds) if self.use_phi else 0)
+                  + len(self.share_tests))
         n = len(tests)
         sets = list(self._baseline_sets) if s.design_seeds >= 2 else []
         phi_sets = list(self._baseline_phi_sets) if s.design_seeds >= 2 else []
+        share_sets = list(self._baseline_share_sets) if s.design_seeds >= 2 else []
         if s.design_seeds < len(self.seeds):
             # more packings than the design's: the baseline at a provisional friction (weights 10 %
             # of the measured level, independent bins) on all of them
@@ -958,11 +1069,16 @@ class Discovery:
                               [np.full(s.bins, point_noise(t) + 1e-3 * self.force_scale) for t in tests])
             mu0 = round(self._fit(sur, None)[0], 3)
             configs = [self._config(t, seed=sd, friction=mu0) for sd in self.seeds for t in tests]
-            flat, flat_phi = self._press("noise", configs)
+            flat, flat_phi, flat_share = self._press("noise", configs)
             sets.append([flat[k * n:(k + 1) * n] for k in range(len(self.seeds))])
             phi_sets.append(flat_phi.reshape(len(self.seeds), n))
+            share_sets.append(flat_share.reshape(len(self.seeds), n))
         noise = self._noise(sets)
         porosity_noise = self._porosity_noise(phi_sets) if self.use_phi else None
+        share_noise = self._share_noise(share_sets) if self.use_share else None
+        if share_noise:
+            self.log(f"floor share: noise {share_noise['sigma']:.4f} (packings {share_noise['packing_sd']:.4f}, "
+                     f"measured repeats {_num4(share_noise['repeat_sd'])})")
         if porosity_noise:
             self.log(f"porosity: noise {self.sigma_phi:.4f} (packings {porosity_noise['packing_sd']:.4f}, "
                      f"measured repeats {_num4(porosity_noise['repeat_sd'])})")
@@ -1035,21 +1151,22 @@ class Discovery:
 
         def baseline_on(seeds: tuple) -> dict:
             if seeds not in baselines:
-                curves, phi = self._verify("baseline", round(mu_b, 4), {}, seeds=list(seeds))
+                curves, phi, share = self._verify("baseline", round(mu_b, 4), {}, seeds=list(seeds))
                 pred = [np.interp(t.d, d, f) for t, (d, f) in zip(tests, curves)]
-                baselines[seeds] = {"curves": curves, "phi": phi, "pred": pred, "gap": self.rmse(pred),
-                                    "phi_gap": self.rmse_porosity(phi),
-                                    "chi2": self.chi2(pred) + self.chi2_porosity(phi)}
+                parts = self._chi2_parts(pred, phi, share)
+                baselines[seeds] = {"curves": curves, "phi": phi, "share": share, "pred": pred, "gap": self.rmse(pred),
+                                    "phi_gap": self.rmse_porosity(phi), "share_gap": self.rmse_share(share),
+                                    "chi2": sum(parts.values()), "chi2_parts": parts}
             return baselines[seeds]
 
         fresh_seeds = tuple(self.verify_seeds)
         design_packings = list(self.seeds[:s.design_seeds])
         base = baseline_on(fresh_seeds)
-        base_curves, base_phi, base_pred = base["curves"], base["phi"], base["pred"]
-        gap_before, phi_gap_before = base["gap"], base["phi_gap"]
+        base_curves, base_phi, base_share, base_pred = base["curves"], base["phi"], base["share"], base["pred"]
+        gap_before, phi_gap_before, share_gap_before = base["gap"], base["phi_gap"], base["share_gap"]
         real_chi2 = {"baseline": base["chi2"], "improved": None}
-        imp_phi, imp_curves, verification = None, None, []
-        gap_after, phi_gap_after = gap_before, phi_gap_before
+        imp_phi, imp_share, imp_curves, verification = None, None, None, []
+        gap_after, phi_gap_after, share_gap_after = gap_before, phi_gap_before, share_gap_before
         seeds_used = list(fresh_seeds)
         # the surrogate's choice first; if its real runs do not bear it out, the contenders the tie
         # declares indistinguishable from it (the surrogate cannot choose between them) in AIC order
@@ -1062,30 +1179,35 @@ class Discovery:
             seeds = self.verify_seeds_for(e)
             ref = baseline_on(seeds)
             try:
-                curves, phi = self._verify("improved", round(cand["friction"], 4), {e: float(f"{fx_strength:.6g}")},
-                                           seeds=list(seeds))
+                curves, phi, share = self._verify("improved", round(cand["friction"], 4),
+                                                  {e: float(f"{fx_strength:.6g}")}, seeds=list(seeds))
             except SimulationError as exc:  # not borne out: the fitted model cannot be run
                 self.log(f"{e}: its real runs are unstable: {exc}")
                 self.dropped.append({"effect": e, "strength": cand["strength"], "message": str(exc),
                                      "stage": "verification"})
                 verification.append({"effect": e, "strength": cand["strength"], "friction": round(cand["friction"], 4),
                                      "seeds": list(seeds), "gap_before": ref["gap"], "gap_after": None,
-                                     "porosity_gap_after": None, "real_runs_chi2": None,
-                                     "borne_out": False, "unstable": str(exc)})
+                                     "porosity_gap_after": None, "base_share_gap_after": None,
+                                     "real_runs_chi2": None, "borne_out": False, "unstable": str(exc)})
                 continue
             pred = [np.interp(t.d, d, f) for t, (d, f) in zip(tests, curves)]
-            gap, phi_gap = self.rmse(pred), self.rmse_porosity(phi)
-            chi = self.chi2(pred) + self.chi2_porosity(phi)
-            ok = self._bears_out(ref["gap"], gap, ref["chi2"], chi, ref["phi_gap"], phi_gap)
+            gap, phi_gap, share_gap = self.rmse(pred), self.rmse_porosity(phi), self.rmse_share(share)
+            parts = self._chi2_parts(pred, phi, share)
+            chi = sum(parts.values())
+            ok = self._bears_out(ref["gap"], gap, ref["chi2"], chi, ref["phi_gap"], phi_gap, ref["share_gap"], share_gap)
             verification.append({"effect": e, "strength": cand["strength"], "friction": round(cand["friction"], 4),
                                  "seeds": list(seeds), "gap_before": ref["gap"], "gap_after": gap,
-                                 "porosity_gap_after": phi_gap, "real_runs_chi2": chi, "borne_out": ok})
+                                 "porosity_gap_after": phi_gap, "base_share_gap_after": share_gap,
+                                 "real_runs_chi2": chi, "real_runs_chi2_parts": parts,
+                                 "baseline_chi2_parts": ref["chi2_parts"], "borne_out": ok})
             if ok:
-                winner, imp_curves, imp_phi, gap_after, phi_gap_after = cand, curves, phi, gap, phi_gap
+                winner, imp_curves, imp_phi, imp_share = cand, curves, phi, share
+                gap_after, phi_gap_after, share_gap_after = gap, phi_gap, share_gap
                 real_chi2 = {"baseline": ref["chi2"], "improved": chi}
                 # before and after on the same packings
-                base_curves, base_phi, base_pred = ref["curves"], ref["phi"], ref["pred"]
-                gap_before, phi_gap_before, seeds_used = ref["gap"], ref["phi_gap"], list(seeds)
+                base_curves, base_phi, base_share, base_pred = ref["curves"], ref["phi"], ref["share"], ref["pred"]
+                gap_before, phi_gap_before, share_gap_before = ref["gap"], ref["phi_gap"], ref["share_gap"]
+                seeds_used = list(seeds)
                 break
             # the surrogate chose it, the real runs do not bear it out
             self.log(f"{e} does not shrink the gap in real runs ({ref['gap']:.3g} -> {gap:.3g} N)")
@@ -1143,10 +1265,12 @@ class Discovery:
             "friction_baseline": mu_b, "friction_with_effect": winner["friction"] if winner else mu_b,
             "gap_before": gap_before, "gap_after": gap_after,
             "porosity_gap_before": phi_gap_before, "porosity_gap_after": phi_gap_after,
+            "base_share_gap_before": share_gap_before, "base_share_gap_after": share_gap_after,
             "real_runs_chi2": real_chi2,
             "verification": verification, "verification_seeds": seeds_used,
             "verification_baselines": [{"seeds": list(k), "design_packings": list(k) == design_packings,
-                                        "gap": v["gap"], "porosity_gap": v["phi_gap"], "chi2": v["chi2"]}
+                                        "gap": v["gap"], "porosity_gap": v["phi_gap"],
+                                        "base_share_gap": v["share_gap"], "chi2": v["chi2"]}
                                        for k, v in baselines.items()],
             "confidence": self._confidence(winner, tie, cands, baseline, rejected),
             "reason": reason, "rejected_after_verification": rejected or None, "tie": tie, "noise": noise,
@@ -1155,6 +1279,10 @@ class Discovery:
                           "baseline_surrogate": float(np.mean(sur.predict_porosity(None, mu_b)[self.phi_tests])),
                           "measured_mean": float(np.mean(self.phi_meas[self.phi_tests]))}
                          if self.use_phi else None),
+            "base_share": ({**share_noise,
+                            "baseline_surrogate": float(np.mean(sur.predict_share(None, mu_b)[self.share_tests])),
+                            "measured_mean": float(np.mean(self.share_meas[self.share_tests]))}
+                           if self.use_share else None),
             "baseline": baseline,
             "candidates": sorted(cands, key=lambda c: c["aic"]),
             "residuals": self._residual_table(base_pred),
@@ -1162,7 +1290,10 @@ class Discovery:
                        "layer_thickness_m": t.layer_thickness, "points": len(t.d),
                        "max_displacement_mm": float(t.d[-1]), "porosity_measured": t.porosity,
                        "porosity_baseline": _float(base_phi[k]),
-                       "porosity_improved": None if imp_phi is None else _float(imp_phi[k])}
+                       "porosity_improved": None if imp_phi is None else _float(imp_phi[k]),
+                       "base_share_measured": None if t.base is None else t.base_share,
+                       "base_share_baseline": _float(base_share[k]),
+                       "base_share_improved": None if imp_share is None else _float(imp_share[k])}
                       for k, t in enumerate(tests)],
             "runs": len(self.used),
             "settings": {"friction_range": list(s.friction_range), "friction_levels": s.friction_levels,
@@ -1219,7 +1350,8 @@ class Discovery:
         and the design's scatter, not evidence. Each candidate gets its distance as
         delta_chi2_to_named."""
         mu, p = winner["friction"], winner["_param"]
-        ref = (sur.predict(winner["effect"], mu, p), sur.predict_porosity(winner["effect"], mu, p))
+        ref = (sur.predict(winner["effect"], mu, p), sur.predict_porosity(winner["effect"], mu, p),
+               sur.predict_share(winner["effect"], mu, p))
         alike = []
         for c in others:
             if c is winner:
@@ -1252,27 +1384,42 @@ class Discovery:
         return tuple(self.verify_seeds)
 
     def _verify(self, stage: str, friction: float, effects: dict, seeds: list[int] | None = None
-                ) -> tuple[list[tuple], np.ndarray]:
+                ) -> tuple[list[tuple], np.ndarray, np.ndarray]:
         """Real runs of a model at its fitted settings: per test, the mean curve over seeds (default
-        verify_seeds) and the mean porosity of their beds, (n_tests,)."""
+        verify_seeds), the mean porosity of their beds and their mean floor share, (n_tests,) each."""
         seeds = self.verify_seeds if seeds is None else seeds
         n = len(self.tests)
-        curves, phi = self._press(stage, [self._config(t, seed=sd, friction=friction, effects=effects)
-                                          for sd in seeds for t in self.tests])
-        return [self._mean_curve(t, curves[j::n]) for j, t in enumerate(self.tests)], phi.reshape(-1, n).mean(axis=0)
+        curves, phi, share = self._press(stage, [self._config(t, seed=sd, friction=friction, effects=effects)
+                                                 for sd in seeds for t in self.tests])
+        return ([self._mean_curve(t, curves[j::n]) for j, t in enumerate(self.tests)],
+                phi.reshape(-1, n).mean(axis=0), share.reshape(-1, n).mean(axis=0))
+
+    def _chi2_parts(self, pred, phi, share) -> dict:
+        """The chi-square of real runs by observable: force bins, porosities, floor shares."""
+        return {"force": self.chi2(pred), "porosity": self.chi2_porosity(phi), "base_share": self.chi2_share(share)}
 
     def _bears_out(self, gap_before, gap_after, chi2_before, chi2_after, phi_gap_before=None,
-                   phi_gap_after=None) -> bool:
+                   phi_gap_after=None, share_gap_before=None, share_gap_after=None) -> bool:
         """Whether the real runs bear out the named effect: the force gap falls below verify_ratio x
-        before, or (with measured porosities) they close the porosity gap to porosity_verify_ratio
-        x before and lower their chi-square, force and porosity with the same noise, by at least the
-        AIC margin (the evidence the surrogate was asked for)."""
+        before, or (with measured porosities, or floor loads) they close the porosity gap (or the
+        floor share's) to porosity_verify_ratio x before and lower their chi-square, force,
+        porosity and floor share with the same noise, by at least the AIC margin (the evidence the
+        surrogate was asked for)."""
         if gap_after <= self.s.verify_ratio * gap_before:
             return True
-        if not self.use_phi or phi_gap_before is None or phi_gap_after is None:
+        if chi2_before - chi2_after < self.s.aic_margin:
             return False
-        return (phi_gap_after <= self.s.porosity_verify_ratio * phi_gap_before
-                and chi2_before - chi2_after >= self.s.aic_margin)
+        closed = [(b, a) for use, b, a in ((self.use_phi, phi_gap_before, phi_gap_after),
+                                           (self.use_share, share_gap_before, share_gap_after))
+                  if use and b is not None and a is not None]
+        return any(a <= self.s.porosity_verify_ratio * b for b, a in closed)
+
+    def rmse_share(self, share) -> float | None:
+        """RMSE of floor shares (n_tests,) against the measured ones; None without floor loads."""
+        if not self.use_share:
+            return None
+        r = np.asarray(share)[self.share_tests] - self.share_meas[self.share_tests]
+        return float(np.sqrt(np.mean(r ** 2)))
 
     def rmse_porosity(self, phi) -> float | None:
         """RMSE of bed porosities (n_tests,) against the measured ones; None without them."""
@@ -1429,6 +1576,10 @@ def plot_discovery(path, tests, base_curves, imp_curves, report) -> None:
             title += f"\nporosity {row['porosity_measured']:.3f}, baseline {_num3(row['porosity_baseline'])}"
             if row.get("porosity_improved") is not None:
                 title += f", + {name} {row['porosity_improved']:.3f}"
+        if report.get("base_share") and row.get("base_share_measured") is not None:
+            title += f"\nfloor share {row['base_share_measured']:.3f}, baseline {_num3(row['base_share_baseline'])}"
+            if row.get("base_share_improved") is not None:
+                title += f", + {name} {row['base_share_improved']:.3f}"
         ax.set_title(title, fontsize=9)
         ax.set_xlabel("displacement [mm]")
         ax.set_ylabel("force [N]")
@@ -1522,6 +1673,14 @@ def report_markdown(rep: dict) -> str:
                  f"(packings {rep['porosity']['packing_sd']:.4f}, measured repeats "
                  f"{_num4(rep['porosity']['repeat_sd'])}, floor {rep['porosity']['floor']:g}). Porosity gap "
                  f"(RMSE, real runs): {rep['porosity_gap_before']:.4f} before, {rep['porosity_gap_after']:.4f} after."]),
+             *([] if not rep.get("base_share") else [
+                 f"- Floor share (the box floor's load over the plate force, measured on {rep['base_share']['tests']} "
+                 f"tests; the side walls' friction carries the rest): measured mean "
+                 f"{rep['base_share']['measured_mean']:.4f}, baseline {rep['base_share']['baseline_surrogate']:.4f}; "
+                 f"noise {rep['base_share']['sigma']:.4f} per test (packings {rep['base_share']['packing_sd']:.4f}, "
+                 f"measured repeats {_num4(rep['base_share']['repeat_sd'])}, floor {rep['base_share']['floor']:g}). "
+                 f"Floor share gap (RMSE, real runs): {rep['base_share_gap_before']:.4f} before, "
+                 f"{rep['base_share_gap_after']:.4f} after."]),
              f"- Confidence (Akaike weight of the answer; of all the contenders together when a tie "
              f"declares them indistinguishable): "
              f"{'-' if rep['confidence'] is None else format(rep['confidence'], '.2f')}. Simulations used: {rep['runs']}.",
@@ -1544,6 +1703,7 @@ def report_markdown(rep: dict) -> str:
                   "out, so the candidates qualify on the AIC alone; tests at a second velocity or thickness "
                   "would check that an effect predicts conditions it was not fitted to."]
     phi = bool(rep.get("porosity"))
+    share = bool(rep.get("base_share"))
     refs = rep.get("verification_baselines") or [
         {"seeds": rep.get("verification_seeds") or [], "design_packings": not rep.get("porosity"),
          "gap": rep["gap_before"], "porosity_gap": rep["porosity_gap_before"], "chi2": rep["real_runs_chi2"]["baseline"]}]
@@ -1557,24 +1717,28 @@ def report_markdown(rep: dict) -> str:
                   "not use; an effect that lays no bed (the machine's compliance) is run on the design's own, against "
                   "the baseline on the same packings.", ""]
     if rep.get("verification"):
-        lines += ["| model | packings | strength | friction | gap [N] | porosity gap | chi-square | borne out |",
-                  "|---|---|---|---|---|---|---|---|"]
+        lines += ["| model | packings | strength | friction | gap [N] | porosity gap | "
+                  + ("floor share gap | " if share else "") + "chi-square | borne out |",
+                  "|---|---|---|---|---|---|---|---|" + ("---|" if share else "")]
         lines += [f"| baseline | {packings(r['seeds'], r['design_packings'])} | - | {b['friction']:.3f} | "
-                  f"{r['gap']:.4g} | {_num4(r['porosity_gap'])} | {r['chi2']:.1f} | - |" for r in refs]
+                  f"{r['gap']:.4g} | {_num4(r['porosity_gap'])} | "
+                  + (f"{_num4(r.get('base_share_gap'))} | " if share else "") + f"{r['chi2']:.1f} | - |" for r in refs]
         design = {tuple(r["seeds"]): r["design_packings"] for r in refs}
         for v in rep["verification"]:
             seeds = v.get("seeds", refs[0]["seeds"])
             where = packings(seeds, design.get(tuple(seeds)))
             if v.get("unstable"):
                 lines.append(f"| {v['effect']} | {where} | {v['strength']:.4g} | {v['friction']:.3f} | unstable | - | "
-                             "- | no |")
+                             + ("- | " if share else "") + "- | no |")
                 continue
             lines.append(f"| {v['effect']} | {where} | {v['strength']:.4g} | {v['friction']:.3f} | "
-                         f"{v['gap_after']:.4g} | {_num4(v['porosity_gap_after'])} | {v['real_runs_chi2']:.1f} | "
+                         f"{v['gap_after']:.4g} | {_num4(v['porosity_gap_after'])} | "
+                         + (f"{_num4(v.get('base_share_gap_after'))} | " if share else "") + f"{v['real_runs_chi2']:.1f} | "
                          f"{'yes' if v['borne_out'] else 'no'} |")
         st = rep["settings"]
         lines += ["", f"Borne out: the gap falls below {st['verify_ratio']:g} x the baseline's on the same packings, or (porosities "
-                  f"scored) the porosity gap below {st.get('porosity_verify_ratio', 0.5):g} x and the chi-square by "
+                  f"scored) the porosity gap{' or the floor share gap' if share else ''} below "
+                  f"{st.get('porosity_verify_ratio', 0.5):g} x and the chi-square by "
                   f"{st['aic_margin']:g}. Candidates after the first are those a tie declares indistinguishable "
                   "from it."]
     else:
@@ -1588,15 +1752,19 @@ def report_markdown(rep: dict) -> str:
     lines += _disagreement_lines(rep)
     lines += ["", "## Signatures", "",
               "Relative change of each test's mean force with the effect at mid-range, at the baseline friction"
-              + ("; last column: the mean change of the laid bed's porosity." if phi else "."), "",
-              "| effect | " + " | ".join(t["test"] for t in rep["tests"]) + (" | porosity |" if phi else " |"),
-              "|---|" + "---|" * (len(rep["tests"]) + phi)]
+              + ("; then the mean change of the laid bed's porosity" if phi else "")
+              + ("; then the mean change of the floor's share of the plate force" if share else "") + ".", "",
+              "| effect | " + " | ".join(t["test"] for t in rep["tests"]) + (" | porosity" if phi else "")
+              + (" | floor share" if share else "") + " |",
+              "|---|" + "---|" * (len(rep["tests"]) + phi + share)]
     for c in rep["candidates"]:
         sig = c["signature"]["relative_change"]
         dphi = c["signature"].get("porosity_change")
+        dsh = c["signature"].get("base_share_change")
         lines.append(f"| {c['effect']} ({c['signature']['strength']:.3g}) | "
                      + " | ".join(f"{sig[t['test']]:+.1%}" for t in rep["tests"])
-                     + (f" | {np.mean(list(dphi.values())):+.4f} |" if phi and dphi else " | - |" if phi else " |"))
+                     + ((f" | {np.mean(list(dphi.values())):+.4f}" if dphi else " | -") if phi else "")
+                     + ((f" | {np.mean(list(dsh.values())):+.4f}" if dsh else " | -") if share else "") + " |")
     lines += ["", "## Tests", "", "| test | velocity [mm/s] | thickness [mm] | points | max displacement [mm] |",
               "|---|---|---|---|---|"]
     for t in rep["tests"]:
@@ -1673,12 +1841,14 @@ def discover(cfg: CompressionConfig, measured, out, settings: DiscoverySettings 
 # ----- synthetic measurements -----------------------------------------------------------------
 def synthesize(cfg: CompressionConfig, conditions, out_csv, effects: dict | None = None, seed=77,
                noise: float = 0.02, points: int = 40, runs_dir=None, beds_dir=None, workers=None,
-               rng_seed: int = 0, log=print) -> Path:
+               rng_seed: int = 0, log=print, base_force: bool = False) -> Path:
     """Long-form 'measured' curves made by the engine with effects switched on, on packing seed
     seed (or one repeat of every condition per seed of a sequence), plus Gaussian noise of noise x
     the test's largest force, and each test's bed porosity (which effects change only with
     cfg.laying_effects). conditions: list of (plate_velocity [m/s], layer_thickness [m], depth [m]).
-    The file names no effect."""
+    base_force: also the box floor's load (column base_force_N, with its own noise of the same
+    size, drawn after all the plate forces' so that those stay as without it). The file names no
+    effect."""
     work = Path(runs_dir or Path(out_csv).parent / "synth_runs")
     seeds = [int(seed)] if np.isscalar(seed) else [int(x) for x in seed]
     configs, labels = [], []
@@ -1688,17 +1858,27 @@ def synthesize(cfg: CompressionConfig, conditions, out_csv, effects: dict | None
                                    seed=sd, effects={**cfg.effects, **(effects or {})}).check())
             labels.append(f"T{k + 1}" if len(seeds) == 1 else f"T{k + 1}r{j + 1}")
     names = [run_name(c) for c in configs]
+    if base_force:
+        forget_runs_without_base(work, names)
     run_presses(list(zip(names, configs)), work, cfg, workers=workers, log=log,
                 beds_dir=beds_dir or work / "beds", plot=False)
     rng = np.random.default_rng(rng_seed)
-    buf = io.StringIO()
-    buf.write("test,plate_velocity_m_s,layer_thickness_m,displacement_mm,force_N,porosity\n")
+    tests = []
     for label, name, c in zip(labels, names, configs):
         d, f = read_record(work / name / "force_displacement.csv")
         porosity = json.loads((work / name / "summary.json").read_text())["porosity"]  # of the laid bed
         keep = np.unique(np.linspace(1, len(d) - 1, min(points, len(d) - 1)).round().astype(int))
-        fn = f[keep] + rng.normal(0.0, noise * max(float(np.max(np.abs(f))), 1e-9), len(keep))
-        for dd, ff in zip(d[keep], fn):
-            buf.write(f"{label},{c.plate_velocity:.6g},{c.layer_thickness:.6g},{dd:.5f},{ff:.5f},{porosity:.4f}\n")
+        sd = noise * max(float(np.max(np.abs(f))), 1e-9)
+        tests.append((label, c, d[keep], f[keep] + rng.normal(0.0, sd, len(keep)), porosity, name, keep, sd))
+    buf = io.StringIO()
+    buf.write("test,plate_velocity_m_s,layer_thickness_m,displacement_mm,force_N,porosity"
+              + (",base_force_N" if base_force else "") + "\n")
+    for label, c, dk, fn, porosity, name, keep, sd in tests:
+        if base_force:
+            _, b = read_base_record(work / name / "force_displacement.csv")
+            bn = [f",{x:.5f}" for x in b[keep] + rng.normal(0.0, sd, len(keep))]
+        for k, (dd, ff) in enumerate(zip(dk, fn)):
+            buf.write(f"{label},{c.plate_velocity:.6g},{c.layer_thickness:.6g},{dd:.5f},{ff:.5f},{porosity:.4f}"
+                      + (bn[k] if base_force else "") + "\n")
     atomic_write(out_csv, buf.getvalue())
     return Path(out_csv)

@@ -329,7 +329,9 @@ class CompressionTest:
             sim.move_wall("plate", (cx, cy, top))
         sim.set_wall_velocity("plate", (0.0, 0.0, -c.plate_velocity))
         self.plate_start = top
-        self.record = {"displacement_mm": [0.0], "force_N": [0.0], "contacts": [0], "time_s": [0.0]}
+        # base_force_N: the box floor's load, the bed's weight included (an untared load cell under it)
+        self.record = {"displacement_mm": [0.0], "force_N": [0.0], "contacts": [0], "time_s": [0.0],
+                       "base_force_N": [0.0]}
         if self.rig_stiffness > 0:
             self.record["plate_displacement_mm"] = [0.0]
         self._measured = 0.0
@@ -413,6 +415,7 @@ class CompressionTest:
             sample = d + 1e-12 >= next_d or (not rig and self._seated and d - self._seat_at >= c.press_depth)
             if sample:
                 self._samples += 1
+                base = -float(sim.mean_wall_force("bottom", reset=False)[2])
                 f = float(sim.mean_wall_force("plate", reset=True)[2])
                 if not self._seated:
                     if f < c.seating_force:
@@ -424,6 +427,7 @@ class CompressionTest:
                     # seating load (its nominal position, so that the samples stay on their grid)
                     self._seated, self._seat_at, self._seat_force = True, next_d, f
                     self.record["force_N"][0] = f
+                    self.record["base_force_N"][0] = base
                     self.record["time_s"][0] = sim.time - self._press_t0
                     continue
                 # with rig_compliance the record is what the machine measures; press_depth then
@@ -431,6 +435,7 @@ class CompressionTest:
                 dm = self.measured_displacement(d - self._seat_at, f - self._seat_force)
                 self.record["displacement_mm"].append(dm * 1e3)
                 self.record["force_N"].append(f)
+                self.record["base_force_N"].append(base)
                 self.record["contacts"].append(int(sim.n_contacts))
                 self.record["time_s"].append(sim.time - self._press_t0)
                 if rig:

@@ -83,10 +83,13 @@ def press_from_bed(cfg: CompressionConfig, bed_path, progress=None) -> tuple[dic
 
 
 def record_csv(record: dict) -> str:
+    """A press record as CSV: displacement_mm,force_N,contacts,time_s[,base_force_N]."""
     out = io.StringIO()
-    out.write("displacement_mm,force_N,contacts,time_s\n")
-    for d, f, c, t in zip(record["displacement_mm"], record["force_N"], record["contacts"], record["time_s"]):
-        out.write(f"{d:.6f},{f:.6f},{c},{t:.6f}\n")
+    base = record.get("base_force_N")
+    out.write("displacement_mm,force_N,contacts,time_s" + (",base_force_N" if base is not None else "") + "\n")
+    for k, (d, f, c, t) in enumerate(zip(record["displacement_mm"], record["force_N"], record["contacts"],
+                                         record["time_s"])):
+        out.write(f"{d:.6f},{f:.6f},{c},{t:.6f}" + (f",{base[k]:.6f}" if base is not None else "") + "\n")
     return out.getvalue()
 
 
@@ -420,11 +423,38 @@ def read_record(path):
     return a[:, 0], a[:, 1]
 
 
+def forget_runs_without_base(runs_dir, names) -> list[str]:
+    """Remove the summary.json of the named runs whose record has no base_force_N column (cached
+    before the floor's load was recorded), so that run_presses runs them again; returns their names."""
+    gone = []
+    for n in names:
+        csv_path, summary = Path(runs_dir) / n / "force_displacement.csv", Path(runs_dir) / n / "summary.json"
+        if summary.exists() and csv_path.exists():
+            with open(csv_path) as fh:
+                if "base_force_N" not in fh.readline():
+                    summary.unlink()
+                    gone.append(n)
+    return gone
+
+
+def read_base_record(path):
+    """(displacement_mm, base_force_N) of a run's force_displacement.csv, or None for a run recorded
+    before the floor's load was."""
+    path = Path(path)
+    with open(path) as fh:
+        cols = fh.readline().strip().split(",")
+    if "base_force_N" not in cols:
+        return None
+    a = np.loadtxt(path, delimiter=",", skiprows=1, usecols=(0, cols.index("base_force_N")), ndmin=2)
+    return a[:, 0], a[:, 1]
+
+
 # ----- measured curves ------------------------------------------------------------------------
 def read_measured(path, long_form: bool = False) -> dict[str, dict]:
     """Measured curves. Plain: columns displacement_mm,force_N (one test). Long form: columns
-    test,plate_velocity_m_s,layer_thickness_m,displacement_mm,force_N[,porosity].
-    Returns {test: {"displacement_mm", "force_N", "plate_velocity_m_s", "layer_thickness_m", "porosity"}}."""
+    test,plate_velocity_m_s,layer_thickness_m,displacement_mm,force_N[,porosity][,base_force_N].
+    Returns {test: {"displacement_mm", "force_N", "plate_velocity_m_s", "layer_thickness_m", "porosity",
+    "base_force_N"}}; base_force_N (the box floor's load, per sample) only for a test that gives it."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8-sig")  # a spreadsheet's byte-order mark is not a column name
@@ -448,8 +478,15 @@ def read_measured(path, long_form: bool = False) -> dict[str, dict]:
         row = {k.strip(): (v or "").strip() for k, v in row.items() if k}
         name = row.get("test", "measured") if long_form else "measured"
         t = tests.setdefault(name, {"displacement_mm": [], "force_N": [], "row": row_no})
+        if long_form and "base_force_N" in cols:
+            given = bool(row.get("base_force_N"))
+            if t.setdefault("_base_given", given) != given:
+                raise InputError(f"{path}, row {row_no}: base_force_N is {'given' if given else 'empty'} here but "
+                                 f"{'empty' if given else 'given'} on the earlier rows of test {name!r}; give it on "
+                                 "every row of a test or on none")
         for key in need[-2:] + (["plate_velocity_m_s", "layer_thickness_m"] if long_form else []) + \
-                (["porosity"] if "porosity" in cols and row.get("porosity") else []):
+                (["porosity"] if "porosity" in cols and row.get("porosity") else []) + \
+                (["base_force_N"] if long_form and "base_force_N" in cols and row.get("base_force_N") else []):
             try:
                 v = float(row[key])
             except ValueError:
@@ -458,6 +495,8 @@ def read_measured(path, long_form: bool = False) -> dict[str, dict]:
                 raise InputError(f"{path}, row {row_no}: {key} is not finite")
             if key in ("displacement_mm", "force_N"):
                 t[key].append(v)
+            elif key == "base_force_N":
+                t.setdefault(key, []).append(v)
             else:
                 if key in t and abs(t[key] - v) > 1e-12 * max(1, abs(v)):
                     raise InputError(f"{path}, row {row_no}: {key} changes within test {name!r}")
@@ -500,6 +539,18 @@ def read_measured(path, long_form: bool = False) -> dict[str, dict]:
         if "porosity" in t and not 0 < t["porosity"] < 1:
             hint = " (a percentage? give it as a fraction, e.g. 0.373)" if 1 < t["porosity"] < 100 else ""
             raise InputError(f"{where}: porosity = {t['porosity']:g} is not a fraction between 0 and 1{hint}")
+        if "base_force_N" in t:
+            b = np.asarray(t["base_force_N"])
+            if np.sum(b[b < 0]) < -np.sum(b[b > 0]):
+                raise InputError(f"{where}: base_force_N is mostly negative (median {np.median(b):g} N); the box "
+                                 "floor's load is counted positive in compression: flip its sign")
+            ratio = float(np.sum(np.abs(b)) / max(np.sum(np.abs(f)), 1e-300))
+            if not 0.05 <= ratio <= 3.0:
+                raise InputError(f"{where}: base_force_N is {ratio:.3g} times force_N over the test; the floor "
+                                 "carries the plate's force less what the side walls take (plus the bed's weight), "
+                                 "so the two are of one order: are they in the same unit (N)?")
+            t["base_force_N"] = b
+        t.pop("_base_given", None)
         t["displacement_mm"], t["force_N"] = d, f
         t.pop("row")
     return tests

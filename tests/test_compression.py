@@ -138,3 +138,29 @@ def test_seating_load_moves_the_displacement_origin_along_the_same_trajectory(be
     assert np.allclose(ds[1:n], dp[k + 1:k + n] - k * small_cfg.sample_interval * 1e3, atol=1e-9)
     # the press ends within a few steps of plate travel of its depth (well inside one sample)
     assert ds[-1] == pytest.approx(small_cfg.press_depth * 1e3, abs=0.1 * small_cfg.sample_interval * 1e3)
+
+
+def test_the_floor_carries_the_plate_force_and_the_weight_less_the_side_walls_share(bed, small_cfg):
+    """The record's base_force_N is the box floor's load: held still after the press, the bed is in
+    equilibrium, floor + the side walls' vertical friction = plate + weight within 2 %, and the floor
+    carries less than the plate and the weight (the walls take a share)."""
+    from dem.procedure import CompressionTest
+    _, path = bed
+    test = CompressionTest.from_bed(small_cfg, path)
+    rec = test.press()
+    base, plate = np.asarray(rec["base_force_N"]), np.asarray(rec["force_N"])
+    assert len(base) == len(plate) and np.all(base[1:] > 0)
+    sim = test.sim
+    sim.set_wall_velocity("plate", (0.0, 0.0, 0.0))
+    sim.run(2000)
+    sim.mean_wall_force("plate", reset=True)
+    sim.run(2000)
+    sides = sum(-float(sim.mean_wall_force(w, reset=False)[2]) for w in CompressionTest.SIDE_WALLS)
+    floor = -float(sim.mean_wall_force("bottom", reset=False)[2])
+    held = float(sim.mean_wall_force("plate", reset=True)[2])
+    weight = float(sim.c_mass.sum()) * 9.81 / test.mass_scale  # inertia scaled, weight kept
+    assert held > 20 and sides > 0.001 * held
+    assert floor + sides == pytest.approx(held + weight, rel=0.02)
+    assert floor < held + weight
+    # the last sample of the press: the floor's load is of the plate's order, below plate + weight
+    assert 0.3 * plate[-1] < base[-1] < plate[-1] + 1.1 * weight

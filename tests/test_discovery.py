@@ -53,6 +53,12 @@ def _column(row, k, change):
     ([_column(r, 4, lambda f: -f) for r in _good_rows()], HEADER, "force_N is mostly negative (median -35 N)"),
     ([_column(r, 3, lambda d: d + 40) for r in _good_rows()], HEADER, "displacements run from 40.2 to 41.2 mm"),
     (_good_rows(scale=20), HEADER, "displacements reach 24 mm, more than half the 30 mm layer"),
+    ([r + ",5" for r in _good_rows()[:3]] + [r + "," for r in _good_rows()[3:]], HEADER.replace("\n", ",base_force_N\n"),
+     "row 5: base_force_N is empty here but given on the earlier rows of test 'A'"),
+    ([_column(r + ",1", 5, lambda b: -0.6 * float(r.split(",")[4])) for r in _good_rows()],
+     HEADER.replace("\n", ",base_force_N\n"), "base_force_N is mostly negative"),
+    ([_column(r + ",1", 5, lambda b: 6e-4 * float(r.split(",")[4])) for r in _good_rows()],
+     HEADER.replace("\n", ",base_force_N\n"), "base_force_N is 0.0006 times force_N over the test"),
 ])
 def test_bad_measured_files_name_the_file_row_and_problem(tmp_path, capsys, rows, header, needle):
     p = _write(tmp_path, rows, header)
@@ -375,6 +381,37 @@ def test_real_runs_bear_out_an_effect_by_the_force_gap_or_by_closing_the_porosit
     assert not laid._bears_out(20.0, 26.0, 50.0, 41.0, 0.04, 0.019)  # chi-square down by 9 only
     assert not laid._bears_out(20.0, 26.0, 50.0, 20.0, 0.04, 0.021)  # porosity gap not halved
     assert not plain._bears_out(20.0, 26.0, 50.0, 20.0, 0.04, 0.01)  # porosities not scored
+    # the floor's share of the plate force, where measured, bears out an effect the same way
+    floored = [MeasuredTest(t.name, 0.2, 0.06, d, t.f, None, 0.6 * t.f) for t in tests]
+    share = Discovery(cfg, floored, tiny_settings(), tmp_path / "s", log=lambda m: None)
+    assert share.use_share and share.share_meas == pytest.approx([0.6, 0.6])
+    assert share._bears_out(20.0, 26.0, 50.0, 39.0, None, None, 0.05, 0.02)
+    assert not share._bears_out(20.0, 26.0, 50.0, 39.0, None, None, 0.05, 0.03)  # share gap not halved
+    assert not share._bears_out(20.0, 26.0, 50.0, 41.0, None, None, 0.05, 0.02)  # chi-square down by 9 only
+    assert not laid._bears_out(20.0, 26.0, 50.0, 20.0, 0.04, 0.04, 0.05, 0.01)  # no floor loads measured
+
+
+def test_floor_share_chi_square_shares_the_design_error_between_tests_of_one_thickness(tmp_path):
+    """One term per test that measured its floor load; the prediction's own error (the design's
+    mean) is shared by the tests of one layer thickness, not by those of another."""
+    from dem.discovery import Discovery
+    cfg = apply_overrides(preset("quick"), list(TINY_SCENE)).check()
+    d = np.linspace(0.05, 2.0, 40)
+    tests = [MeasuredTest("A", 0.2, 0.06, d, 50 * d, None, 30 * d), MeasuredTest("B", 0.5, 0.06, d, 50 * d, None, 30 * d),
+             MeasuredTest("C", 0.2, 0.07, d, 50 * d, None, 35 * d), MeasuredTest("D", 0.2, 0.07, d, 50 * d)]
+    disc = Discovery(cfg, tests, tiny_settings(), tmp_path / "c", log=lambda m: None)
+    assert disc.share_tests == [0, 1, 2]
+    disc.sigma_share, disc.sigma_share_design = 0.02, 0.01
+    meas = disc.share_meas
+    assert meas[:3] == pytest.approx([0.6, 0.6, 0.7]) and np.isnan(meas[3])
+    assert disc.chi2_share(meas) == 0.0
+    one = disc.chi2_share(meas + np.array([0.02, 0, 0, 0]))
+    assert one == pytest.approx(0.02 ** 2 * np.linalg.inv(np.array([[5e-4, 1e-4], [1e-4, 5e-4]]))[0, 0])
+    # A and B off alike: their shared design error explains part of it; A and C (two thicknesses) do not share it
+    both_same = disc.chi2_share(meas + np.array([0.02, 0.02, 0, 0]))
+    both_other = disc.chi2_share(meas + np.array([0.02, 0, 0.02, 0]))
+    assert both_same == pytest.approx(2 * 0.02 ** 2 / (5e-4 + 1e-4)) and both_other == pytest.approx(one + 0.02 ** 2 / 5e-4)
+    assert disc.chi2_share(meas + 1.0, which={3}) == 0.0  # D gives no floor load
 
 
 
@@ -863,6 +900,52 @@ def test_a_machine_hidden_in_a_laid_file_is_verified_on_the_designs_own_packings
     assert f"| rig_compliance | {', '.join(map(str, design))} (the design's) |" in md
     assert "tests at a second, clearly different thickness separate the two" in md  # one layer here
 
+def _discover_floored(laid_scene, effects, tag):
+    """A laid file whose tests give the box floor's load too (base_force_N)."""
+    cfg, root = laid_scene
+    csv = synthesize(cfg, TINY_LAID_CONDITIONS, root / f"measured_floored_{tag}.csv", effects=effects,
+                     seed=TINY_MEASURED_SEEDS, noise=0.02, runs_dir=root / "runs", beds_dir=root / "beds",
+                     log=lambda m: None, base_force=True)
+    assert "base_force_N" in csv.read_text().splitlines()[0]
+    rep = discover(cfg, csv, root / f"out_floored_{tag}", LAID_SETTINGS, runs_dir=root / "runs",
+                   beds_dir=root / "beds", log=lambda m: None)
+    assert rep["base_share"]["tests"] == len(TINY_LAID_CONDITIONS) * len(TINY_MEASURED_SEEDS)
+    md = (root / f"out_floored_{tag}" / "report.md").read_text()
+    assert "Floor share (the box floor's load over the plate force" in md and "Floor share gap (RMSE, real runs)" in md
+    assert ("| floor share gap |" in md) == bool(rep["verification"])
+    return rep
+
+
+@pytest.mark.parametrize("effect", list(LAID_HIDDEN))
+def test_the_floors_load_tells_rough_side_walls_from_rolling_resistance(laid_scene, effect):
+    """With the floor's load measured, the two effects that loosen the laid bed alike are told apart:
+    rough walls carry a share of the plate force past the floor (its share falls by about 0.12 on
+    this file), rolling resistance leaves the share as it is. Named alone, no tie; strength within
+    a factor of 2 (the share saturates above wall friction 0.5, docs/discovery.md, session 14); the
+    porosity gap halved in real runs, and for the walls the floor share's gap too. On the packings
+    80-82 rolling resistance is still named side walls (docs/discovery.md)."""
+    strength = LAID_HIDDEN[effect]
+    rep = _discover_floored(laid_scene, {effect: strength}, effect)
+    assert rep["missing_effect"] == effect and not rep["tie"], json.dumps(rep["candidates"], indent=1)[:2000]
+    assert strength / 2 <= rep["strength"] <= strength * 2
+    # the signatures: walls lower the floor's share, rolling resistance hardly moves it, the machine not at all
+    sig = {c["effect"]: np.mean(list(c["signature"]["base_share_change"].values())) for c in rep["candidates"]}
+    assert sig["wall_friction"] < -0.05 and abs(sig["rolling_resistance"]) < 0.04 and sig["rig_compliance"] == 0
+    shares = [t["base_share_measured"] for t in rep["tests"]]
+    assert all(0.2 < x < 1.0 for x in shares)
+    assert rep["porosity_gap_after"] <= 0.5 * rep["porosity_gap_before"]
+    if effect == "wall_friction":
+        assert rep["base_share_gap_after"] <= 0.5 * rep["base_share_gap_before"]
+        assert rep["base_share"]["measured_mean"] < rep["base_share"]["baseline_surrogate"] - 0.05
+    else:
+        assert abs(rep["base_share"]["measured_mean"] - rep["base_share"]["baseline_surrogate"]) < 0.03
+
+
+def test_a_laid_control_with_floor_loads_answers_none(laid_scene):
+    rep = _discover_floored(laid_scene, {}, "none")
+    assert rep["missing_effect"] == "none", json.dumps(rep["candidates"], indent=1)[:2000]
+    assert rep["base_share_gap_after"] == rep["base_share_gap_before"]
+
 # ----- the same scene poured as a real gravel is (the tiny_poured preset) --------------------------
 # Rained with friction 0.2 and a local damping of 0.05 (rain_damping), every effect on while the bed
 # is laid: the contact law, not the numerics, decides how the falling pebbles come to rest. In the
@@ -917,6 +1000,16 @@ def test_synthetic_measurements_carry_the_porosity_of_the_laid_bed(tmp_path):
         porosity[tag] = t.porosity
     assert porosity["hidden"] == porosity["plain"] and 0.35 < porosity["plain"] < 0.5
     assert porosity["laid"] > porosity["plain"] + 0.04
+    # --base-force adds the box floor's load with noise of its own; the plate forces stay as they were
+    plain = (tmp_path / "plain.csv").read_text().splitlines()
+    floored = tmp_path / "floored.csv"
+    assert main(["synthesize", "--preset", "tiny", "--set", "layer_thickness=0.03", "--set", "press_depth=0.0005",
+                 "--conditions", "0.2:0.03:0.0005", "--seeds", "77", "--base-force", "--out", str(floored),
+                 "--runs", str(tmp_path / "runs"), "--beds", str(tmp_path / "beds")]) == 0
+    rows = floored.read_text().splitlines()
+    assert rows[0] == plain[0] + ",base_force_N" and [r.rsplit(",", 1)[0] for r in rows[1:]] == plain[1:]
+    (t,) = load_tests(floored)
+    assert t.base is not None and 0.3 < t.base_share < 1.1
 
 
 def test_rig_compliance_of_the_engine_equals_the_mapped_rigid_curve(scene):

@@ -152,7 +152,7 @@ def run_synthesize(args) -> int:
     work = Path(args.runs) if args.runs else out.parent / f"{out.stem}_runs"
     synthesize(cfg, conditions, out, effects={}, seed=seeds, noise=args.noise, points=args.points,
                runs_dir=work, beds_dir=args.beds or work / "beds", workers=args.workers, rng_seed=args.rng_seed,
-               log=_log)
+               log=_log, base_force=args.base_force)
     _log(f"wrote {out}: {len(conditions) * len(seeds)} tests; hidden effects: "
          + (", ".join(f"{n} = {v:g}" for n, v in hidden) or "none") + " (the file names none of them)")
     if not cfg.laying_effects:
@@ -213,6 +213,8 @@ def register(sub) -> None:
                    help="Gaussian noise, a fraction of each test's largest force (default 0.02)")
     q.add_argument("--points", type=int, default=40, help="samples per test (default 40)")
     q.add_argument("--rng-seed", type=int, default=0, help="seed of the noise (default 0)")
+    q.add_argument("--base-force", action="store_true",
+                   help="also the box floor's load (column base_force_N), as a load cell under the box measures it")
     q.add_argument("--runs", help="folder of cached runs (default: beside the CSV)")
     q.add_argument("--beds", help="folder of settled beds (default: RUNS/beds)")
     q.add_argument("--workers", type=int, help="local worker processes (default: cores)")

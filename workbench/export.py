@@ -27,15 +27,20 @@ def _atomic_bytes(path: Path, data: bytes) -> None:
 
 def force_displacement_csv(record: dict, plate_velocity: float, layer_thickness: float,
                            porosity: float | None, name: str = "workbench") -> str:
-    """Long-form CSV: test,plate_velocity_m_s,layer_thickness_m,displacement_mm,force_N,porosity."""
+    """Long-form CSV: test,plate_velocity_m_s,layer_thickness_m,displacement_mm,force_N,porosity
+    and base_force_N (the box floor's load) where the record has it."""
     out = io.StringIO()
     w = csv.writer(out, lineterminator="\n")
-    w.writerow(["test", "plate_velocity_m_s", "layer_thickness_m", "displacement_mm", "force_N", "porosity"])
     d = np.asarray(record.get("displacement_mm", []), float)
     f = np.asarray(record.get("force_N", []), float)
+    base = record.get("base_force_N")
+    base = None if base is None or len(base) != len(d) else np.asarray(base, float)
+    w.writerow(["test", "plate_velocity_m_s", "layer_thickness_m", "displacement_mm", "force_N", "porosity"]
+               + (["base_force_N"] if base is not None else []))
     por = "" if porosity is None else f"{porosity:.5f}"
-    for x, y in zip(d, f):
-        w.writerow([name, f"{plate_velocity:.6g}", f"{layer_thickness:.6g}", f"{x:.6g}", f"{y:.6g}", por])
+    for k, (x, y) in enumerate(zip(d, f)):
+        w.writerow([name, f"{plate_velocity:.6g}", f"{layer_thickness:.6g}", f"{x:.6g}", f"{y:.6g}", por]
+                   + ([f"{base[k]:.6g}"] if base is not None else []))
     return out.getvalue()
 
 
