@@ -41,6 +41,12 @@ def phi_gap(r) -> str:
     return f"{r['porosity_gap_before']:.4f} -> {r['porosity_gap_after']:.4f}"
 
 
+def share_gap(r) -> str:
+    if r["base_share_gap_before"] is None:
+        return "-"
+    return f"{r['base_share_gap_before']:.3f} -> {r['base_share_gap_after']:.3f}"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sets", default="77,78,79;80,81,82;83,84,85",
@@ -67,6 +73,8 @@ def main() -> None:
                          + ",".join(f"{k}={v:g}" for k, v in HIDDEN.items() if v) + ")")
     ap.add_argument("--levels", action="append", default=[], metavar="EFFECT=V1,V2,...",
                     help="strength levels of an effect's design instead of the tiny scene's")
+    ap.add_argument("--base-force", action="store_true",
+                    help="the measured files give the box floor's load too (base_force_N), and it is scored")
     args = ap.parse_args()
     work = Path(args.work)
     cfg = apply_overrides(preset("quick"), list(TINY_SCENE) + args.set).check()
@@ -94,17 +102,19 @@ def main() -> None:
             t0 = time.perf_counter()
             fx = {hidden: strength} if strength is not None else {}
             # the measured file and report of a laid study do not overwrite the press-only study's
-            tag = (f"{'laid_' if cfg.laying_effects else ''}{hidden}{'' if strength is None else f'-{strength:g}'}"
+            tag = (f"{'laid_' if cfg.laying_effects else ''}{'floored_' if args.base_force else ''}"
+                   f"{hidden}{'' if strength is None else f'-{strength:g}'}"
                    f"_seeds{'-'.join(map(str, seed))}")
             csv = synthesize(cfg, conditions, work / "measured" / f"{tag}.csv", effects=fx, seed=seed,
                              noise=args.noise, runs_dir=work / "runs", beds_dir=work / "beds", workers=args.workers,
-                             log=lambda m: None)
+                             log=lambda m: None, base_force=args.base_force)
             rep = discover(cfg, csv, work / "reports" / tag, settings, runs_dir=work / "runs",
                            beds_dir=work / "beds", workers=args.workers, log=lambda m: None)
             row = {"hidden": hidden, "true_strength": strength, "seed": "/".join(map(str, seed)), "named": rep["missing_effect"],
                    "strength": rep["strength"],
                    "strength_range": rep["strength_range"], "gap_before": rep["gap_before"], "gap_after": rep["gap_after"],
                    "porosity_gap_before": rep["porosity_gap_before"], "porosity_gap_after": rep["porosity_gap_after"],
+                   "base_share_gap_before": rep["base_share_gap_before"], "base_share_gap_after": rep["base_share_gap_after"],
                    "tie": [c["effect"] for c in rep["tie"]["contenders"]] if rep["tie"] else None,
                    "confidence": rep["confidence"], "baseline_p": rep["baseline"]["p_value"],
                    "hidden_detectable_at": next((c["detection"]["detectable"] for c in rep["candidates"]
@@ -123,8 +133,9 @@ def main() -> None:
         print(f"| {h} | " + " | ".join(str(c) for c in counts) + " |")
     print("\n## Per case\n")
     print("| hidden | true strength | seeds | named | fitted strength | error | range (chi-square + 4) | gap before [N] | "
-          "gap after [N] | porosity gap before -> after | confidence | hidden effect detectable at |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "gap after [N] | porosity gap before -> after | floor share gap before -> after | confidence | "
+          "hidden effect detectable at |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
         err = (f"{(r['strength'] - r['true_strength']) / r['true_strength']:+.0%}"
                if r["strength"] is not None and r["true_strength"] else "-")
@@ -133,7 +144,8 @@ def main() -> None:
         rg = r["strength_range"]
         rs = "-" if rg is None else f"{rg['low']:.3g}-{rg['high']:.3g}"
         print(f"| {r['hidden']} | {ts} | {r['seed']} | {r['named']} | {fs} | {err} | {rs} | {r['gap_before']:.3g} | "
-              f"{r['gap_after']:.3g} | {phi_gap(r)} | {'-' if r['confidence'] is None else format(r['confidence'], '.2f')} | "
+              f"{r['gap_after']:.3g} | {phi_gap(r)} | {share_gap(r)} | "
+              f"{'-' if r['confidence'] is None else format(r['confidence'], '.2f')} | "
               f"{r['hidden_detectable_at'] or '-'} |")
     print(f"\n{len(results)} discoveries in {time.perf_counter() - t_start:.0f} s")
 

@@ -622,9 +622,10 @@ class Discovery:
     def chi2_share(self, share, which=None, reference=None) -> float:
         """Chi-square of predicted floor shares (n_tests,) against the measured ones (or reference),
         one term per test that measured its floor's load (and is in which). Covariance: sigma_share^2
-        per test (a bed of its own) plus the design errors sigma_share_design, correlated fully
-        between the tests of one layer thickness (their prediction is the mean of the same design
-        beds). 0 without floor loads."""
+        per test, correlated by share_bed_correlation between tests the file presses on one bed
+        (phi_beds), plus the design errors sigma_share_design, correlated fully between the tests of
+        one layer thickness (their prediction is the mean of the same design beds). 0 without floor
+        loads."""
         if not self.use_share:
             return 0.0
         ix = tuple(k for k in self.share_tests if which is None or k in which)
@@ -636,6 +637,9 @@ class Discovery:
             sig = np.broadcast_to(np.asarray(self.sigma_share, float), (len(self.tests),))[list(ix)]
             des = np.broadcast_to(np.asarray(self.sigma_share_design, float), (len(self.tests),))[list(ix)]
             cov = np.diag(sig ** 2) + np.outer(des, des) * (th[:, None] == th[None, :])
+            same = getattr(self, "_share_same_bed", None)
+            if same is not None:
+                cov = cov + self.share_bed_correlation * np.outer(sig, sig) * same[np.ix_(ix, ix)]
             inv = self._share_inv[ix] = np.linalg.inv(cov)
         ref = self.share_meas if reference is None else reference
         r = np.asarray(share)[list(ix)] - np.asarray(ref)[list(ix)]
@@ -822,6 +826,25 @@ class Discovery:
                 rep[ks] = float(np.std(self.share_meas[ks], ddof=1))
         self.sigma_share = np.maximum(np.maximum(sim, np.nan_to_num(rep)), BASE_SHARE_FLOOR)
         self.sigma_share_design = sim / math.sqrt(self.s.design_seeds)
+        # tests pressed on one measured bed (phi_beds: the same porosity at one thickness) share its
+        # packing: their shares move together, by the correlation of the design's tests on one bed
+        pairs = [(k, l) for ks_ in self.phi_beds for k in ks_ for l in ks_ if k < l
+                 and k in self.share_tests and l in self.share_tests]
+        num = den_k = den_l = 0.0
+        for arr in share_sets:
+            if arr.shape[0] < 2:
+                continue
+            dev = arr - arr.mean(axis=0)
+            for k, l in pairs:
+                if np.all(np.isfinite(dev[:, [k, l]])):
+                    num += float(dev[:, k] @ dev[:, l])
+                    den_k += float(dev[:, k] @ dev[:, k])
+                    den_l += float(dev[:, l] @ dev[:, l])
+        self.share_bed_correlation = (float(np.clip(num / math.sqrt(den_k * den_l), 0.0, 0.95))
+                                      if den_k > 0 and den_l > 0 else 0.0)
+        self._share_same_bed = np.zeros((len(self.tests), len(self.tests)), bool)
+        for k, l in pairs:
+            self._share_same_bed[k, l] = self._share_same_bed[l, k] = True
         self._share_inv = {}
         ks = self.share_tests
         reps = rep[ks][np.isfinite(rep[ks])]
@@ -830,6 +853,7 @@ class Discovery:
                 "sigma": float(np.sqrt(np.mean(self.sigma_share[ks] ** 2))),
                 "sigma_per_test": {self.tests[k].name: float(self.sigma_share[k]) for k in ks},
                 "design_sigma": float(np.sqrt(np.mean(self.sigma_share_design[ks] ** 2))),
+                "same_bed_correlation": self.share_bed_correlation, "same_bed_pairs": len(pairs),
                 "floor": BASE_SHARE_FLOOR, "tests": len(ks)}
 
     def _fit(self, sur: Surrogate, model, which=None, reference=None) -> tuple[float, float, float]:
