@@ -350,7 +350,19 @@ def test_the_answer_names_a_tie_and_marks_a_fit_on_its_design_edge(tmp_path):
     assert "as close: `hertz_contact` (fit on its design edge)" in text and "`rig_compliance` (fit" not in text
     assert "porosity gap" not in text  # a file without porosities
     text = answer_markdown({**rep, "porosity_gap_before": 0.0362, "porosity_gap_after": 0.0041}, tmp_path)
-    assert "porosity gap **0.0362 → 0.0041**" in text
+    assert "porosity gap **0.0362 → 0.0041**" in text and "floor share gap" not in text
+    text = answer_markdown({**rep, "base_share_gap_before": 0.2183, "base_share_gap_after": 0.0848}, tmp_path)
+    assert "floor share gap **0.218 → 0.085**" in text
+
+
+def test_the_file_table_shows_each_tests_floor_share_where_the_file_gives_it():
+    from dem.discovery import MeasuredTest
+    from workbench.discover_panel import tests_markdown
+    d = np.linspace(0.1, 2.0, 10)
+    tests = [MeasuredTest("A", 0.2, 0.06, d, 100 * d, 0.41, 60 * d), MeasuredTest("B", 0.5, 0.06, d, 100 * d, 0.41)]
+    text = tests_markdown(tests)
+    assert "| porosity | floor share |" in text and "| 0.4100 | 0.600 |" in text and "| 0.4100 | - |" in text
+    assert "floor share" not in tests_markdown(tests[1:])
 
 
 def test_the_answer_points_out_runs_left_out_as_unstable(tmp_path):

@@ -94,14 +94,17 @@ def shown_name(name: str) -> str:
 
 def tests_markdown(tests) -> str:
     phi = any(t.porosity is not None for t in tests)
+    floor = any(getattr(t, "base", None) is not None for t in tests)
     lines = [f"**{len(tests)} test{'s' if len(tests) != 1 else ''}** in the file:", "",
-             "| test | velocity [mm/s] | layer [mm] | points | to [mm] | peak [N] |" + (" porosity |" if phi else ""),
-             "|---|---|---|---|---|---|" + ("---|" if phi else "")]
+             "| test | velocity [mm/s] | layer [mm] | points | to [mm] | peak [N] |" + (" porosity |" if phi else "")
+             + (" floor share |" if floor else ""),
+             "|---|---|---|---|---|---|" + ("---|" if phi else "") + ("---|" if floor else "")]
     for t in tests:
         name = _escape(t.name).replace("|", "/")
         lines.append(f"| {name} | {t.plate_velocity * 1e3:.3g} | {t.layer_thickness * 1e3:.3g} | {len(t.d)} | "
                      f"{float(t.d[-1]):.3g} | {float(np.max(t.f)):.4g} |"
-                     + ((" - |" if t.porosity is None else f" {t.porosity:.4f} |") if phi else ""))
+                     + ((" - |" if t.porosity is None else f" {t.porosity:.4f} |") if phi else "")
+                     + ((" - |" if t.base is None else f" {t.base_share:.3f} |") if floor else ""))
     return "\n".join(lines)
 
 
@@ -109,6 +112,8 @@ def answer_markdown(rep: dict, out: Path) -> str:
     gap = f"gap (RMSE, real runs) **{rep['gap_before']:.4g} N → {rep['gap_after']:.4g} N**"
     if rep.get("porosity_gap_before") is not None:
         gap += f" · porosity gap **{rep['porosity_gap_before']:.4f} → {rep['porosity_gap_after']:.4f}**"
+    if rep.get("base_share_gap_before") is not None:
+        gap += f" · floor share gap **{rep['base_share_gap_before']:.3f} → {rep['base_share_gap_after']:.3f}**"
     if rep.get("missing_effect", "none") != "none":
         unit = f" {rep['strength_unit']}" if rep.get("strength_unit") else ""
         rng = rep.get("strength_range")
@@ -177,7 +182,8 @@ class DiscoverPanel:
         self._commands: queue.Queue = queue.Queue()
         gui = server.gui
         gui.add_markdown("Find what the model misses: a **long-form CSV** of measured tests, columns `test`, "
-                         "`plate_velocity_m_s`, `layer_thickness_m`, `displacement_mm`, `force_N` (and `porosity`) "
+                         "`plate_velocity_m_s`, `layer_thickness_m`, `displacement_mm`, `force_N` (and `porosity`, "
+                         "and `base_force_N`: the box floor's load) "
                          f"(UTF-8 text, at most {MAX_UPLOAD_BYTES // 2**20} MB). The run presses every test's "
                          "condition over a friction lattice with and without each candidate effect — minutes on "
                          "the tiny scene, hours on the presets; the Test tab stays usable meanwhile.")
