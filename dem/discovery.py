@@ -399,7 +399,9 @@ class Discovery:
         self.share_tests = [k for k, t in enumerate(tests) if t.base is not None]
         self.use_share = bool(self.share_tests)
         self.share_meas = np.array([np.nan if t.base is None else t.base_share for t in tests])
-        self.sigma_share, self.sigma_share_design = BASE_SHARE_FLOOR, 0.0  # provisional
+        self.sigma_share, self.sigma_share_design = BASE_SHARE_FLOOR, 0.0  # provisional (scalars or per test)
+        self.share_bed_correlation = 0.0
+        self._share_same_bed = np.zeros((len(tests), len(tests)), bool)  # test pairs the file presses on one bed
         self._share_inv: dict = {}
         if self.use_phi and not self.cfg.laying_effects:
             self.cfg = replace(self.cfg, laying_effects=True)
@@ -636,10 +638,8 @@ class Discovery:
             th = np.array([self.tests[k].layer_thickness for k in ix])
             sig = np.broadcast_to(np.asarray(self.sigma_share, float), (len(self.tests),))[list(ix)]
             des = np.broadcast_to(np.asarray(self.sigma_share_design, float), (len(self.tests),))[list(ix)]
-            cov = np.diag(sig ** 2) + np.outer(des, des) * (th[:, None] == th[None, :])
-            same = getattr(self, "_share_same_bed", None)
-            if same is not None:
-                cov = cov + self.share_bed_correlation * np.outer(sig, sig) * same[np.ix_(ix, ix)]
+            cov = (np.diag(sig ** 2) + np.outer(des, des) * (th[:, None] == th[None, :])
+                   + self.share_bed_correlation * np.outer(sig, sig) * self._share_same_bed[np.ix_(ix, ix)])
             inv = self._share_inv[ix] = np.linalg.inv(cov)
         ref = self.share_meas if reference is None else reference
         r = np.asarray(share)[list(ix)] - np.asarray(ref)[list(ix)]
