@@ -667,6 +667,28 @@ def test_hidden_effect_is_named_recovered_and_closes_the_gap(scene, effect):
     assert "second, clearly different thickness" not in md  # these tests have two layer thicknesses
 
 
+def test_floor_loads_bring_soft_hertz_contacts_within_30_percent(scene):
+    """The file of the hidden-Hertz test with the floor's load measured as well: soft Hertz contacts
+    raise the floor's share a little in the slower presses and lower it much in the fast one (the
+    floor lags the plate more), a signature of their own, and the share pins the friction (the
+    baseline's side walls have the pebbles' friction), so G comes within the issue's 30 % (-28 %;
+    -49 % from the plate force alone) with the gap more than halved (docs/discovery.md, session 14)."""
+    cfg, root = scene
+    csv = synthesize(cfg, TINY_CONDITIONS, root / "measured_floored_hertz.csv", effects={"hertz_contact": 2e7},
+                     seed=TINY_MEASURED_SEEDS, noise=0.02, runs_dir=root / "runs", beds_dir=root / "beds",
+                     log=lambda m: None, base_force=True)
+    rep = discover(cfg, csv, root / "out_floored_hertz", SETTINGS, runs_dir=root / "runs", beds_dir=root / "beds",
+                   log=lambda m: None)
+    assert rep["missing_effect"] == "hertz_contact", json.dumps(rep["candidates"], indent=1)[:2000]
+    assert rep["strength"] == pytest.approx(2e7, rel=0.3)
+    assert rep["gap_after"] <= 0.5 * rep["gap_before"]
+    hertz = next(c for c in rep["candidates"] if c["effect"] == "hertz_contact")
+    change = hertz["signature"]["base_share_change"]
+    speed = {t["test"]: t["plate_velocity_m_s"] for t in rep["tests"]}
+    assert all(v > 0.01 if speed[t] < 0.3 else v < -0.05 for t, v in change.items()), change
+    assert rep["base_share_gap_after"] < rep["base_share_gap_before"]
+
+
 @pytest.mark.parametrize("effect", list(BELOW_LIMIT))
 def test_effect_below_the_detection_limit_is_not_misnamed(scene, effect):
     """An effect too weak for these tests is answered none (or found), never as another effect, and
