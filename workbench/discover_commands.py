@@ -167,7 +167,8 @@ def run_synthesize(args) -> int:
 def register(sub) -> None:
     p = sub.add_parser("discover", help="find where simulation and measurement disagree and name the missing effect")
     p.add_argument("--measured", required=True,
-                   help="long-form CSV: test,plate_velocity_m_s,layer_thickness_m,displacement_mm,force_N[,porosity]")
+                   help="long-form CSV: test,plate_velocity_m_s,layer_thickness_m,displacement_mm,force_N"
+                        "[,porosity][,base_force_N] (base_force_N: the box floor's load at each sample)")
     _add_config_args(p)
     p.add_argument("--effects", help="candidate effects, comma-separated (default: all)")
     p.add_argument("--levels", action="append", default=[], metavar="EFFECT=V1,V2,...",
