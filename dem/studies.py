@@ -423,26 +423,28 @@ def read_record(path):
     return a[:, 0], a[:, 1]
 
 
+def _record_columns(path) -> list[str]:
+    """The column names of a run's force_displacement.csv."""
+    with open(path) as fh:
+        return fh.readline().strip().split(",")
+
+
 def forget_runs_without_base(runs_dir, names) -> list[str]:
     """Remove the summary.json of the named runs whose record has no base_force_N column (cached
     before the floor's load was recorded), so that run_presses runs them again; returns their names."""
     gone = []
     for n in names:
         csv_path, summary = Path(runs_dir) / n / "force_displacement.csv", Path(runs_dir) / n / "summary.json"
-        if summary.exists() and csv_path.exists():
-            with open(csv_path) as fh:
-                if "base_force_N" not in fh.readline():
-                    summary.unlink()
-                    gone.append(n)
+        if summary.exists() and csv_path.exists() and "base_force_N" not in _record_columns(csv_path):
+            summary.unlink()
+            gone.append(n)
     return gone
 
 
 def read_base_record(path):
     """(displacement_mm, base_force_N) of a run's force_displacement.csv, or None for a run recorded
     before the floor's load was."""
-    path = Path(path)
-    with open(path) as fh:
-        cols = fh.readline().strip().split(",")
+    cols = _record_columns(path)
     if "base_force_N" not in cols:
         return None
     a = np.loadtxt(path, delimiter=",", skiprows=1, usecols=(0, cols.index("base_force_N")), ndmin=2)

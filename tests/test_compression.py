@@ -164,3 +164,19 @@ def test_the_floor_carries_the_plate_force_and_the_weight_less_the_side_walls_sh
     assert floor < held + weight
     # the last sample of the press: the floor's load is of the plate's order, below plate + weight
     assert 0.3 * plate[-1] < base[-1] < plate[-1] + 1.1 * weight
+
+
+def test_runs_recorded_before_the_floor_load_are_forgotten_and_read_as_without_it(tmp_path):
+    """A cached run whose record has no base_force_N column loses its summary (so it is run again when
+    a file needs the floor's load); a run that has it is kept and read."""
+    from dem.studies import forget_runs_without_base, read_base_record
+    for name, header, row in (("old", "displacement_mm,force_N,contacts,time_s", "0.1,5,3,0.01"),
+                              ("new", "displacement_mm,force_N,contacts,time_s,base_force_N", "0.1,5,3,0.01,3.5")):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "force_displacement.csv").write_text(f"{header}\n0,0,0,0{',0' * ('base' in header)}\n{row}\n")
+        (tmp_path / name / "summary.json").write_text("{}")
+    assert forget_runs_without_base(tmp_path, ["old", "new", "absent"]) == ["old"]
+    assert not (tmp_path / "old" / "summary.json").exists() and (tmp_path / "new" / "summary.json").exists()
+    assert read_base_record(tmp_path / "old" / "force_displacement.csv") is None
+    d, b = read_base_record(tmp_path / "new" / "force_displacement.csv")
+    assert list(d) == [0.0, 0.1] and list(b) == [0.0, 3.5]
