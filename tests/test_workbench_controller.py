@@ -183,3 +183,34 @@ def test_cli_rejects_bad_input(tmp_path, capsys):
     assert main(["ui", "--headless", "--bed", str(tmp_path / "nope.npz")]) == 2
     assert main(["ui", "--headless", "--set", "bogus=1"]) == 2
     assert "error:" in capsys.readouterr().err
+
+
+def test_a_served_workbench_leaves_the_browser_a_core(monkeypatch, tmp_path):
+    """A parallel step waits for its slowest thread: while a page is served the simulation runs on
+    every core but one (benchmarks/workbench_threads.py), unless --threads says otherwise."""
+    from workbench import app as app_module
+
+    assert app_module.serving_threads(cores=2) == 1
+    assert app_module.serving_threads(cores=8) == 7
+    assert app_module.serving_threads(cores=1) == 1
+    assert app_module.serving_threads(threads=2, cores=2) == 2
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    class FakeApp:
+        def __init__(self, controller, host, port):
+            seen["threads"] = controller.threads
+
+        def start(self):
+            raise Stop
+
+    monkeypatch.setattr(app_module, "WorkbenchApp", FakeApp)
+    monkeypatch.setattr(app_module, "serving_threads", lambda threads=None, cores=None: threads or 5)
+    with pytest.raises(Stop):
+        app_module.serve(scene="tiny", work_dir=tmp_path)
+    assert seen["threads"] == 5
+    with pytest.raises(Stop):
+        app_module.serve(scene="tiny", work_dir=tmp_path, threads=3)
+    assert seen["threads"] == 3

@@ -7,6 +7,7 @@ newest Frame at up to ``rate_hz`` and sends it inside ``server.atomic()``.
 from __future__ import annotations
 
 import json
+import os
 import threading
 import time
 from pathlib import Path
@@ -323,10 +324,27 @@ class WorkbenchApp:
             self._record_len = n
 
 
+def serving_threads(threads: int | None = None, cores: int | None = None) -> int:
+    """Numba threads of the simulation while a browser is served: `threads` when given, else every
+    core but one. A parallel step waits for its slowest thread, so a thread that shares its core
+    with the page or the UI thread holds up every step (2 cores, Chromium on the same machine: 210
+    steps/s on 2 threads, 2,963 on 1; benchmarks/workbench_threads.py)."""
+    if threads:
+        return int(threads)
+    if cores is None:
+        import numba
+
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        cores = min(cores, int(numba.config.NUMBA_NUM_THREADS))
+    return max(1, int(cores) - 1)
+
+
 def serve(cfg=None, host: str = "127.0.0.1", port: int = 8080, work_dir="arrester_workbench",
           bed=None, scene: str = "quick", threads: int | None = None) -> int:
-    """Run the workbench until interrupted."""
-    app = WorkbenchApp(make_controller(cfg, work_dir=work_dir, bed=bed, scene=scene, threads=threads),
+    """Run the workbench until interrupted; threads: the simulation's Numba threads (default:
+    serving_threads)."""
+    app = WorkbenchApp(make_controller(cfg, work_dir=work_dir, bed=bed, scene=scene,
+                                       threads=serving_threads(threads)),
                        host=host, port=port)
     app.start()
     print(f"arrester workbench on http://{host}:{app.port} (work folder {Path(work_dir).resolve()}); "
