@@ -135,3 +135,30 @@ def test_import_tab_fits_photos_and_adds_template(tmp_path):
     finally:
         ctl.stop()
         app.server.stop()
+
+
+def test_the_box_glass_cannot_hide_the_plate():
+    """The box's translucent faces write depth: only its back faces (far walls, floor) are drawn, so
+    no glass lies between the camera and the plate or the pebbles, from any side."""
+    from workbench.view import SceneView
+
+    calls = []
+
+    class Scene:
+        def add_box(self, name, **kw):
+            calls.append((name, kw))
+            return SimpleNamespace(visible=True, position=kw.get("position"), remove=lambda: None)
+
+        def add_line_segments(self, name, *a, **kw):
+            return SimpleNamespace(visible=True, remove=lambda: None)
+
+    view = SceneView(Scene())
+    frame = SimpleNamespace(box_size=(0.12, 0.10, 0.08), plate_center=np.array([0.06, 0.05, 0.043]),
+                            plate_size=(0.05, 0.05), plate_thickness=0.01)
+    view._update_box(frame)
+    view._update_plate(frame)
+    box = dict(calls)["/rig/box"]
+    assert box["opacity"] < 1 and box["side"] == "back"
+    plate = dict(calls)["/rig/plate"]
+    # the plate's centre sits above the box's: drawn after it, a double-sided box would hide it
+    assert plate["position"][2] > box["position"][2]

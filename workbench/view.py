@@ -221,8 +221,10 @@ class SceneView:
             for h in (self._box, self._edges):
                 if h is not None:
                     h.remove()
+            # back faces only: the far walls and the floor, behind everything inside. A translucent
+            # face writes depth, so the near walls and the top drawn first would hide the plate
             self._box = self.scene.add_box("/rig/box", color=(150, 180, 210), dimensions=size, opacity=0.12,
-                                           side="double", cast_shadow=False, receive_shadow=False,
+                                           side="back", cast_shadow=False, receive_shadow=False,
                                            position=(size[0] / 2, size[1] / 2, size[2] / 2))
             self._edges = self.scene.add_line_segments("/rig/box_edges", box_edges(size), (90, 110, 140),
                                                        thickness=1.5, thickness_units="screen")
