@@ -162,3 +162,41 @@ def test_the_box_glass_cannot_hide_the_plate():
     plate = dict(calls)["/rig/plate"]
     # the plate's centre sits above the box's: drawn after it, a double-sided box would hide it
     assert plate["position"][2] > box["position"][2]
+
+
+def test_scene_colours_are_sent_as_the_viewer_reads_them():
+    """The viewer reads per-vertex colours as linear light and encodes them to sRGB, so the view sends
+    linearised colours; and it makes each chain line with per-vertex colours from the start (a line
+    made with one colour keeps a material without them, and its chains show white)."""
+    from workbench.view import SceneView, for_display
+
+    srgb = np.array([[0, 0, 0], [68, 1, 84], [255, 255, 255], [128, 128, 128]], np.uint8)
+    lin = for_display(srgb)
+    assert lin.dtype == np.uint8 and lin.tolist()[0] == [0, 0, 0] and lin.tolist()[2] == [255, 255, 255]
+    assert lin.tolist()[1] == [15, 0, 23] and lin.tolist()[3] == [55, 55, 55]
+    encoded = lin / 255.0
+    back = np.where(encoded <= 0.0031308, 12.92 * encoded, 1.055 * encoded ** (1 / 2.4) - 0.055) * 255
+    assert np.abs(back - srgb).max() <= 6  # uint8 in linear light is coarse in the darkest tones only
+
+    made = []
+
+    class Scene:
+        def add_line_segments(self, name, points, colors, **kw):
+            h = SimpleNamespace(name=name, colors=np.asarray(colors), points=points, thickness=kw["thickness"],
+                                visible=kw.get("visible", True), first_colours=np.asarray(colors).shape)
+            made.append(h)
+            return h
+
+    view = SceneView(Scene())
+    a = np.zeros((3, 3), np.float32)
+    b = np.ones((3, 3), np.float32)
+    frame = SimpleNamespace(chain_a=a, chain_b=b, chain_force=np.array([30.0, 60.0, 100.0]))
+    view._update_chains(frame)
+    assert len(made) == 4
+    for h in made:  # created with per-vertex colours, not one colour
+        assert h.name.startswith("/force_chains/") and h.first_colours == (1, 2, 3)
+    _, groups = chain_groups(a, b, frame.chain_force, 0.2, 100)
+    shown = [h for h in made if h.visible]
+    assert len(shown) == 3
+    for h, (_, col) in zip([h for h, (p, _) in zip(made, groups) if len(p)], [g for g in groups if len(g[0])]):
+        assert np.array_equal(h.colors, for_display(col))

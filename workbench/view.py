@@ -42,6 +42,16 @@ def map_colours(values: np.ndarray, lo: float, hi: float, cmap: str) -> np.ndarr
     return table[k.astype(np.int64)]
 
 
+def for_display(colours: np.ndarray) -> np.ndarray:
+    """(..., 3) uint8 sRGB colours -> the uint8 values to send as per-instance or per-vertex colours.
+    The viewer takes those as linear light (then tone-maps and encodes them to sRGB), which lifts
+    every colour: viridis' dark purple (68, 1, 84) shows as (149, 0, 166) on an unlit line. Linearised
+    first, it shows as (48, 0, 74), and the scene's colours follow the legend's colour bar."""
+    c = np.asarray(colours, np.float64) / 255.0
+    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    return np.round(lin * 255.0).astype(np.uint8)
+
+
 def clump_palette(n: int) -> np.ndarray:
     """(n, 3) uint8 distinct muted colours, one per clump id (golden-ratio hues)."""
     import colorsys
@@ -294,7 +304,7 @@ class SceneView:
                 h.batched_wxyzs = quat
                 self._sent[k] = (idx, pos, quat)
             if recolour or not same:
-                h.batched_colors = colours[idx]
+                h.batched_colors = for_display(colours[idx])
             self._show(h, True)
         self._sent_mode = self.options.colour_by
         self._groups = groups
@@ -317,8 +327,10 @@ class SceneView:
     def _update_chains(self, frame) -> None:
         if not self._chains:
             for g, w in enumerate(CHAIN_THICKNESS):
+                # per-vertex colours from the start: the viewer compiles a line's material once, and
+                # one made with a single colour stays white when per-vertex colours come later
                 self._chains.append(self.scene.add_line_segments(
-                    f"/force_chains/g{g}", np.zeros((1, 2, 3), np.float32), (0, 0, 0),
+                    f"/force_chains/g{g}", np.zeros((1, 2, 3), np.float32), np.zeros((1, 2, 3), np.uint8),
                     thickness=w * 0.6 * self._radius, visible=False))
         fmax, groups = chain_groups(frame.chain_a, frame.chain_b, frame.chain_force,
                                     self.options.chain_threshold, self.max_chain_segments)
@@ -329,7 +341,7 @@ class SceneView:
                 self._show(h, False)
                 continue
             h.points = pts
-            h.colors = col
+            h.colors = for_display(col)
             h.thickness = w * 0.6 * self._radius
             self._show(h, True)
 
@@ -348,9 +360,9 @@ class SceneView:
         col = map_colours(sp, 0.0, hi, "viridis")
         r = self._radius
         if self._arrows is None:
-            self._arrows = self.scene.add_arrows("/velocity", pts, col, shaft_radius=0.12 * r,
+            self._arrows = self.scene.add_arrows("/velocity", pts, for_display(col), shaft_radius=0.12 * r,
                                                  head_radius=0.3 * r, head_length=0.7 * r)
         else:
             self._arrows.points = pts
-            self._arrows.colors = col
+            self._arrows.colors = for_display(col)
         self._arrows.visible = True
