@@ -1,6 +1,7 @@
 """Array helpers of the scene and the import tab's upload checks (no server needed for most)."""
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -126,6 +127,17 @@ def test_import_tab_fits_photos_and_adds_template(tmp_path):
         fr = ctl.wait_for(lambda f: f.library_version == 1, 10)
         assert fr.pending_bed.get("imported templates") == 1
         assert all(p.parent == tmp_path / "work" / "uploads" for p in panel.paths.values())
+        # a scale typed in the wrong field (5 mm per pixel for the 5 mm marker): the clump fits, but a
+        # pebble metres across is refused before it reaches the library, naming the scale
+        panel.scale_kind.value = "mm per pixel"
+        res = panel.fit()
+        assert res is not None and res.template.bounding_radius > 0.5  # [m]
+        panel.add_to_library()
+        msg = panel.error_box.content
+        assert panel.error_box.visible and "mm across" in msg and "Check the scale (mm per pixel = 5)" in msg
+        assert "--set grid_spacing=" in msg and not panel.add_button.disabled
+        time.sleep(0.5)
+        assert ctl.latest().library_version == 1
         # a photo with no pebble in it: the error shows in the page
         blank = np.full((200, 200, 3), 255, np.uint8)
         import cv2

@@ -186,6 +186,16 @@ class ImportPanel:
         if self.result is None:
             self._error("fit a clump first")
             return
-        self.controller.add_template(self.result.template)
+        t = self.result.template
+        across, spacing = 2.0 * t.bounding_radius, float(self.controller.cfg.grid_spacing)
+        if across > spacing:
+            # the rainfall would refuse it at the next Build bed: say so now, while the scale is at hand
+            self._error(f"{t.name} is {across * 1e3:.1f} mm across, more than the rainfall grid's "
+                        f"{spacing * 1e3:.1f} mm cells, so no bed can be built with it. Check the scale "
+                        f"({self.scale_kind.value} = {self.scale_value.value}), or start the workbench with "
+                        f"--set grid_spacing={across * 1.05:.3g} for pebbles this large")
+            return
+        self._error(None)
+        self.controller.add_template(t)
         self.accuracy.content += "  \n_added to the bed's template library; press **Build bed** to use it_"
         self.add_button.disabled = True
