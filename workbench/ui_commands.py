@@ -21,8 +21,9 @@ def register(sub) -> None:
                    help="work folder: exports, saved beds and uploads (default ./arrester_workbench)")
     p.add_argument("--scene", default="quick", choices=("quick", "tiny"),
                    help="embedded scene: quick (default) or tiny (16 clumps, for checks)")
-    p.add_argument("--threads", type=int, default=None, help="Numba threads of the simulation thread (default: every core but one while a "
-                        "browser is served, so that the page and the UI keep a core; all cores headless)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="Numba threads of the simulation thread (default: every core but one while a browser "
+                        "is served, so that the page and the UI keep a core; all cores headless)")
     p.add_argument("--bed", default=None,
                    help="settled bed checkpoint to open (default: the embedded quick-preset bed)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",

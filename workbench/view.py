@@ -47,9 +47,15 @@ def for_display(colours: np.ndarray) -> np.ndarray:
     The viewer takes those as linear light (then tone-maps and encodes them to sRGB), which lifts
     every colour: viridis' dark purple (68, 1, 84) shows as (149, 0, 166) on an unlit line. Linearised
     first, it shows as (48, 0, 74), and the scene's colours follow the legend's colour bar."""
-    c = np.asarray(colours, np.float64) / 255.0
-    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-    return np.round(lin * 255.0).astype(np.uint8)
+    return _SRGB_TO_LINEAR[np.asarray(colours, np.uint8)]
+
+
+def _srgb_to_linear_table() -> np.ndarray:
+    c = np.arange(256) / 255.0
+    return np.round(np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4) * 255.0).astype(np.uint8)
+
+
+_SRGB_TO_LINEAR = _srgb_to_linear_table()
 
 
 def clump_palette(n: int) -> np.ndarray:
