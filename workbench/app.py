@@ -343,12 +343,12 @@ def serve(cfg=None, host: str = "127.0.0.1", port: int = 8080, work_dir="arreste
           bed=None, scene: str = "quick", threads: int | None = None) -> int:
     """Run the workbench until interrupted; threads: the simulation's Numba threads (default:
     serving_threads)."""
-    app = WorkbenchApp(make_controller(cfg, work_dir=work_dir, bed=bed, scene=scene,
-                                       threads=serving_threads(threads)),
+    n = serving_threads(threads)
+    app = WorkbenchApp(make_controller(cfg, work_dir=work_dir, bed=bed, scene=scene, threads=n),
                        host=host, port=port)
     app.start()
-    print(f"arrester workbench on http://{host}:{app.port} (work folder {Path(work_dir).resolve()}); "
-          "Ctrl-C to stop", flush=True)
+    print(f"arrester workbench on http://{host}:{app.port} (work folder {Path(work_dir).resolve()}; "
+          f"simulation on {n} thread{'s' if n > 1 else ''}, --threads to change); Ctrl-C to stop", flush=True)
     try:
         while True:
             time.sleep(1.0)
