@@ -49,6 +49,13 @@ def library_for(cfg: CompressionConfig) -> list[ClumpTemplate]:
     return templates
 
 
+def too_wide_for_rainfall(templates, grid_spacing: float) -> float | None:
+    """The largest width [m] of templates when it is over grid_spacing [m] (one rainfall grid cell,
+    which holds one falling pebble), else None."""
+    across = 2.0 * max(t.bounding_radius for t in templates)
+    return across if across > grid_spacing else None
+
+
 def rescale_density(t: ClumpTemplate, density: float) -> ClumpTemplate:
     f = density / t.density
     return replace(t, mass=t.mass * f, inertia=t.inertia * f, density=density)
@@ -98,10 +105,10 @@ class CompressionTest:
         c = self.cfg
         lx, ly, lz = c.box_size
         s = c.grid_spacing
-        reach = max(t.bounding_radius for t in self.templates)
-        if 2 * reach > s:
+        across = too_wide_for_rainfall(self.templates, s)
+        if across is not None:
             raise InputError(f"setting grid_spacing = {s} m is smaller than the largest pebble "
-                             f"({2 * reach:.4f} m across); raise it")
+                             f"({across:.4f} m across); raise it")
         nx, ny = int(lx // s), int(ly // s)
         if nx < 1 or ny < 1:
             raise InputError(f"setting box_size {list(c.box_size)} is smaller than one rainfall grid cell")

@@ -144,3 +144,18 @@ def test_a_bed_that_cannot_come_to_rest_is_refused_with_the_cause():
         test.build_bed()
     assert "Raise damping (now 0 while the bed is laid" in str(exc.value)
     assert test.phase != "ready"
+
+
+def test_a_pebble_wider_than_a_rainfall_cell_is_refused_before_it_falls():
+    """One rainfall cell holds one falling pebble: a grid finer than the widest pebble is refused by
+    the rainfall, through the same rule the workbench's import tab uses."""
+    from dem.procedure import too_wide_for_rainfall
+
+    cfg = apply_overrides(preset("quick"), list(TINY_SCENE)).check()
+    test = CompressionTest(cfg)
+    widest = 2 * max(t.bounding_radius for t in test.templates)
+    assert too_wide_for_rainfall(test.templates, widest * 1.01) is None
+    assert too_wide_for_rainfall(test.templates, widest * 0.99) == pytest.approx(widest)
+    narrow = CompressionTest(apply_overrides(cfg, [f"grid_spacing={widest * 0.9}"]).check())
+    with pytest.raises(InputError, match=r"grid_spacing = .* m is smaller than the largest pebble \(0\.\d+ m across\)"):
+        narrow.start_build()

@@ -210,5 +210,6 @@ def test_scene_colours_are_sent_as_the_viewer_reads_them():
     _, groups = chain_groups(a, b, frame.chain_force, 0.2, 100)
     shown = [h for h in made if h.visible]
     assert len(shown) == 3
-    for h, (_, col) in zip([h for h, (p, _) in zip(made, groups) if len(p)], [g for g in groups if len(g[0])]):
-        assert np.array_equal(h.colors, for_display(col))
+    for h, (pts, col) in zip(made, groups):
+        if len(pts):
+            assert h.visible and np.array_equal(h.colors, for_display(col))

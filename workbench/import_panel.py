@@ -186,9 +186,12 @@ class ImportPanel:
         if self.result is None:
             self._error("fit a clump first")
             return
+        from dem.procedure import too_wide_for_rainfall
+
         t = self.result.template
-        across, spacing = 2.0 * t.bounding_radius, float(self.controller.cfg.grid_spacing)
-        if across > spacing:
+        spacing = float(self.controller.cfg.grid_spacing)
+        across = too_wide_for_rainfall([t], spacing)
+        if across is not None:
             # the rainfall would refuse it at the next Build bed: say so now, while the scale is at hand
             self._error(f"{t.name} is {across * 1e3:.1f} mm across, more than the rainfall grid's "
                         f"{spacing * 1e3:.1f} mm cells, so no bed can be built with it. Check the scale "
