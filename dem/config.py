@@ -5,6 +5,7 @@ errors. ``effects.<name> = strength`` switches on an optional physical effect (s
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import math
@@ -68,10 +69,15 @@ class CompressionConfig:
     laying_effects: bool = False
 
     def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
-        for k, v in d.items():
+        """Every setting by name, tuples as lists, the effects as a copy (a run's cache key hashes it)."""
+        d = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
             if isinstance(v, tuple):
-                d[k] = list(v)
+                v = list(v)
+            elif isinstance(v, (dict, list)):
+                v = copy.deepcopy(v)
+            d[f.name] = v
         return d
 
     def to_toml(self) -> str:

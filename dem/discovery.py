@@ -29,6 +29,8 @@ import hashlib
 import io
 import json
 import math
+from bisect import bisect_left
+from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -272,9 +274,17 @@ class Surrogate:
     def __init__(self, tests: list[MeasuredTest], frictions: np.ndarray, grid_points: int, force_scale: float):
         self.tests = tests
         self.frictions = np.asarray(frictions, float)
+        self._friction_list = [float(x) for x in self.frictions]
         self.grids = [np.linspace(0.0, float(t.d[-1]), grid_points) for t in tests]
         self.scale = force_scale
         self.rows: dict = {}
+        self._strengths: dict = {}  # (model, row) -> (strengths, their logs or None) as lists
+        # predictions already made, (model, friction, strength) -> (forces, porosities, shares): the
+        # fits ask for the same grid points over and over (one fit per held-out condition); kept
+        # to about 64 MB, the oldest dropped first
+        self._predicted: OrderedDict = OrderedDict()
+        points = sum(len(t.d) for t in tests) + 2 * len(tests)
+        self._predicted_max = max(256, int(64e6 / (8 * max(points, 1))))
 
     def transform(self, curves) -> list[np.ndarray]:
         """asinh(F / scale) on each test's grid; curves: per test (d_mm, F_N)."""
@@ -291,66 +301,87 @@ class Surrogate:
         sh = nan if share is None else np.asarray(share, float)
         self.rows.setdefault(model, [[] for _ in self.frictions])[row].append((float(strength), list(y), phi, sh))
         self.rows[model][row].sort(key=lambda e: e[0])
+        self._strengths.pop((model, row), None)
+        self._predicted.clear()
 
     def bounds(self, model) -> tuple[float, float]:
         pts = [e[0] for row in self.rows[model] for e in row]
         return min(pts), max(pts)
 
+    def _row_weight(self, model, row: int, strength: float, log: bool) -> tuple[int, float]:
+        """(k, w): a strength between a friction row's design points k and k + 1, w of the way (in
+        log strength for log), clamped to the row's ends."""
+        got = self._strengths.get((model, row))
+        if got is None or (log and got[1] is None):
+            xs = [e[0] for e in self.rows[model][row]]
+            got = self._strengths[(model, row)] = (xs, [float(v) for v in np.log(np.array(xs))] if log else None)
+        u = got[1] if log else got[0]
+        x = math.log(strength) if log else strength
+        x = min(max(x, u[0]), u[-1])
+        k = min(max(bisect_left(u, x) - 1, 0), len(u) - 2)
+        return k, ((x - u[k]) / (u[k + 1] - u[k]) if u[k + 1] > u[k] else 0.0)
+
     def _row_value(self, model, row: int, strength: float, log: bool, part: int):
         """Interpolated part (1: Y, 2: porosity, 3: floor share) of one friction row at a strength."""
         pts = self.rows[model][row]
-        xs = np.array([e[0] for e in pts])
-        if len(xs) == 1:
+        if len(pts) == 1:
             return pts[0][part]
-        u = np.log(xs) if log else xs
-        x = math.log(strength) if log else strength
-        x = min(max(x, u[0]), u[-1])
-        k = int(np.clip(np.searchsorted(u, x) - 1, 0, len(u) - 2))
-        w = (x - u[k]) / (u[k + 1] - u[k]) if u[k + 1] > u[k] else 0.0
+        k, w = self._row_weight(model, row, strength, log)
         if part >= 2:
             return (1 - w) * pts[k][part] + w * pts[k + 1][part]
         return [(1 - w) * a + w * b for a, b in zip(pts[k][1], pts[k + 1][1])]
 
     def _friction_weight(self, friction: float) -> tuple[int, float]:
-        fr = self.frictions
+        fr = self._friction_list
         x = min(max(friction, fr[0]), fr[-1])
-        k = int(np.clip(np.searchsorted(fr, x) - 1, 0, len(fr) - 2))
+        k = min(max(bisect_left(fr, x) - 1, 0), len(fr) - 2)
         return k, (x - fr[k]) / (fr[k + 1] - fr[k])
 
-    def predict(self, model, friction: float, strength: float = 0.0) -> list[np.ndarray]:
-        """Force [N] per test at its measured displacements."""
-        key = None if model == RIG else model
+    def _predict_all(self, model, friction: float, strength: float) -> tuple:
+        """(forces per test, porosities, floor shares) of predict, predict_porosity and predict_share,
+        kept for the next call with the same arguments (read-only arrays)."""
+        key = (model, float(friction), float(strength))
+        got = self._predicted.get(key)
+        if got is not None:
+            self._predicted.move_to_end(key)
+            return got
+        rows = None if model == RIG else model
         k, w = self._friction_weight(friction)
         log = model == "hertz_contact"
-        a = self._row_value(key, k, strength, log, 1)
-        b = self._row_value(key, k + 1, strength, log, 1)
-        out = []
+        a = self._row_value(rows, k, strength, log, 1)
+        b = self._row_value(rows, k + 1, strength, log, 1)
+        forces = []
         for t, g, ya, yb in zip(self.tests, self.grids, a, b):
             f = np.sinh((1 - w) * ya + w * yb) * self.scale
             if model == RIG and strength > 0:
                 # compliance [m/N] -> mm; the machine is zeroed at the first sample (seating load)
                 dm = np.maximum.accumulate(g + strength * (f - f[0]) * 1e3)
-                out.append(np.interp(t.d, dm, f))
+                forces.append(np.interp(t.d, dm, f))
             else:
-                out.append(np.interp(t.d, g, f))
-        return out
+                forces.append(np.interp(t.d, g, f))
+        phi = ((1 - w) * self._row_value(rows, k, strength, log, 2)
+               + w * self._row_value(rows, k + 1, strength, log, 2))
+        share = ((1 - w) * self._row_value(rows, k, strength, log, 3)
+                 + w * self._row_value(rows, k + 1, strength, log, 3))
+        for arr in (*forces, phi, share):
+            arr.setflags(write=False)
+        got = self._predicted[key] = (forces, phi, share)
+        if len(self._predicted) > self._predicted_max:
+            self._predicted.popitem(last=False)
+        return got
+
+    def predict(self, model, friction: float, strength: float = 0.0) -> list[np.ndarray]:
+        """Force [N] per test at its measured displacements (read-only arrays)."""
+        return list(self._predict_all(model, friction, strength)[0])
 
     def predict_porosity(self, model, friction: float, strength: float = 0.0) -> np.ndarray:
         """Porosity of each test's laid bed, (n_tests,) (the machine's compliance does not lay beds)."""
-        key = None if model == RIG else model
-        k, w = self._friction_weight(friction)
-        log = model == "hertz_contact"
-        return ((1 - w) * self._row_value(key, k, strength, log, 2)
-                + w * self._row_value(key, k + 1, strength, log, 2))
+        return self._predict_all(model, friction, strength)[1]
 
     def predict_share(self, model, friction: float, strength: float = 0.0) -> np.ndarray:
         """The floor's share of the plate force per test, (n_tests,): the machine's compliance leaves
         it as it is (it shifts the displacements of both forces alike)."""
-        key = None if model == RIG else model
-        k, w = self._friction_weight(friction)
-        log = model == "hertz_contact"
-        return ((1 - w) * self._row_value(key, k, strength, log, 3)
-                + w * self._row_value(key, k + 1, strength, log, 3))
+        return self._predict_all(model, friction, strength)[2]
 
 
 # ----- the workflow ---------------------------------------------------------------------------
@@ -592,8 +623,16 @@ class Discovery:
         displacements), with the covariance of _set_weights."""
         key = None if which is None else tuple(sorted(which))
         ks = range(len(self.tests)) if key is None else key
-        r = np.concatenate([bin_means(preds[k] - (self.tests[k].f if reference is None else reference[k]),
-                                      self.idx[k], self.s.bins)[self.ok[k]] for k in ks])
+        bins = self.s.bins
+        if self._all_bins is None:  # every test's points, in order, and their bin over all tests
+            self._all_f = np.concatenate([t.f for t in self.tests])
+            self._all_bins = np.concatenate([k * bins + i for k, i in enumerate(self.idx)])
+        select = self._bins_of.get(key)
+        if select is None:
+            select = self._bins_of[key] = np.concatenate([k * bins + np.flatnonzero(self.ok[k]) for k in ks])
+        # the binned residuals of every test at once (each bin sums its points in the same order)
+        diff = np.concatenate(preds) - (self._all_f if reference is None else np.concatenate(reference))
+        r = bin_means(diff, self._all_bins, bins * len(self.tests))[select]
         inv = self._inv.get(key)
         if inv is None:
             sel = np.flatnonzero(np.isin(self._test_of, list(ks)))
@@ -681,6 +720,8 @@ class Discovery:
         self._cov = (one + design_fraction * design) * bins * np.outer(a, a) + np.diag(b ** 2)
         self._test_of = test_of
         self._inv: dict = {}
+        self._bins_of: dict = {}  # chi2's kept bins per subset of tests
+        self._all_bins = None
         self.sigma = []
         sd = np.sqrt(np.diag(self._cov))
         for k in range(len(self.tests)):

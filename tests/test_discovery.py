@@ -689,7 +689,9 @@ def test_floor_loads_bring_soft_hertz_contacts_within_30_percent(scene):
     assert rep["base_share_gap_after"] < rep["base_share_gap_before"]
 
 
-@pytest.mark.parametrize("effect", list(BELOW_LIMIT))
+# dashpots are no candidate of this design, so their file asks only what the control asks: slow
+@pytest.mark.parametrize("effect", [pytest.param(e, marks=pytest.mark.slow) if e == "viscous_damping" else e
+                                    for e in BELOW_LIMIT])
 def test_effect_below_the_detection_limit_is_not_misnamed(scene, effect):
     """An effect too weak for these tests is answered none (or found), never as another effect, and
     the report's detection limit says why."""
@@ -872,12 +874,14 @@ def test_laid_negative_control_answers_none(laid_scene):
     assert rep["porosity"]["sigma"] < 0.01  # the packings' porosity scatter (about 0.005 on this scene)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("effect", list(LAID_HIDDEN))
 def test_an_effect_that_loosens_the_laid_bed_is_found_through_its_porosity(laid_scene, effect):
     """The hidden effect qualifies; the answer is it or the other loosening effect, with a tie that
     declares the two indistinguishable; the real runs close the porosity gap. The strength is
     recovered within a factor of 2 only (docs/discovery.md: the porosity saturates with side-wall
-    friction, and the press adds nothing that tells the strength)."""
+    friction, and the press adds nothing that tells the strength). Slow (benchmarks/slow_tests.sh):
+    CI names each of the two alone from the same file with the floor's load (below)."""
     strength = LAID_HIDDEN[effect]
     rep = _discover_laid(laid_scene, {effect: strength}, effect)
     mine = next(c for c in rep["candidates"] if c["effect"] == effect)

@@ -115,3 +115,16 @@ def test_accuracy_sweep_cli(tmp_path, capsys):
     worst = [min(r["iou_main"], r["iou_left"], r["iou_top"]) for r in high]
     assert min(worst[1:]) >= 0.95 and worst[0] > 0.94  # 60 spheres (n_main 3): measured 0.9495
     assert (out / "accuracy.png").stat().st_size > 10000 and (out / "accuracy.csv").is_file()
+
+
+def test_a_pebble_of_no_gravel_size_is_written_with_a_warning_naming_the_scale(tmp_path, capsys):
+    """A marker's side typed as the pixel size (5 mm per pixel) gives a pebble metres long: it is
+    written (the command did what it was told) with a warning on stderr that names the scale."""
+    photos = ["--main", str(SET / "main.png"), "--left", str(SET / "left.png"), "--top", str(SET / "top.png")]
+    assert cli_main(["shape", "import", *photos, "--mm-per-px", "5", "--mode", "paper", "--out", str(tmp_path / "a")]) == 0
+    rep = json.loads((tmp_path / "a" / "report.json").read_text())
+    err = capsys.readouterr().err
+    assert rep["length_mm"] > 1000 and f"the pebble is {rep['length_mm']:.4g} mm long, outside gravel's 2-256 mm" in err
+    assert "--mm-per-px 5 is the size of one pixel; a scale marker's side goes in --marker-mm" in err
+    assert cli_main(["shape", "import", *photos, "--marker-mm", "5", "--mode", "paper", "--out", str(tmp_path / "b")]) == 0
+    assert "warning" not in capsys.readouterr().err

@@ -8,6 +8,7 @@ import argparse
 import csv
 import io
 import json
+import sys
 from pathlib import Path
 
 from shapes.errors import InputError
@@ -44,6 +45,27 @@ def _scale(args, truth=None):
     return Scale(mm_per_px=args.mm_per_px, marker_mm=args.marker_mm, dims_mm=args.dims_mm).validate()
 
 
+# gravel on the Wentworth scale, granules to cobbles [mm]: a pebble outside it is most likely a wrong scale
+GRAVEL_MM = (2.0, 256.0)
+
+
+def size_warning(length_mm: float, args) -> str | None:
+    """A warning when an imported pebble's length [mm] is outside gravel's sizes, naming the scale
+    it was fitted at and the usual mix-up; None when it is gravel."""
+    lo, hi = GRAVEL_MM
+    if lo <= length_mm <= hi:
+        return None
+    if args.mm_per_px is not None:
+        scale = (f"--mm-per-px {args.mm_per_px:g} is the size of one pixel; a scale marker's side goes in "
+                 "--marker-mm")
+    elif args.marker_mm is not None:
+        scale = f"--marker-mm {args.marker_mm:g} is the side of the square marker in each photo, in mm"
+    else:
+        scale = "--dims-mm takes the caliper's L,W,H in mm"
+    return (f"warning: the pebble is {length_mm:.4g} mm long, outside gravel's {lo:g}-{hi:g} mm; check the "
+            f"scale ({scale}). Written anyway; a bed can only be laid of it on a rainfall grid wider than the pebble.")
+
+
 def cmd_import(args) -> int:
     from shapes.outputs import write_import
     from shapes.pipeline import analyse_photos
@@ -57,6 +79,9 @@ def cmd_import(args) -> int:
           f"(photos {r['photo_length_mm']:.2f} x {r['photo_width_mm']:.2f} x {r['photo_height_mm']:.2f}); "
           f"IoU main {r['iou']['main']:.3f} left {r['iou']['left']:.3f} top {r['iou']['top']:.3f}; "
           f"V = {r['volume_mm3']:.1f} mm3 (three-view estimate {r['volume_3view_mm3']:.1f}) -> {out}")
+    warning = size_warning(r["length_mm"], args)
+    if warning:
+        print(warning, file=sys.stderr)
     return 0
 
 
