@@ -11,6 +11,7 @@ is the true one and only the (quasi-static) dynamics slow down.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import replace
 from pathlib import Path
@@ -41,12 +42,19 @@ def library_for(cfg: CompressionConfig) -> list[ClumpTemplate]:
     else:
         templates = load_library()
         if any(t.meta.get("n_main") != cfg.n_main for t in templates):
-            from shapes.library import make_library
-            templates = [t for t, _ in make_library(count=cfg.n_templates, seed=1, n_main=cfg.n_main)]
+            templates = list(generated_library(cfg.n_templates, cfg.n_main))
     templates = templates[: cfg.n_templates]
     if cfg.density != templates[0].density:
         templates = [rescale_density(t, cfg.density) for t in templates]
     return templates
+
+
+@functools.lru_cache(maxsize=8)
+def generated_library(count: int, n_main: int) -> tuple[ClumpTemplate, ...]:
+    """The bundled library's generator (seed 1) at another n_main: count templates, made once per
+    process (about 20 s for 50 on one core: each goes through the photo pipeline)."""
+    from shapes.library import make_library
+    return tuple(t for t, _ in make_library(count=count, seed=1, n_main=n_main))
 
 
 def too_wide_for_rainfall(templates, grid_spacing: float) -> float | None:

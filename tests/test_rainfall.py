@@ -7,7 +7,7 @@ from dem import Material, Simulation, box_walls
 from dem.config import apply_overrides, preset
 from dem.discovery import TINY_SCENE
 from dem.errors import InputError
-from dem.procedure import CompressionTest
+from dem.procedure import CompressionTest, generated_library, library_for
 from dem_helpers import asymmetric_template, sphere_template
 
 
@@ -128,7 +128,11 @@ def test_one_ball_pebbles_are_shifted_in_their_cells_and_fill_the_bed():
     assert len(np.unique(np.round(x, 9))) > 100  # not the grid's two columns
     test.build_bed()
     assert test.sim.n_clumps > 300 and 0.35 < test.porosity < 0.47
-    grid = CompressionTest(apply_overrides(preset("quick"), list(TINY_SCENE) + ["n_main=2"]).check())
+    # the next bed of one-ball pebbles in this process reuses their library (it takes ~20 s to make)
+    hits = generated_library.cache_info().hits
+    assert [t.n_spheres for t in library_for(cfg)] == [1] * len(test.templates)
+    assert generated_library.cache_info().hits == hits + 1
+    grid = CompressionTest(apply_overrides(preset("quick"), list(TINY_SCENE)).check())  # the bundled 4-ball pebbles
     grid.start_build()
     xs = np.concatenate([grid._pending["pos"][:, 0], grid.sim.c_pos[:, 0]])
     np.testing.assert_allclose(np.sort(np.unique(np.round(xs, 12))), [s / 2, 3 * s / 2], atol=1e-12)
