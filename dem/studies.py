@@ -304,10 +304,11 @@ def run_presses(runs, out, settle_with: CompressionConfig, scheduler=None, worke
     and the other runs go on. Nothing is written for a failed run, so a later call tries it again."""
     out = Path(out)
     beds_dir = Path(beds_dir) if beds_dir is not None else out / "beds"
-    beds = {}
+    beds = {}  # the beds of the runs still to do: a finished run needs no bed
     for name, c in runs:
-        bc = bed_config(c, settle_with=settle_with)
-        beds.setdefault(bed_key(bc), bc)
+        if not (out / name / "summary.json").exists():
+            bc = bed_config(c, settle_with=settle_with)
+            beds.setdefault(bed_key(bc), bc)
     missing = [(key, bc) for key, bc in beds.items() if not (beds_dir / f"bed_{key}.npz").exists()]
     for key, bc in missing:
         log(f"building bed {key} (layer {bc.layer_thickness} m, seed {bc.seed})")

@@ -1056,6 +1056,11 @@ def test_rig_compliance_of_the_engine_equals_the_mapped_rigid_curve(scene):
     n = len(d1)
     assert np.array_equal(f1, f0[:n])  # the same trajectory: the compliance only changes the record
     assert np.allclose(d1, mapped[:n], rtol=0, atol=2e-6)  # the CSV keeps 1e-6 mm and 1e-6 N
+    # finished runs need no bed: with another, empty beds folder nothing is laid (it was, for every one)
+    said = []
+    run_presses([(run_name(c), c) for c in (rigid, soft)], root / "runs", cfg, beds_dir=root / "no_beds",
+                log=said.append, plot=False)
+    assert not [m for m in said if "building bed" in m] and not (root / "no_beds").exists()
 
 
 def test_repeats_of_a_condition_share_their_design_runs(tmp_path):

@@ -92,15 +92,17 @@ def run_discover(args) -> int:
     tests = load_tests(args.measured)
     settings = settings_from_args(args, tests)
     cfg = _resolve(args)
+    # the beds beside the cached runs they were laid for (as synthesize keeps them), unless told
+    beds = args.beds or (Path(args.runs) / "beds" if args.runs else None)
     if args.plan:  # what the run would simulate, nothing run and nothing written
         from dem.discovery import Discovery
         out = Path(args.out)
-        print(json.dumps(Discovery(cfg, tests, settings, out, runs_dir=args.runs, beds_dir=args.beds).plan()))
+        print(json.dumps(Discovery(cfg, tests, settings, out, runs_dir=args.runs, beds_dir=beds).plan()))
         return 0
     out = _out_dir(args.out)
     bar = _StageBar()
     try:
-        rep = discover(cfg, tests, out, settings, runs_dir=args.runs, beds_dir=args.beds, workers=args.workers,
+        rep = discover(cfg, tests, out, settings, runs_dir=args.runs, beds_dir=beds, workers=args.workers,
                        scheduler=args.scheduler, log=_log, progress=bar, source=args.measured)
     finally:
         bar.close()
@@ -189,7 +191,7 @@ def register(sub) -> None:
                         "laid without the effects)")
     p.add_argument("--bins", type=int, default=None, help="residual bins per test (default 6)")
     p.add_argument("--runs", help="folder of cached runs shared between discoveries (default OUT/runs)")
-    p.add_argument("--beds", help="folder of settled beds (default OUT/beds)")
+    p.add_argument("--beds", help="folder of settled beds (default RUNS/beds with --runs, else OUT/beds)")
     p.add_argument("--workers", type=int, help="local worker processes (default: cores)")
     p.add_argument("--scheduler", help="Dask distributed scheduler address")
     p.add_argument("--out", required=True)
