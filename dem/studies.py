@@ -304,11 +304,11 @@ def run_presses(runs, out, settle_with: CompressionConfig, scheduler=None, worke
     and the other runs go on. Nothing is written for a failed run, so a later call tries it again."""
     out = Path(out)
     beds_dir = Path(beds_dir) if beds_dir is not None else out / "beds"
-    beds = {}  # the beds of the runs still to do: a finished run needs no bed
-    for name, c in runs:
-        if not (out / name / "summary.json").exists():
-            bc = bed_config(c, settle_with=settle_with)
-            beds.setdefault(bed_key(bc), bc)
+    # (name, config, bed key) of the runs still to do; only their beds are laid
+    pending = [(n, c, bed_key(bed_config(c, settle_with))) for n, c in runs if not (out / n / "summary.json").exists()]
+    beds = {}
+    for _, c, key in pending:
+        beds.setdefault(key, bed_config(c, settle_with=settle_with))
     missing = [(key, bc) for key, bc in beds.items() if not (beds_dir / f"bed_{key}.npz").exists()]
     for key, bc in missing:
         log(f"building bed {key} (layer {bc.layer_thickness} m, seed {bc.seed})")
@@ -343,11 +343,10 @@ def run_presses(runs, out, settle_with: CompressionConfig, scheduler=None, worke
             outcome(result, lambda m, k=key: failed_beds.update({k: m}))
             laid(i + 1)
     todo = []
-    for n, c in runs:
-        key = bed_key(bed_config(c, settle_with))
+    for n, c, key in pending:
         if key in failed_beds:
             failures[n] = failed_beds[key]
-        elif not (out / n / "summary.json").exists():
+        else:
             todo.append((n, c))
     log(f"{len(runs)} runs, {len(runs) - len(todo)} already done, {len(todo)} to run")
     jobs = [(c.to_dict(), str(beds_dir / f"bed_{bed_key(bed_config(c, settle_with))}.npz"), str(out / n))
