@@ -6,12 +6,14 @@ Settle once, press many: every run that shares the bed-defining settings reuses 
 from __future__ import annotations
 
 import csv
+import difflib
 import hashlib
 import io
 import itertools
 import json
 import math
 import os
+import re
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -464,21 +466,49 @@ def read_measured(path, long_form: bool = False) -> dict[str, dict]:
         raise InputError(f"{path}: measured file not found") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"{path}: cannot read ({exc})") from None
-    reader = csv.DictReader(io.StringIO(text))
-    cols = [c.strip() for c in (reader.fieldnames or [])]
     need = ["displacement_mm", "force_N"]
     if long_form:
         need = ["test", "plate_velocity_m_s", "layer_thickness_m"] + need
+    known = need + ["porosity", "base_force_N"]
+    if not text.strip():
+        raise InputError(f"{path}: the file is empty; expected the header line {','.join(need)} and one row per sample")
+    reader = csv.reader(io.StringIO(text))
+    header = next(reader, [])
+    # a column is found whatever its case or surrounding spaces ("Force_N ")
+    by_lower = {c.lower(): c for c in known}
+    cols = [by_lower.get(c.strip().lower(), c.strip()) for c in header]
+    twice = sorted({c for c in cols if c and cols.count(c) > 1})
+    if twice:
+        raise InputError(f"{path}: column(s) {', '.join(twice)} appear more than once in the header; keep one of each")
     missing = [c for c in need if c not in cols]
     if missing:
-        header = text.splitlines()[0] if text.strip() else ""
-        sep = next((name for ch, name in ((";", "semicolons"), ("\t", "tabs")) if ch in header and "," not in header), None)
-        hint = f"; its header is separated by {sep}: save it with commas" if sep else ""
+        line = text.splitlines()[0] if text.strip() else ""
+        sep = next((name for ch, name in ((";", "semicolons"), ("\t", "tabs")) if ch in line and "," not in line), None)
+        if sep:
+            hint = f"; its header is separated by {sep}: save it with commas"
+        else:
+            found = [c for c in cols if c]
+            numeric = sum(bool(re.fullmatch(r"[-+]?[\d.]+(e[-+]?\d+)?", c, re.I)) for c in found)
+            if not found or numeric >= 2:
+                hint = f"; the first line holds data, not column names: add the header line {','.join(need)}"
+            else:
+                hint = f"; the header has {', '.join(found)}"
+            spare = {f.lower(): f for f in found if f not in known}
+            guesses = [] if numeric >= 2 else [f"{spare[c]!r} to {m}" for m in missing
+                                               for c in difflib.get_close_matches(m.lower(), list(spare), 1, 0.6)]
+            if guesses:
+                hint += f" (rename {', '.join(guesses)}?)"
         raise InputError(f"{path}: missing column(s) {', '.join(missing)}; expected {','.join(need)}{hint}")
     tests: dict[str, dict] = {}
-    for row_no, row in enumerate(reader, start=2):
-        row = {k.strip(): (v or "").strip() for k, v in row.items() if k}
-        name = row.get("test", "measured") if long_form else "measured"
+    for row_no, values in enumerate(reader, start=2):
+        if not any(v.strip() for v in values):
+            continue  # a blank line
+        row = {k: v.strip() for k, v in zip(cols, values) if k}
+        for key in need:
+            row.setdefault(key, "")
+        name = row["test"] if long_form else "measured"
+        if long_form and not name:
+            raise InputError(f"{path}, row {row_no}: the test column is empty; name the test every row belongs to")
         t = tests.setdefault(name, {"displacement_mm": [], "force_N": [], "row": row_no})
         if long_form and "base_force_N" in cols:
             given = bool(row.get("base_force_N"))
@@ -492,7 +522,12 @@ def read_measured(path, long_form: bool = False) -> dict[str, dict]:
             try:
                 v = float(row[key])
             except ValueError:
-                raise InputError(f"{path}, row {row_no}: {key} = {row[key]!r} is not a number") from None
+                hint = ""
+                if re.fullmatch(r"[-+]?\d+,\d+", row[key]):
+                    hint = " (a decimal comma? write decimals with a point, e.g. 0.25)"
+                elif not row[key]:
+                    hint = " (the cell is empty)"
+                raise InputError(f"{path}, row {row_no}: {key} = {row[key]!r} is not a number{hint}") from None
             if not math.isfinite(v):
                 raise InputError(f"{path}, row {row_no}: {key} is not finite")
             if key in ("displacement_mm", "force_N"):

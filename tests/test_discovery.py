@@ -59,6 +59,16 @@ def _column(row, k, change):
      HEADER.replace("\n", ",base_force_N\n"), "base_force_N is mostly negative"),
     ([_column(r + ",1", 5, lambda b: 6e-4 * float(r.split(",")[4])) for r in _good_rows()],
      HEADER.replace("\n", ",base_force_N\n"), "base_force_N is 0.0006 times force_N over the test"),
+    (_good_rows(), HEADER.replace("force_N", "Force"), "the header has test, plate_velocity_m_s, layer_thickness_m, "
+     "displacement_mm, Force (rename 'Force' to force_N?)"),
+    (_good_rows(), "", "the first line holds data, not column names: add the header line test,"),
+    ([], "", "the file is empty"),
+    ([r + ",1" for r in _good_rows()], HEADER.replace("\n", ",force_N\n"), "column(s) force_N appear more than once"),
+    (_good_rows()[:2] + ["," + _good_rows()[2].split(",", 1)[1]] + _good_rows()[3:], HEADER,
+     "row 4: the test column is empty"),
+    (_good_rows()[:1] + ['A,0.005,0.03,"0,4",20'] + _good_rows()[2:], HEADER,
+     "row 3: displacement_mm = '0,4' is not a number (a decimal comma?"),
+    (_good_rows()[:1] + ["A,0.005,0.03"] + _good_rows()[2:], HEADER, "row 3: displacement_mm = '' is not a number (the cell is empty)"),
 ])
 def test_bad_measured_files_name_the_file_row_and_problem(tmp_path, capsys, rows, header, needle):
     p = _write(tmp_path, rows, header)
@@ -70,6 +80,15 @@ def test_bad_measured_files_name_the_file_row_and_problem(tmp_path, capsys, rows
     err = capsys.readouterr().err
     assert rc == 2 and needle in err and "Traceback" not in err
     assert not (out / "report.json").exists()
+
+
+def test_column_names_are_read_whatever_their_case_and_spaces_and_blank_lines_are_skipped(tmp_path):
+    header = " Test ,Plate_Velocity_m_s,LAYER_THICKNESS_M,displacement_mm , force_n,operator\n"
+    rows = [r + ",bob" for r in _good_rows()]
+    p = _write(tmp_path, rows[:3] + [""] + rows[3:], header)
+    (t,) = load_tests(p)
+    assert t.name == "A" and t.plate_velocity == pytest.approx(0.005) and t.layer_thickness == pytest.approx(0.03)
+    assert np.allclose(t.d, [0.2 * (k + 1) for k in range(6)]) and np.allclose(t.f, [10.0 * (k + 1) for k in range(6)])
 
 
 def test_a_spreadsheet_byte_order_mark_is_not_part_of_the_first_column(tmp_path):
