@@ -134,7 +134,8 @@ def check_agreement(sizes: dict, sources: dict, limit: float = AGREEMENT_LIMIT) 
         if rel > limit:
             raise InputError(f"{sources[a]} and {sources[b]} disagree on the pebble {dim}: {va:.2f} mm vs "
                              f"{vb:.2f} mm ({100 * rel:.0f} %, limit {100 * limit:.0f} %); check that the "
-                             "photos show the same pebble in the main/left/top views and the scale")
+                             "photos show the same pebble in the main/left/top views and the scale, and that no "
+                             "hard shadow lies beside the pebble in the larger one")
     return out
 
 

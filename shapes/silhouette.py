@@ -52,7 +52,53 @@ def distance_from_background(img: np.ndarray, border_frac: float = 0.02):
     frame[:, :b] = frame[:, -b:] = True
     strips = [f[:b].reshape(-1, 3), f[-b:].reshape(-1, 3), f[b:-b, :b].reshape(-1, 3), f[b:-b, -b:].reshape(-1, 3)]
     bg = np.median(np.concatenate(strips), axis=0)
-    return _colour_distance(f, bg.astype(np.float32)), frame
+    dmap = _colour_distance(f, bg.astype(np.float32))
+    if border_unevenness(f, b) > UNEVEN_BORDER:
+        dmap = _distance_from_shaded_background(f, frame, dmap)
+    return dmap, frame
+
+
+UNEVEN_BORDER = 30.0  # colour distance between the border's half-sides that marks uneven lighting (of 0-441)
+
+
+def border_unevenness(f: np.ndarray, b: int) -> float:
+    """Largest colour distance between the medians of the eight half-sides of the border frame of width
+    b [px]: a few units for even lighting (noise and specks do not move a median), tens under a
+    lamp's fall-off or a vignetting lens."""
+    h, w = f.shape[:2]
+    parts = [f[:b, : w // 2], f[:b, w // 2:], f[-b:, : w // 2], f[-b:, w // 2:],
+             f[: h // 2, :b], f[h // 2:, :b], f[: h // 2, -b:], f[h // 2:, -b:]]
+    med = np.array([np.median(q.reshape(-1, 3), axis=0) for q in parts], np.float64)
+    return float(np.max(np.linalg.norm(med[:, None] - med[None], axis=2)))
+
+
+def _distance_from_shaded_background(f: np.ndarray, frame: np.ndarray, dmap: np.ndarray) -> np.ndarray:
+    """(H, W) float32 distance of each pixel from a smooth background field: a quadratic surface in
+    x, y per colour channel, fitted to the pixels that look like background (the border frame
+    first, then every pixel well below the Otsu level of the distance from the last fit)."""
+    h, w = f.shape[:2]
+    step = max(1, int(np.sqrt(h * w / 2.0e5)))  # fit on about 200,000 pixels
+    ys, xs = np.mgrid[0:h:step, 0:w:step]
+    u, v = (xs.ravel() / w - 0.5) * 2, (ys.ravel() / h - 0.5) * 2
+    basis = np.column_stack([np.ones_like(u), u, v, u * u, u * v, v * v])
+    colours = f[::step, ::step].reshape(-1, 3).astype(np.float64)
+    chosen = frame[::step, ::step].ravel()
+    yy, xx = np.mgrid[0:h, 0:w]
+    full_u, full_v = (xx / w - 0.5) * 2, (yy / h - 0.5) * 2
+    for _ in range(3):
+        coef, *_ = np.linalg.lstsq(basis[chosen], colours[chosen], rcond=None)
+        field = np.stack([coef[0, c] + coef[1, c] * full_u + coef[2, c] * full_v + coef[3, c] * full_u ** 2
+                          + coef[4, c] * full_u * full_v + coef[5, c] * full_v ** 2 for c in range(3)], axis=2)
+        dmap = np.sqrt(np.sum((f.astype(np.float32) - field.astype(np.float32)) ** 2, axis=2))
+        top = max(float(np.percentile(dmap, 99.9)), 1e-6)
+        d8 = np.clip(dmap * (255.0 / top), 0, 255).astype(np.uint8)
+        t_otsu, fg = cv2.threshold(d8, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+        away = cv2.dilate((d8 >= 0.5 * t_otsu).astype(np.uint8), np.ones((9, 9), np.uint8)) == 0
+        sample = away[::step, ::step].ravel()
+        if sample.sum() < basis.shape[1] * 50:
+            break
+        chosen = sample
+    return dmap.astype(np.float32)
 
 
 @nb.njit(cache=True, nogil=True)
@@ -70,16 +116,25 @@ def _colour_distance(img, bg):
 
 
 def _is_square(contour: np.ndarray) -> bool:
+    """Whether a contour (N, 2) [px] is a square scale marker: four straight sides of about equal length
+    that fill their bounding rectangle. A small marker's sides wobble by a pixel, which costs it a few
+    per cent of the fill: it passes with a lower fill if its corners are sharp (each within 7 % of the
+    side of the rectangle's corner; a rounded, squarish pebble's are 11 % away or more)."""
     c = contour.astype(np.float32).reshape(-1, 1, 2)
     peri = cv2.arcLength(c, True)
     approx = cv2.approxPolyDP(c, 0.04 * peri, True)
     if len(approx) != 4 or not cv2.isContourConvex(approx):
         return False
-    (_, _), (rw, rh), _ = cv2.minAreaRect(c)
-    if min(rw, rh) <= 0:
+    rect = cv2.minAreaRect(c)
+    rw, rh = rect[1]
+    if min(rw, rh) <= 0 or min(rw, rh) / max(rw, rh) < 0.85:
         return False
     fill = cv2.contourArea(c) / (rw * rh)
-    return min(rw, rh) / max(rw, rh) >= 0.85 and fill >= 0.93
+    if fill >= 0.93:
+        return True
+    side = 0.5 * (rw + rh)
+    corner_gap = max(float(np.min(np.linalg.norm(contour - k, axis=1))) for k in cv2.boxPoints(rect))
+    return fill >= 0.90 and corner_gap <= max(2.5, 0.07 * side)
 
 
 def _subpixel_contour(dmap: np.ndarray, comp_mask: np.ndarray, bbox, level: float) -> np.ndarray:
@@ -243,8 +298,12 @@ def segment(img: np.ndarray, source: str = "photo") -> Segmentation:
                          "that is not the square scale marker)")
     blobs.sort(key=lambda b: -b.area)
     if len(blobs) > 1 and blobs[1].area > 0.2 * blobs[0].area:
-        raise InputError(f"{source}: several pebbles found ({sum(b.area > 0.2 * blobs[0].area for b in blobs)} "
-                         "objects of similar size); photograph one pebble at a time")
+        similar = [b for b in blobs if b.area > 0.2 * blobs[0].area]
+        where = ", ".join(f"{b.area:,.0f} px2 at ({b.bbox[0] + b.bbox[2] // 2}, {b.bbox[1] + b.bbox[3] // 2})"
+                          for b in similar[:4])
+        raise InputError(f"{source}: several pebbles found ({len(similar)} objects of similar size: {where}, "
+                         "x, y in pixels); photograph one pebble at a time. If one of them is the scale marker "
+                         "or the pebble with its shadow, light the scene from several sides or from above")
     peb = blobs[0]
     if peb.touches_border:
         raise InputError(f"{source}: the pebble is cut by the image border; leave background all around it")

@@ -133,3 +133,26 @@ def test_cli_bad_input_exit_2_and_nothing_written(tmp_path, capsys):
                    "--top", str(SET / "top.png"), "--out", str(out)])
     assert rc == 2 and "missing scale" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_a_small_scale_marker_is_found_and_a_squarish_pebble_is_not_taken_for_one():
+    """A marker of 27-33 px side wobbles by a pixel along its sides and fills its rectangle by less than
+    0.93; its sharp corners let it pass (the fill rule alone lost 2 of 8 such photos each at 1.6 and
+    2.0 mm). A pebble of nearly square outline with rounded corners (superellipse exponent 4) stays a
+    pebble."""
+    from shapes import synthetic
+    from shapes.silhouette import segment
+
+    mesh = synthetic.make_pebble(synthetic.PHOTO_SETS["pebble_a"]).mesh(5)
+    for marker_mm in (1.6, 2.0):
+        for seed in range(8):
+            img = synthetic.render_photo(mesh, "main", np.random.default_rng(seed), 0.06, size=(640, 480),
+                                         angle_deg=20.0 * seed, marker_mm=marker_mm)
+            seg = segment(img, f"marker {marker_mm} mm, seed {seed}")
+            assert seg.marker is not None, (marker_mm, seed)
+            assert abs(seg.marker_side_px / (marker_mm / 0.06) - 1) < 0.03, (marker_mm, seed)
+    boxy = synthetic.superellipsoid(8.0, 7.8, 3.0, 4.0).mesh(6)
+    img = synthetic.render_photo(boxy, "top", np.random.default_rng(1), 0.05, size=(640, 480), angle_deg=10.0,
+                                 marker_mm=3.0)
+    seg = segment(img, "boxy pebble")
+    assert seg.pebble.area > 8e4 and abs(seg.marker_side_px / 60.0 - 1) < 0.02

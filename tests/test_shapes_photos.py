@@ -195,3 +195,48 @@ def test_the_import_does_not_depend_on_the_last_bits_of_the_cell_size(photo_view
         assert np.allclose(res.centres_mm, ref.centres_mm, rtol=0, atol=1e-12)
         assert np.allclose(res.radii_mm, ref.radii_mm, rtol=0, atol=1e-12)
         assert res.report["volume_mm3"] == pytest.approx(ref.report["volume_mm3"], rel=1e-12)
+
+
+def _uneven(img, kind):
+    """img (H, W, 3) uint8 under a lamp's fall-off across the photo (to 60 %) or a vignetting lens
+    (to 50 % in the corners)."""
+    h, w = img.shape[:2]
+    yy, xx = np.mgrid[0:h, 0:w]
+    if kind == "fall-off":
+        gain = 0.6 + 0.4 * xx / w
+    else:
+        gain = 1 - 0.5 * (np.hypot(xx - w / 2, yy - h / 2) / np.hypot(w / 2, h / 2)) ** 2
+    return np.clip(img * gain[..., None], 0, 255).astype(np.uint8)
+
+
+@pytest.mark.parametrize("kind", ["fall-off", "vignette"])
+def test_unevenly_lit_photos_import_as_the_evenly_lit_ones(kind, monkeypatch):
+    """The background is a fitted smooth field when the border's lighting varies: the pebble keeps its
+    size and volume. With the border's median colour as the background the same photos lose a fifth
+    of the volume (fall-off) or are refused (vignette)."""
+    import cv2
+
+    from shapes import silhouette
+    from shapes.errors import InputError
+    from shapes.pipeline import view_from_photo_array
+
+    t = _truth("pebble_a")
+    photos = {v: _uneven(cv2.imread(str(PHOTOS / "pebble_a" / f"{v}.png")), kind) for v in ("main", "left", "top")}
+    b = max(3, int(round(0.02 * min(photos["main"].shape[:2]))))
+    assert all(silhouette.border_unevenness(cv2.GaussianBlur(p, (0, 0), 1.0), b) > silhouette.UNEVEN_BORDER
+               for p in photos.values())
+
+    def run():
+        views = {v: view_from_photo_array(p, v, f"{kind} {v}") for v, p in photos.items()}
+        return import_views(views, Scale(marker_mm=t["marker_mm"])).report
+
+    r = run()
+    for key in ("length_mm", "width_mm", "height_mm"):
+        assert abs(r[f"photo_{key}"] / t[key] - 1) < DIMS_TOL, key
+    assert abs(r["volume_mm3"] / t["volume_mm3"] - 1) < VOLUME_TOL
+    monkeypatch.setattr(silhouette, "UNEVEN_BORDER", np.inf)
+    try:
+        old = run()
+    except InputError:
+        return
+    assert abs(old["volume_mm3"] / t["volume_mm3"] - 1) > 2 * VOLUME_TOL
