@@ -52,6 +52,12 @@ DEFAULT_LEVELS: dict[str, tuple[float, ...]] = {
     "hertz_contact": (1e9, 5e9, 2.5e10),
 }
 RIG = "rig_compliance"
+# Effects whose strength is interpolated and fitted on a log scale: Hertz's shear modulus spans
+# decades, and the side walls' friction coefficient (0.02-2) acts through slip at the wall, which
+# saturates once the walls hold the pebbles beside them (the laid porosity and the floor's share
+# at walls of 1.0 lie halfway between those at 0.5 and 2.0 in log, a third of the way linearly;
+# docs/discovery.md, session 17).
+LOG_STRENGTH = frozenset({"hertz_contact", "wall_friction"})
 
 # The hidden-effect test scene (CI and benchmarks/discovery_confusion.py), on the quick preset: a
 # column of pebbles about as deep as it is wide (a 0.06 x 0.06 m box, 0.06-0.07 m layers) pressed by a
@@ -279,6 +285,7 @@ class Surrogate:
         self.scale = force_scale
         self.rows: dict = {}
         self._strengths: dict = {}  # (model, row) -> (strengths, their logs or None) as lists
+        self._log: dict = {}  # model -> log_scale(model)
         # predictions already made, (model, friction, strength) -> (forces, porosities, shares): the
         # fits ask for the same grid points over and over (one fit per held-out condition); kept
         # to about 64 MB, the oldest dropped first
@@ -302,11 +309,20 @@ class Surrogate:
         self.rows.setdefault(model, [[] for _ in self.frictions])[row].append((float(strength), list(y), phi, sh))
         self.rows[model][row].sort(key=lambda e: e[0])
         self._strengths.pop((model, row), None)
+        self._log.pop(model, None)
         self._predicted.clear()
 
     def bounds(self, model) -> tuple[float, float]:
         pts = [e[0] for row in self.rows[model] for e in row]
         return min(pts), max(pts)
+
+    def log_scale(self, model) -> bool:
+        """Whether the model's strength is interpolated and fitted in log: a LOG_STRENGTH effect whose
+        design points are all above zero (frictionless walls, 0, keep a linear scale)."""
+        got = self._log.get(model)
+        if got is None:
+            got = self._log[model] = model in LOG_STRENGTH and model in self.rows and self.bounds(model)[0] > 0
+        return got
 
     def _row_weight(self, model, row: int, strength: float, log: bool) -> tuple[int, float]:
         """(k, w): a strength between a friction row's design points k and k + 1, w of the way (in
@@ -316,7 +332,7 @@ class Surrogate:
             xs = [e[0] for e in self.rows[model][row]]
             got = self._strengths[(model, row)] = (xs, [float(v) for v in np.log(np.array(xs))] if log else None)
         u = got[1] if log else got[0]
-        x = math.log(strength) if log else strength
+        x = (math.log(strength) if strength > 0 else -math.inf) if log else strength
         x = min(max(x, u[0]), u[-1])
         k = min(max(bisect_left(u, x) - 1, 0), len(u) - 2)
         return k, ((x - u[k]) / (u[k + 1] - u[k]) if u[k + 1] > u[k] else 0.0)
@@ -347,7 +363,7 @@ class Surrogate:
             return got
         rows = None if model == RIG else model
         k, w = self._friction_weight(friction)
-        log = model == "hertz_contact"
+        log = self.log_scale(rows)
         a = self._row_value(rows, k, strength, log, 1)
         b = self._row_value(rows, k + 1, strength, log, 1)
         forces = []
@@ -960,7 +976,7 @@ class Discovery:
         strengths, or for rig_compliance the compliance [m/N] from rigid to the largest plausible."""
         if model == RIG:
             return 0.0, self._fit_bounds_rig(), False
-        return (*sur.bounds(model), model == "hertz_contact")
+        return (*sur.bounds(model), sur.log_scale(model))
 
     def _on_design_edge(self, sur: Surrogate, model, param: float) -> bool:
         """Whether a fitted parameter sits on an end of its range: then the fit is a bound, not an
@@ -989,7 +1005,7 @@ class Discovery:
         base = sur.predict(None, friction)
         if model == RIG:
             mid = 0.5 * self._fit_bounds_rig()
-        elif model == "hertz_contact":
+        elif model == "hertz_contact":  # the side walls' signature stays at their arithmetic middle (rough walls)
             lo, hi = sur.bounds(model)
             mid = math.sqrt(lo * hi)
         else:
@@ -1032,11 +1048,11 @@ class Discovery:
                 "detectable": summary}
 
     def _strength_grid(self, sur: Surrogate, model, points: int) -> np.ndarray:
-        """Strengths over the design's range: rig compliance [m/N] and Hertz G geometric (three
-        decades of compliance below the largest fitted), the others linear."""
+        """Strengths over the design's range: rig compliance [m/N] (three decades of compliance
+        below the largest fitted) and the LOG_STRENGTH effects geometric, the others linear."""
         if model == RIG:
             return self._fit_bounds_rig() * np.geomspace(1e-3, 1.0, points)
-        if model == "hertz_contact":
+        if sur.log_scale(model):
             return np.geomspace(*sur.bounds(model), points)
         return np.linspace(*sur.bounds(model), points)
 

@@ -434,6 +434,33 @@ def test_floor_share_chi_square_shares_the_design_error_between_tests_of_one_thi
 
 
 
+def test_side_walls_are_interpolated_in_log_friction_unless_a_level_is_zero():
+    """Wall friction acts through slip at the wall and saturates: between the laid design's levels
+    0.5 and 2.0 the porosity and the floor's share of walls of 1.0 lie halfway in log (measured:
+    porosity 0.459-0.461 between 0.451 and 0.470). With frictionless walls (0) among the levels
+    the scale stays linear; rolling resistance, whose off point is 0, is linear."""
+    d = np.linspace(0.05, 2.0, 20)
+    tests = [MeasuredTest("A", 0.2, 0.06, d, 50 * d, porosity=0.45)]
+    g = np.linspace(0, 2.2, 23)
+    sur = Surrogate(tests, np.array([0.2, 0.6]), 23, force_scale=0.05)
+    for row in (0, 1):
+        sur.add(None, row, 0.0, [(g, 40 * g)], porosity=[0.42], share=[0.6])
+        for lv, phi, share, f in ((0.02, 0.415, 0.9, 40.0), (0.5, 0.451, 0.51, 44.0), (2.0, 0.470, 0.47, 48.0)):
+            sur.add("wall_friction", row, lv, [(g, f * g)], porosity=[phi], share=[share])
+        for lv, phi in ((0.0, 0.42), (1.0, 0.476)):
+            sur.add("rolling_resistance", row, lv, [(g, 40 * g)], porosity=[phi], share=[0.6])
+    assert sur.log_scale("wall_friction") and sur.log_scale("hertz_contact") is False
+    assert sur.predict_porosity("wall_friction", 0.4, 1.0)[0] == pytest.approx(0.4605, abs=1e-4)
+    assert sur.predict_share("wall_friction", 0.4, 1.0)[0] == pytest.approx(0.49, abs=1e-4)
+    assert sur.predict_porosity("wall_friction", 0.4, 0.1)[0] == pytest.approx(
+        0.415 + 0.036 * np.log(5) / np.log(25), abs=1e-4)
+    assert not sur.log_scale("rolling_resistance")
+    assert sur.predict_porosity("rolling_resistance", 0.4, 0.5)[0] == pytest.approx(0.448, abs=1e-4)
+    sur.add("wall_friction", 0, 0.0, [(g, 40 * g)], porosity=[0.40], share=[0.95])
+    assert not sur.log_scale("wall_friction")
+    assert sur.predict_porosity("wall_friction", 0.2, 1.25)[0] == pytest.approx(0.4605, abs=1e-4)
+
+
 def test_every_candidate_that_can_reproduce_the_answer_is_declared_qualified_or_not(tmp_path):
     """Side walls that scale the force as rolling resistance does are declared indistinguishable
     from a rolling-resistance answer even where their own fit fell short of the AIC margin; soft
