@@ -52,6 +52,9 @@ DEFAULT_LEVELS: dict[str, tuple[float, ...]] = {
     "hertz_contact": (1e9, 5e9, 2.5e10),
 }
 RIG = "rig_compliance"
+# The most time steps one press of a design may take (a baseline press of the tiny scene runs about
+# 4,000 steps/s on one core, so this is about 40 minutes; the design has a hundred presses and more).
+MAX_PRESS_STEPS = 1e7
 # Effects whose strength is interpolated and fitted on a log scale: Hertz's shear modulus spans
 # decades, and the side walls' friction coefficient (0.02-2) acts through slip at the wall, which
 # saturates once the walls hold the pebbles beside them (the laid porosity and the floor's share
@@ -452,6 +455,30 @@ class Discovery:
         self._share_inv: dict = {}
         if self.use_phi and not self.cfg.laying_effects:
             self.cfg = replace(self.cfg, laying_effects=True)
+        self.press_steps = self._check_press_lengths()
+
+    def _check_press_lengths(self) -> int:
+        """The most time steps a baseline press of the design takes at the least; a test whose press
+        would take more than MAX_PRESS_STEPS stops here with the test, its count and the way out."""
+        from .procedure import library_for, press_steps_at_least
+        templates = library_for(self.cfg)
+        most = 0
+        for cond in self.conditions:
+            test = next(t for t in self.tests if t.condition == cond)
+            steps, dt = press_steps_at_least(self._config(test), templates)
+            most = max(most, steps)
+            if steps > MAX_PRESS_STEPS:
+                scale = self.cfg.press_mass_scale * (steps / (0.5 * MAX_PRESS_STEPS)) ** 2
+                raise InputError(
+                    f"{self.source}: test {test.name!r} is pressed at {test.plate_velocity:g} m/s to "
+                    f"{test.d[-1]:g} mm: at least {steps:.2g} time steps of at most {dt:.2g} s per press, "
+                    f"more than the {MAX_PRESS_STEPS:.0e} a design can afford (days of simulation). Is "
+                    f"plate_velocity_m_s in m/s (200 mm/min = 0.00333)? A quasi-static test may be pressed with "
+                    f"scaled inertia, as the presets do (press_mass_scale {self.cfg.press_mass_scale:g}): "
+                    f"--set press_mass_scale={scale:.3g} takes {0.5 * MAX_PRESS_STEPS:.0e} steps (as if the true "
+                    f"bed were pressed {math.sqrt(scale / self.cfg.press_mass_scale):.3g} times faster: "
+                    "docs/compression.md)")
+        return most
 
     # -- simulations
     def _config(self, test: MeasuredTest, **kw) -> CompressionConfig:
@@ -530,7 +557,7 @@ class Discovery:
         beds = {bed_key(bed_config(c)) for c in todo}
         return {"presses": len(configs), "presses_to_run": len(todo),
                 "beds_to_lay": sum(not (self.beds_dir / f"bed_{k}.npz").exists() for k in beds),
-                "later_presses": self._later_presses()}
+                "later_presses": self._later_presses(), "press_steps_at_least": self.press_steps}
 
     def _later_presses(self) -> int:
         """Presses after the design, at the least: the noise packings at a fitted friction (when the

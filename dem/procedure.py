@@ -57,6 +57,17 @@ def generated_library(count: int, n_main: int) -> tuple[ClumpTemplate, ...]:
     return tuple(t for t, _ in make_library(count=count, seed=1, n_main=n_main))
 
 
+def press_steps_at_least(cfg: CompressionConfig, templates=None) -> tuple[int, float]:
+    """(steps, dt) of cfg's press with the linear contact law: the press's time steps at the least
+    and the largest time step it can have [s], from the lightest template's translational critical
+    step sqrt(m / k) (the rotational one and the bed's contacts make the real step smaller: 1.5 x on
+    the tiny scene). Soft Hertz contacts can take longer steps: this bounds the baseline's press."""
+    templates = templates if templates is not None else library_for(cfg)
+    m_min = min(t.mass for t in templates) * cfg.press_mass_scale
+    dt = cfg.dt_safety * math.sqrt(m_min / max(cfg.kn, cfg.ks))
+    return int(math.ceil(cfg.press_depth / cfg.plate_velocity / dt)), dt
+
+
 def too_wide_for_rainfall(templates, grid_spacing: float) -> float | None:
     """The largest width [m] of templates when it is over grid_spacing [m] (one rainfall grid cell,
     which holds one falling pebble), else None."""

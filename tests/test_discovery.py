@@ -91,6 +91,25 @@ def test_column_names_are_read_whatever_their_case_and_spaces_and_blank_lines_ar
     assert np.allclose(t.d, [0.2 * (k + 1) for k in range(6)]) and np.allclose(t.f, [10.0 * (k + 1) for k in range(6)])
 
 
+def test_a_test_too_slow_to_simulate_is_refused_with_the_inertia_scale_that_would_do(tmp_path, capsys):
+    """A plate speed of 3 um/s (metres per second mistaken, or a quasi-static lab rate) on the tiny
+    scene would take 2.2e7 time steps per press: refused before anything runs, with the mass scale
+    that brings it to 5e6; that scale plans, and the plan states the steps."""
+    import re
+    p = _write(tmp_path, _good_rows(v=3e-6))
+    base = ["discover", "--measured", str(p), "--preset", "tiny", "--out", str(tmp_path / "o"), "--plan"]
+    assert main(base) == 2
+    err = capsys.readouterr().err
+    assert "test 'A' is pressed at 3e-06 m/s to 1.2 mm: at least 2.2e+07 time steps" in err and str(p) in err and "Traceback" not in err
+    scale = re.search(r"--set press_mass_scale=([0-9.e+]+)", err).group(1)
+    assert main(base + ["--set", f"press_mass_scale={scale}"]) == 0
+    plan = json.loads(capsys.readouterr().out)
+    assert 4.5e6 < plan["press_steps_at_least"] <= 5.1e6
+    good = _write(tmp_path, _good_rows(v=0.2, scale=0.25), name="fast.csv")
+    assert main(["discover", "--measured", str(good), "--preset", "tiny", "--out", str(tmp_path / "o2"), "--plan"]) == 0
+    assert 0 < json.loads(capsys.readouterr().out)["press_steps_at_least"] < 1000
+
+
 def test_a_spreadsheet_byte_order_mark_is_not_part_of_the_first_column(tmp_path):
     p = tmp_path / "bom.csv"
     p.write_bytes(b"\xef\xbb\xbf" + (HEADER.replace("\n", ",porosity\n")

@@ -97,7 +97,8 @@ def run_discover(args) -> int:
     if args.plan:  # what the run would simulate, nothing run and nothing written
         from dem.discovery import Discovery
         out = Path(args.out)
-        print(json.dumps(Discovery(cfg, tests, settings, out, runs_dir=args.runs, beds_dir=beds).plan()))
+        print(json.dumps(Discovery(cfg, tests, settings, out, runs_dir=args.runs, beds_dir=beds,
+                                    source=args.measured).plan()))
         return 0
     out = _out_dir(args.out)
     bar = _StageBar()
