@@ -1,7 +1,8 @@
 """Silhouettes from photos: background model, threshold, components, scale marker, sub-pixel outline.
 
 The pebble may be lighter or darker than the background and of any colour: the image is turned into a
-distance-from-background map (background colour = median of the image border), thresholded with Otsu,
+distance-from-background map (background colour = median of the image border; under uneven lighting a
+smooth field fitted to the background instead), thresholded with Otsu,
 cleaned by morphology; connected components are sorted into square markers and pebble candidates.
 The outline is then traced again on a 2-4x linearly upsampled crop at the mid level between background
 and pebble, which places the edge to a fraction of a pixel.
@@ -42,7 +43,8 @@ class Segmentation:
 def distance_from_background(img: np.ndarray, border_frac: float = 0.02):
     """(H, W) float32 colour distance of each pixel from the background colour, and the border mask.
 
-    img: (H, W, 3) uint8 BGR. The background colour is the median of a frame of width border_frac.
+    img: (H, W, 3) uint8 BGR. The background colour is the median of a frame of width border_frac,
+    or, where the frame's half-sides differ by more than UNEVEN_BORDER, a fitted smooth field.
     """
     f = cv2.GaussianBlur(img, (0, 0), 1.0)
     h, w = f.shape[:2]

@@ -4,6 +4,7 @@ handles, and the answer, report and plot are shown; errors in a run show and the
 from __future__ import annotations
 
 import json
+import re
 import socket
 import threading
 
@@ -153,6 +154,7 @@ def test_the_tab_shows_what_a_run_will_simulate_and_what_is_cached(server, tmp_p
         assert "the design has 264 presses, 264 still to run on 12 beds still to lay;" in panel.plan_box.content
         # the design's 3 packings are the noise's too; the baseline's and the effect's real runs: 2 x 3 x 2
         assert "at least 12 presses for the noise and the real runs" in panel.plan_box.content
+        assert re.search(r"The longest press takes at least [1-9][0-9,]* time steps", panel.plan_box.content)
         panel.effect_seeds.value = 1
         panel.design_seeds.value = 1
         assert "88 presses, 88 still to run on 4 beds" in panel.plan_box.content

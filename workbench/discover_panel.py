@@ -520,7 +520,9 @@ def plan_markdown(plan: dict) -> str:
     done = plan["presses"] - plan["presses_to_run"]
     return (f"**The run:** the design has {plan['presses']} presses, {plan['presses_to_run']} still to run on "
             f"{plan['beds_to_lay']} beds still to lay" + (f" ({done} reused from earlier runs)" if done else "")
-            + f"; then at least {plan['later_presses']} presses for the noise and the real runs.")
+            + f"; then at least {plan['later_presses']} presses for the noise and the real runs"
+            + (f". The longest press takes at least {plan['press_steps_at_least']:,} time steps."
+               if plan.get("press_steps_at_least") else "."))
 
 
 def time_left(elapsed_s: float, done: int, remaining: int) -> str | None:
