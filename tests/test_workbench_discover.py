@@ -179,6 +179,11 @@ def test_the_tab_shows_what_a_run_will_simulate_and_what_is_cached(server, tmp_p
         assert "88 presses, 0 still to run on 0 beds still to lay (88 reused" in panel.plan_box.content
         panel.friction_range.value = "abc"
         assert "cannot plan a run" in panel.plan_box.content and "expected LO:HI" in panel.plan_box.content
+        panel.friction_range.value = "0.2:0.6"
+        # a plate speed no design can afford to press: the plan says why, naming the user's file
+        assert panel.receive("creep.csv", measured_csv(tests=(("A", 3e-6, 0.03),))) is not None
+        assert "cannot plan a run: `creep.csv`: test 'A' is pressed at 3e-06 m/s" in panel.plan_box.content
+        assert "press_mass_scale=" in panel.plan_box.content
     finally:
         panel.stop()
 

@@ -169,6 +169,7 @@ class DiscoverPanel:
         self.workers, self.scheduler = workers, scheduler
         self.tests = None
         self.measured_path: Path | None = None
+        self.measured_name: str | None = None  # the uploaded file as the user named it
         self.last_report: dict | None = None
         self.last_out: Path | None = None
         self.last_error: str | None = None
@@ -255,7 +256,7 @@ class DiscoverPanel:
         try:
             cfg, settings = self.settings()
             plan = Discovery(cfg, tests, settings, self.folder / "plan", runs_dir=self.folder / "runs",
-                             beds_dir=self.folder / "beds").plan()
+                             beds_dir=self.folder / "beds", source=self.measured_name).plan()
         except InputError as exc:
             self.plan_box.content = f"_cannot plan a run: {_escape(str(exc))}_"
             self.plan_box.visible = True
@@ -309,7 +310,7 @@ class DiscoverPanel:
                     self.run_button.disabled = True
             return None
         with self._lock:
-            self.tests, self.measured_path = tests, path
+            self.tests, self.measured_path, self.measured_name = tests, path, shown
             running = self._running
         with self.server.atomic():
             self.upload_note.content = f"{shown} ({len(content) / 1024:.1f} kB)"
