@@ -294,7 +294,19 @@ def segment(img: np.ndarray, source: str = "photo") -> Segmentation:
         touches = x <= 1 or y <= 1 or x + bw >= w - 1 or y + bh >= h - 1
         blob = Blob(contour=contour, area=float(cv2.contourArea(contour.astype(np.float32))),
                     bbox=(int(x), int(y), int(bw), int(bh)), touches_border=bool(touches), level=level)
-        (markers if (not touches and _is_square(contour)) else blobs).append(blob)
+        if touches:
+            blobs.append(blob)
+            continue
+        square = _is_square(contour)
+        # A hard shadow beside the marker joins it: traced tighter, the marker is square again
+        # (or, if it passed, smaller by more than 1 %: its shadow had been counted in)
+        tight = _tight_square(dmap, comp, core, (x, y, bw, bh), bg_level)
+        if tight is not None:
+            tight_area = float(cv2.contourArea(tight.astype(np.float32)))
+            if not square or tight_area < 0.98 * blob.area:
+                blob = Blob(contour=tight, area=tight_area, bbox=blob.bbox, touches_border=False, level=level)
+                square = True
+        (markers if square else blobs).append(blob)
     if not blobs:
         raise InputError(f"{source}: no pebble found (no object of at least {min_area:.0f} pixels "
                          "that is not the square scale marker)")
@@ -314,6 +326,28 @@ def segment(img: np.ndarray, source: str = "photo") -> Segmentation:
         marker = max(markers, key=lambda b: b.area)
         side = float(np.sqrt(marker.area))
     return Segmentation(pebble=peb, marker=marker, marker_side_px=side, level=float(peb.level))
+
+
+def _tight_square(dmap: np.ndarray, comp: np.ndarray, core: np.ndarray, bbox, bg_level: float):
+    """The outline (N, 2) [px] of a component traced halfway between the background and its own
+    darkest (most distant) tenth, when that outline is a square: a uniform marker keeps its edge
+    there, while a hard shadow beside it (a darker background, not as far from it as the marker)
+    falls outside. None when the component is not a marker seen so."""
+    inside = dmap[core > 0]
+    if inside.size < 16:
+        return None
+    level = 0.5 * (bg_level + float(np.percentile(inside, 90)))
+    x, y, w, h = bbox
+    sel = ((dmap >= level) & (comp > 0)).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(sel[y:y + h, x:x + w], connectivity=8)
+    if n < 2:
+        return None
+    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    mask = np.zeros_like(sel)
+    mask[y:y + h, x:x + w] = labels == k
+    kx, ky, kw, kh = (int(v) for v in stats[k, :4])
+    contour = _subpixel_contour(dmap, mask, (x + kx, y + ky, kw, kh), level)
+    return contour if _is_square(contour) else None
 
 
 def major_axis_angle(contour: np.ndarray) -> float:

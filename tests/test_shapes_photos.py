@@ -240,3 +240,36 @@ def test_unevenly_lit_photos_import_as_the_evenly_lit_ones(kind, monkeypatch):
     except InputError:
         return
     assert abs(old["volume_mm3"] / t["volume_mm3"] - 1) > 2 * VOLUME_TOL
+
+
+def _hard_shadow(img, offset=6, blur=15, strength=0.35):
+    """img with a shadow of everything on it (pebble and marker) cast offset px down and right,
+    blurred over blur px and strength darker than the background."""
+    import cv2
+
+    bg = np.median(np.concatenate([img[:5].reshape(-1, 3), img[-5:].reshape(-1, 3)]), axis=0)
+    solid = (np.linalg.norm(img.astype(float) - bg, axis=2) > 40).astype(np.uint8)
+    shade = cv2.GaussianBlur(np.roll(np.roll(solid, offset, 0), offset, 1).astype(float), (blur, blur), 0)
+    return np.clip(img * (1 - strength * shade * (1 - solid))[..., None], 0, 255).astype(np.uint8)
+
+
+def test_a_marker_with_a_hard_shadow_is_traced_without_it():
+    """A shadow 35 % darker than the background beside the marker joined it: the marker was no
+    longer square in two views (the import stopped, "several pebbles") and 5.6 % too large in the
+    third. Traced halfway between the background and its own darkest tenth, the marker is found in
+    every view within 1.5 % of its side, and the pebble keeps its size within 2 %."""
+    import cv2
+
+    from shapes.pipeline import view_from_photo_array
+    from shapes.silhouette import segment
+
+    t = _truth("pebble_a")
+    photos = {v: _hard_shadow(cv2.imread(str(PHOTOS / "pebble_a" / f"{v}.png"))) for v in ("main", "left", "top")}
+    side = t["marker_mm"] / t["mm_per_px"]
+    for v, p in photos.items():
+        seg = segment(p, f"shadowed {v}")
+        assert seg.marker is not None and abs(seg.marker_side_px / side - 1) < 0.015, v
+    views = {v: view_from_photo_array(p, v, f"shadowed {v}") for v, p in photos.items()}
+    r = import_views(views, Scale(marker_mm=t["marker_mm"])).report
+    for key in ("length_mm", "width_mm", "height_mm"):
+        assert abs(r[f"photo_{key}"] / t[key] - 1) < DIMS_TOL, key
