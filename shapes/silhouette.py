@@ -56,7 +56,7 @@ def distance_from_background(img: np.ndarray, border_frac: float = 0.02):
     bg = np.median(np.concatenate(strips), axis=0)
     dmap = _colour_distance(f, bg.astype(np.float32))
     if border_unevenness(f, b) > UNEVEN_BORDER:
-        dmap = _distance_from_shaded_background(f, frame, dmap)
+        dmap = _distance_from_shaded_background(f, frame)
     return dmap, frame
 
 
@@ -74,7 +74,7 @@ def border_unevenness(f: np.ndarray, b: int) -> float:
     return float(np.max(np.linalg.norm(med[:, None] - med[None], axis=2)))
 
 
-def _distance_from_shaded_background(f: np.ndarray, frame: np.ndarray, dmap: np.ndarray) -> np.ndarray:
+def _distance_from_shaded_background(f: np.ndarray, frame: np.ndarray) -> np.ndarray:
     """(H, W) float32 distance of each pixel from a smooth background field: a quadratic surface in
     x, y per colour channel, fitted to the pixels that look like background (the border frame
     first, then every pixel well below the Otsu level of the distance from the last fit)."""
@@ -94,7 +94,7 @@ def _distance_from_shaded_background(f: np.ndarray, frame: np.ndarray, dmap: np.
         dmap = np.sqrt(np.sum((f.astype(np.float32) - field.astype(np.float32)) ** 2, axis=2))
         top = max(float(np.percentile(dmap, 99.9)), 1e-6)
         d8 = np.clip(dmap * (255.0 / top), 0, 255).astype(np.uint8)
-        t_otsu, fg = cv2.threshold(d8, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+        t_otsu, _ = cv2.threshold(d8, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
         away = cv2.dilate((d8 >= 0.5 * t_otsu).astype(np.uint8), np.ones((9, 9), np.uint8)) == 0
         sample = away[::step, ::step].ravel()
         if sample.sum() < basis.shape[1] * 50:
@@ -299,7 +299,7 @@ def segment(img: np.ndarray, source: str = "photo") -> Segmentation:
             continue
         square = _is_square(contour)
         # A hard shadow beside the marker joins it: traced tighter, the marker is square again
-        # (or, if it passed, smaller by more than 1 %: its shadow had been counted in)
+        # (or, if it passed, 2 % smaller in area: its shadow had been counted in)
         tight = _tight_square(dmap, comp, core, (x, y, bw, bh), bg_level)
         if tight is not None:
             tight_area = float(cv2.contourArea(tight.astype(np.float32)))
