@@ -548,7 +548,17 @@ def read_measured(path, long_form: bool = False) -> dict[str, dict]:
             raise InputError(f"{where}: {len(d)} points; a test needs at least 5")
         if np.any(np.diff(d) <= 0):
             bad = int(np.argmax(np.diff(d) <= 0)) + 1
-            raise InputError(f"{where}: displacement_mm does not increase at row {t['row'] + bad}")
+            repeats, back = int(np.sum(np.diff(d) == 0)), int(np.sum(np.diff(d) < 0))
+            hint = ""
+            if repeats and not back:
+                counted = "1 sample repeats" if repeats == 1 else f"{repeats} samples repeat"
+                hint = (f" ({d[bad]:g} mm again: {counted} the one before, as a logger's displacement "
+                        "resolution gives; average the forces of equal displacements into one row)")
+            elif back:
+                counted = "1 sample goes" if back == 1 else f"{back} samples go"
+                hint = (f" (it goes back from {d[bad - 1]:g} to {d[bad]:g} mm; {counted} back in all: "
+                        "give the loading branch only, in the order it was recorded)")
+            raise InputError(f"{where}: displacement_mm does not increase at row {t['row'] + bad}{hint}")
         if d.max() < 0.05:
             raise InputError(f"{where}: displacements end at {d.max():g}; the column is in millimetres "
                              "(values look like metres: multiply by 1000)")
