@@ -1157,9 +1157,28 @@ class Discovery:
         corr = 2 * k * (k + 1) / (n - k - 1) if n - k - 1 > 0 else 0.0
         return chi2 + 2 * k + corr
 
+    def origin_warnings(self) -> list[str]:
+        """Tests whose first force does not match the scene's displacement origin: the simulation
+        counts displacement from the plate's seating load (cfg.seating_force, or its first touch
+        at 0), and a measured curve counted from elsewhere is compared shifted."""
+        seat, out = self.cfg.seating_force, []
+        for t in self.tests:
+            first, peak = float(t.f[0]), float(np.max(t.f))
+            if seat > 0 and first < 0.5 * seat:
+                out.append(f"test {t.name!r} starts at {first:.3g} N, below half the scene's seating load of "
+                           f"{seat:g} N, where the simulation counts displacement from: count the measured "
+                           f"displacement from where the force reaches {seat:g} N, or --set seating_force=0")
+            elif seat == 0 and first > 0.2 * peak:
+                out.append(f"test {t.name!r} starts at {first:.3g} N ({100 * first / peak:.0f} % of its peak); the "
+                           f"scene counts displacement from the first touch: if the file counts from a seating "
+                           f"load, --set seating_force={first:.3g}")
+        return out
+
     def run(self) -> dict:
         from scipy.stats import chi2 as chi2_dist
         s, tests, cfg = self.s, self.tests, self.cfg
+        for w in self.origin_warnings():
+            self.log(f"warning: {w}")
         sur = self._design()
         self._check_force_level(sur)
         # observations: the force bins and the measured porosities
@@ -1366,6 +1385,7 @@ class Discovery:
                 reason += (f"; {others} comes within {s.tie_aic:g} of its AIC, too close to tell apart with these "
                            "tests")
         report = {
+            "warnings": self.origin_warnings(),
             "missing_effect": winner["effect"] if winner else "none",
             "strength": winner["strength"] if winner else None,
             "strength_unit": winner["strength_unit"] if winner else None,
@@ -1752,6 +1772,7 @@ def report_markdown(rep: dict) -> str:
                 "at a second, clearly different thickness separate the two."
                 if rep["missing_effect"] == RIG and len({t["layer_thickness_m"] for t in rep["tests"]}) == 1
                 else ""), "",
+             *[f"- **Warning:** {w}." for w in rep.get("warnings", [])], *([""] if rep.get("warnings") else []),
              f"- Gap (RMSE over all tests, real runs): {rep['gap_before']:.4g} N before, "
              f"{rep['gap_after']:.4g} N after.",
              f"- Baseline: friction {b['friction']:.3f}, chi-square {b['chi2']:.1f} on {b['dof']} bins "

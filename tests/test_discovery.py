@@ -113,6 +113,23 @@ def test_a_test_too_slow_to_simulate_is_refused_with_the_inertia_scale_that_woul
     assert 0 < json.loads(capsys.readouterr().out)["press_steps_at_least"] < 1000
 
 
+def test_a_curve_counted_from_another_origin_than_the_scenes_is_warned_of(tmp_path):
+    """The tiny scene counts displacement from a 40 N seating load, the quick preset from first
+    touch: a curve from 3 N on the first, and one from 62.5 N (46 % of its peak) on the second, get a
+    warning that says what to change; a curve from the seating load gets none."""
+    from dem.discovery import Discovery
+    d = np.linspace(0.05, 1.5, 10)
+    cases = (("tiny", 0.2, 0.5, "starts at 3 N, below half the scene's seating load of 40 N"),
+             ("tiny", 0.2, 41.0, None),
+             ("quick", 0.00333, 60.0, "starts at 62.5 N (46 % of its peak)"))
+    for name, v, f0, needle in cases:
+        tests = [MeasuredTest("A", v, 0.06, d, f0 + 50 * d)]
+        warnings = Discovery(preset(name), tests, tiny_settings(use_porosity=False), tmp_path / name,
+                             log=lambda m: None).origin_warnings()
+        assert (needle is None and warnings == []) or (len(warnings) == 1 and needle in warnings[0]), warnings
+    assert "--set seating_force=62.5" in warnings[0]
+
+
 def test_a_spreadsheet_byte_order_mark_is_not_part_of_the_first_column(tmp_path):
     p = tmp_path / "bom.csv"
     p.write_bytes(b"\xef\xbb\xbf" + (HEADER.replace("\n", ",porosity\n")
@@ -572,6 +589,7 @@ def _discover(scene, effects, tag, conditions=TINY_CONDITIONS, settings=SETTINGS
     assert saved["missing_effect"] == rep["missing_effect"]
     for key in ("strength", "gap_before", "gap_after", "candidates", "runs"):
         assert key in saved
+    assert saved["warnings"] == []  # synthesized curves start at the scene's seating load
     assert (root / f"out_{tag}" / "report.md").exists() and (root / f"out_{tag}" / "discovery.png").exists()
     # the real runs decide: the named effect is the one they bore out, every other tried one failed them
     tried = rep["verification"]
