@@ -482,7 +482,7 @@ def read_measured(path, long_form: bool = False) -> dict[str, dict]:
         raise InputError(f"{path}: column(s) {', '.join(twice)} appear more than once in the header; keep one of each")
     missing = [c for c in need if c not in cols]
     if missing:
-        line = text.splitlines()[0] if text.strip() else ""
+        line = text.splitlines()[0]
         sep = next((name for ch, name in ((";", "semicolons"), ("\t", "tabs")) if ch in line and "," not in line), None)
         if sep:
             hint = f"; its header is separated by {sep}: save it with commas"

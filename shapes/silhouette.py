@@ -300,7 +300,9 @@ def segment(img: np.ndarray, source: str = "photo") -> Segmentation:
         square = _is_square(contour)
         # A hard shadow beside the marker joins it: traced tighter, the marker is square again
         # (or, if it passed, 2 % smaller in area: its shadow had been counted in)
-        tight = _tight_square(dmap, comp, core, (x, y, bw, bh), bg_level)
+        (_, _), (rw, rh), _ = cv2.minAreaRect(contour.astype(np.float32).reshape(-1, 1, 2))
+        squarish = min(rw, rh) >= 0.8 * max(rw, rh)  # a shadowed marker is (0.89-0.97); most pebbles are not
+        tight = _tight_square(dmap, comp, core, (x, y, bw, bh), bg_level) if squarish else None
         if tight is not None:
             tight_area = float(cv2.contourArea(tight.astype(np.float32)))
             if not square or tight_area < 0.98 * blob.area:
