@@ -473,14 +473,18 @@ class Simulation:
         cp_b = np.empty(int(cp_start[-1]), np.int64)
         NB.clump_pair_counts(self.c_pos, c_bound, skin, dims, cell_of, cell_start, cell_items, counts,
                              cp_b, cp_start, True)
+        # one narrow-phase pass: each sphere writes into room for every sphere of its paired clumps
+        per_clump = np.diff(self.c_sph_start)
+        reach = np.concatenate([[0], np.cumsum(per_clump[cp_b])]).astype(np.int64)
+        room = (reach[cp_start[1:]] - reach[cp_start[:-1]])[self.s_owner]
+        room_start = np.concatenate([[0], np.cumsum(room)]).astype(np.int64)
+        scratch = np.empty(int(room_start[-1]), np.int64)
         counts = np.empty(S, np.int64)
-        no_start = np.zeros(S + 1, np.int64)
         NB.pair_counts(self.s_pos, self.s_rad, self.s_owner, self.c_pos, c_bound, self.c_sph_start,
-                       cp_start, cp_b, skin, counts, np.zeros(0, np.int64), no_start, False)
+                       cp_start, cp_b, skin, counts, scratch, room_start, True)
         pp_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         pp_j = np.empty(int(pp_start[-1]), np.int64)
-        NB.pair_counts(self.s_pos, self.s_rad, self.s_owner, self.c_pos, c_bound, self.c_sph_start,
-                       cp_start, cp_b, skin, counts, pp_j, pp_start, True)
+        NB.compact_segments(scratch, room_start, pp_start, pp_j)
         return pp_start, pp_j
 
     def run(self, n_steps: int) -> None:

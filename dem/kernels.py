@@ -177,6 +177,17 @@ def wall_gap(px, py, pz, w, w_center, w_normal, w_u, w_v, w_half):
 
 
 @nb.njit(inline="always", **JIT)
+def _clearly_apart(s_pos, s_rad, i, j):
+    """True when spheres i and j are apart by more than rounding, from squared distances alone (most
+    candidate pairs of a Verlet list): _sphere_pair would find no overlap for them."""
+    dx = s_pos[j, 0] - s_pos[i, 0]
+    dy = s_pos[j, 1] - s_pos[i, 1]
+    dz = s_pos[j, 2] - s_pos[i, 2]
+    reach = s_rad[i] + s_rad[j]
+    return dx * dx + dy * dy + dz * dz > reach * reach * (1.0 + 1e-9)
+
+
+@nb.njit(inline="always", **JIT)
 def _sphere_pair(s_pos, s_rad, c_pos, c_vel, c_angvel, i, j, ci, cj):
     """Spheres i < j of clumps ci, cj: (overlap [m], unit normal from i to j, contact point [m],
     velocity of j's contact point relative to i's [m/s]). overlap <= 0: no contact."""
@@ -258,6 +269,9 @@ def contact_forces(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
     for k in prange(pp_j.shape[0]):
         i = pp_i[k]
         j = pp_j[k]
+        if _clearly_apart(s_pos, s_rad, i, j):
+            _clear_if_set(k, pp_shear, pp_force, pp_force)
+            continue
         ov, nx, ny, nz, px, py, pz, vrx, vry, vrz = _sphere_pair(s_pos, s_rad, c_pos, c_vel, c_angvel,
                                                                i, j, s_owner[i], s_owner[j])
         if ov <= 0.0:
@@ -296,6 +310,9 @@ def contact_forces_fx(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
     for k in prange(pp_j.shape[0]):
         i = pp_i[k]
         j = pp_j[k]
+        if _clearly_apart(s_pos, s_rad, i, j):
+            _clear_if_set(k, pp_shear, pp_force, pp_roll)
+            continue
         ci, cj = s_owner[i], s_owner[j]
         ov, nx, ny, nz, px, py, pz, vrx, vry, vrz = _sphere_pair(s_pos, s_rad, c_pos, c_vel, c_angvel,
                                                                i, j, ci, cj)
@@ -378,17 +395,24 @@ def gather_clump_loads(c_pos, ce_start, ce, pp_force, pp_point, pw_force, pw_poi
         X0, X1, X2 = c_pos[c, 0], c_pos[c, 1], c_pos[c, 2]
         for m in range(ce_start[c], ce_start[c + 1]):
             e = ce[m]
+            # most entries are candidates out of contact (zero force): their points are not read
             if e >= P:
                 k = e - P
+                if pw_force[k, 0] == 0.0 and pw_force[k, 1] == 0.0 and pw_force[k, 2] == 0.0:
+                    continue
                 fx, fy, fz, tx, ty, tz = _add_load(
                     fx, fy, fz, tx, ty, tz, pw_force[k, 0], pw_force[k, 1], pw_force[k, 2],
                     pw_point[k, 0] - X0, pw_point[k, 1] - X1, pw_point[k, 2] - X2)
             elif e >= 0:
+                if pp_force[e, 0] == 0.0 and pp_force[e, 1] == 0.0 and pp_force[e, 2] == 0.0:
+                    continue
                 fx, fy, fz, tx, ty, tz = _add_load(
                     fx, fy, fz, tx, ty, tz, pp_force[e, 0], pp_force[e, 1], pp_force[e, 2],
                     pp_point[e, 0] - X0, pp_point[e, 1] - X1, pp_point[e, 2] - X2)
             else:
                 k = -e - 1
+                if pp_force[k, 0] == 0.0 and pp_force[k, 1] == 0.0 and pp_force[k, 2] == 0.0:
+                    continue
                 fx, fy, fz, tx, ty, tz = _add_load(
                     fx, fy, fz, tx, ty, tz, -pp_force[k, 0], -pp_force[k, 1], -pp_force[k, 2],
                     pp_point[k, 0] - X0, pp_point[k, 1] - X1, pp_point[k, 2] - X2)

@@ -3,69 +3,67 @@ from __future__ import annotations
 
 import numba as nb
 import numpy as np
-from numba import prange
 
 from .kernels import JIT
 
 
-@nb.njit(parallel=True, **JIT)
-def _solid_voxels(s_pos, s_rad, lo, h, dims, order, cell_start, cell, cdims):
+# voxel columns along x marked at a time: the scratch grid stays a few MB on the paper's bed
+SLAB = 32
+
+
+@nb.njit(**JIT)
+def _solid_voxels(s_pos, s_rad, order, x_first, span, lo, h, dims, slab):
     """Count voxel centres of the grid (lo, h, dims) that lie inside at least one sphere.
-    Spheres are binned in a coarse grid (cell, cdims) given by order / cell_start."""
+    order: the spheres to mark, by ascending first voxel column x_first; span: the most columns a
+    sphere reaches past its first; slab: (SLAB, dims[1], dims[2]) uint8 scratch. Slab by slab
+    along x, each sphere marks the centres within it."""
     total = 0
-    for ix in prange(dims[0]):
-        x = lo[0] + (ix + 0.5) * h
-        cx = min(max(int((x - lo[0]) / cell), 0), cdims[0] - 1)
-        for iy in range(dims[1]):
-            y = lo[1] + (iy + 0.5) * h
-            cy = min(max(int((y - lo[1]) / cell), 0), cdims[1] - 1)
-            for iz in range(dims[2]):
-                z = lo[2] + (iz + 0.5) * h
-                cz = min(max(int((z - lo[2]) / cell), 0), cdims[2] - 1)
-                hit = False
-                for ax in range(max(cx - 1, 0), min(cx + 2, cdims[0])):
-                    if hit:
-                        break
-                    for ay in range(max(cy - 1, 0), min(cy + 2, cdims[1])):
-                        if hit:
-                            break
-                        for az in range(max(cz - 1, 0), min(cz + 2, cdims[2])):
-                            c = (ax * cdims[1] + ay) * cdims[2] + az
-                            for m in range(cell_start[c], cell_start[c + 1]):
-                                i = order[m]
-                                dx = s_pos[i, 0] - x
-                                dy = s_pos[i, 1] - y
-                                dz = s_pos[i, 2] - z
-                                if dx * dx + dy * dy + dz * dz <= s_rad[i] * s_rad[i]:
-                                    hit = True
-                                    break
-                            if hit:
-                                break
-                if hit:
-                    total += 1
+    first = 0
+    for s0 in range(0, dims[0], slab.shape[0]):
+        s1 = min(s0 + slab.shape[0], dims[0]) - 1
+        slab[:] = 0
+        while first < order.shape[0] and x_first[order[first]] + span < s0:
+            first += 1
+        for m in range(first, order.shape[0]):
+            i = order[m]
+            if x_first[i] > s1:
+                break
+            px, py, pz, r = s_pos[i, 0], s_pos[i, 1], s_pos[i, 2], s_rad[i]
+            # centres x = lo + (k + 0.5) h within r of p, with one voxel to spare for rounding
+            x0 = max(x_first[i], s0)
+            x1 = min(int(np.ceil((px + r - lo[0]) / h - 0.5)) + 1, s1)
+            if x1 < x0:
+                continue
+            y0 = max(int(np.floor((py - r - lo[1]) / h - 0.5)) - 1, 0)
+            y1 = min(int(np.ceil((py + r - lo[1]) / h - 0.5)) + 1, dims[1] - 1)
+            z0 = max(int(np.floor((pz - r - lo[2]) / h - 0.5)) - 1, 0)
+            z1 = min(int(np.ceil((pz + r - lo[2]) / h - 0.5)) + 1, dims[2] - 1)
+            for ix in range(x0, x1 + 1):
+                dx = px - (lo[0] + (ix + 0.5) * h)
+                for iy in range(y0, y1 + 1):
+                    dy = py - (lo[1] + (iy + 0.5) * h)
+                    for iz in range(z0, z1 + 1):
+                        dz = pz - (lo[2] + (iz + 0.5) * h)
+                        if slab[ix - s0, iy, iz] == 0 and dx * dx + dy * dy + dz * dz <= r * r:
+                            slab[ix - s0, iy, iz] = 1
+                            total += 1
     return total
 
 
 def solid_fraction(s_pos, s_rad, lo, hi, voxel: float) -> float:
-    """Volume fraction of the box [lo, hi] (3,) [m] inside the union of spheres, on a voxel grid."""
+    """Volume fraction of the box [lo, hi] (3,) [m] inside the union of spheres, on a voxel grid
+    of voxel [m] (a centre counts as solid when it lies inside a sphere)."""
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     dims = np.maximum(np.round((hi - lo) / voxel).astype(np.int64), 1)
     h = float(np.min((hi - lo) / dims))
     dims = np.maximum(np.floor((hi - lo) / h).astype(np.int64), 1)
-    cell = max(2 * float(s_rad.max()), h)
-    cdims = np.maximum(np.ceil((hi - lo) / cell).astype(np.int64), 1)
-    idx = np.clip(((s_pos - lo) / cell).astype(np.int64), -1, cdims)
-    inside = np.all((idx >= 0) & (idx < cdims), axis=1)
-    # spheres outside the grid can still reach in: clamp them to the border cells
-    idx = np.clip(idx, 0, cdims - 1)
-    near = np.all((s_pos + s_rad[:, None] >= lo) & (s_pos - s_rad[:, None] <= hi), axis=1) | inside
-    keep = np.flatnonzero(near)
-    flat = (idx[keep, 0] * cdims[1] + idx[keep, 1]) * cdims[2] + idx[keep, 2]
-    order = keep[np.argsort(flat, kind="stable")]
-    cell_start = np.zeros(int(np.prod(cdims)) + 1, np.int64)
-    np.add.at(cell_start, flat + 1, 1)
-    cell_start = np.cumsum(cell_start)
-    n = _solid_voxels(s_pos, s_rad, lo, h, dims, order, cell_start, cell, cdims)
+    near = np.flatnonzero(np.all((s_pos + s_rad[:, None] >= lo) & (s_pos - s_rad[:, None] <= hi), axis=1))
+    x_first = np.zeros(len(s_rad), np.int64)
+    x_first[near] = np.maximum(np.floor((s_pos[near, 0] - s_rad[near] - lo[0]) / h - 0.5).astype(np.int64) - 1, 0)
+    order = near[np.argsort(x_first[near], kind="stable")]
+    slab = np.empty((min(SLAB, int(dims[0])), int(dims[1]), int(dims[2])), np.uint8)
+    span = int(np.ceil(2.0 * float(s_rad.max(initial=0.0)) / h)) + 3
+    n = _solid_voxels(s_pos, s_rad, order, x_first, span, lo, h, dims, slab)
     return n / float(np.prod(dims))
 
 

@@ -133,20 +133,32 @@ def wall_counts(s_pos, s_rad, skin, w_center, w_normal, w_u, w_v, w_half, counts
 
 @nb.njit(parallel=True, **JIT)
 def carry_shear(new_start, new_j, new_shear, old_start, old_j, old_shear):
-    """Copy the shear spring of every pair present in the old list into the new list (else zero)."""
+    """Copy the shear spring of every pair present in the old list into the new list (else zero).
+    Both lists are sorted by partner within each sphere's segment, as every list here is, so the
+    two segments are walked side by side."""
     for i in prange(new_start.shape[0] - 1):
-        o0, o1 = old_start[i], old_start[i + 1]
+        m, o1 = old_start[i], old_start[i + 1]
         for k in range(new_start[i], new_start[i + 1]):
             j = new_j[k]
-            new_shear[k, 0] = 0.0
-            new_shear[k, 1] = 0.0
-            new_shear[k, 2] = 0.0
-            for m in range(o0, o1):
-                if old_j[m] == j:
-                    new_shear[k, 0] = old_shear[m, 0]
-                    new_shear[k, 1] = old_shear[m, 1]
-                    new_shear[k, 2] = old_shear[m, 2]
-                    break
+            while m < o1 and old_j[m] < j:
+                m += 1
+            if m < o1 and old_j[m] == j:
+                new_shear[k, 0] = old_shear[m, 0]
+                new_shear[k, 1] = old_shear[m, 1]
+                new_shear[k, 2] = old_shear[m, 2]
+            else:
+                new_shear[k, 0] = 0.0
+                new_shear[k, 1] = 0.0
+                new_shear[k, 2] = 0.0
+
+
+@nb.njit(parallel=True, **JIT)
+def compact_segments(src, src_start, dst_start, dst):
+    """dst[dst_start[i]:dst_start[i + 1]] = the first as many entries of src from src_start[i]."""
+    for i in prange(dst_start.shape[0] - 1):
+        o = src_start[i]
+        for k in range(dst_start[i], dst_start[i + 1]):
+            dst[k] = src[o + k - dst_start[i]]
 
 
 @nb.njit(**JIT)
