@@ -170,6 +170,7 @@ class Simulation:
         self.steps = 0
         self.n_contacts = 0
         self.n_rebuilds = 0
+        self._pair_room = np.zeros(0, np.int64)
         self._counters = np.zeros(2, dtype=np.int64)
         self.c_force = np.zeros((n, 3))
         self.c_torque = np.zeros((n, 3))
@@ -291,6 +292,14 @@ class Simulation:
         E* = E / (2 (1 - nu^2)) with E = 2 G (1 + nu), G* = G / (2 (2 - nu))."""
         G, nu = self.hertz_shear_modulus, HERTZ_POISSON
         return 2.0 * G * (1.0 + nu) / (2.0 * (1.0 - nu * nu)), G / (2.0 * (2.0 - nu))
+
+    def _mark_rows(self) -> None:
+        """pp_on, pw_on (uint8, per candidate pair): 1 where the pair's shear, force or rolling
+        rows are non-zero. The contact kernels keep them so and read no other row of a pair off."""
+        self.pp_on = np.empty(len(self.pp_j), np.uint8)
+        self.pw_on = np.empty(len(self.pw_w), np.uint8)
+        NB.mark_rows(self.pp_shear, self.pp_force, self.pp_roll, self.pp_on)
+        NB.mark_rows(self.pw_shear, self.pw_force, self.pw_roll, self.pw_on)
 
     def set_effects(self, viscous_damping: float = 0.0, rolling_friction: float = 0.0,
                     hertz_shear_modulus: float = 0.0) -> None:
@@ -432,6 +441,7 @@ class Simulation:
         self.pp_point = np.zeros((len(self.pp_j), 3))
         self.pw_force = np.zeros((len(self.pw_w), 3))
         self.pw_point = np.zeros((len(self.pw_w), 3))
+        self._mark_rows()
         # the pairs where each sphere is the higher one, only to order each clump's entries
         rv_start = np.zeros(S + 1, np.int64)
         rv_pair = np.zeros(len(self.pp_j), np.int64)
@@ -478,7 +488,10 @@ class Simulation:
         reach = np.concatenate([[0], np.cumsum(per_clump[cp_b])]).astype(np.int64)
         room = (reach[cp_start[1:]] - reach[cp_start[:-1]])[self.s_owner]
         room_start = np.concatenate([[0], np.cumsum(room)]).astype(np.int64)
-        scratch = np.empty(int(room_start[-1]), np.int64)
+        if len(self._pair_room) < room_start[-1]:
+            # kept between rebuilds: a fresh buffer of this size costs its page faults every time
+            self._pair_room = np.empty(int(1.25 * room_start[-1]), np.int64)
+        scratch = self._pair_room
         counts = np.empty(S, np.int64)
         NB.pair_counts(self.s_pos, self.s_rad, self.s_owner, self.c_pos, c_bound, self.c_sph_start,
                        cp_start, cp_b, skin, counts, scratch, room_start, True)
@@ -499,9 +512,9 @@ class Simulation:
                 self.c_inertia, self.c_force, self.c_torque, self.c_fixed, self.c_sph_start,
                 self.c_disp2, self.c_speed2,
                 self.s_local, self.s_pos, self.s_ref, self.s_rad, self.s_owner, self.s_mat,
-                self.pp_i, self.pp_j, self.pp_shear, self.pp_force, self.pp_point,
+                self.pp_i, self.pp_j, self.pp_shear, self.pp_force, self.pp_point, self.pp_on,
                 self.ce_start, self.ce,
-                self.pw_i, self.pw_w, self.pw_shear, self.pw_force, self.pw_point,
+                self.pw_i, self.pw_w, self.pw_shear, self.pw_force, self.pw_point, self.pw_on,
                 self.w_center, self.w_normal, self.w_u, self.w_v, self.w_half, self.w_vel, self.w_mat,
                 self.w_force, self.w_torque, self.w_force_sum, self.w_disp,
                 self.kn_tab, self.ks_tab, self.mu_tab, self._counters, self.pp_roll, self.pw_roll,
@@ -739,6 +752,7 @@ class Simulation:
         sim.extra = meta.get("extra", {})
         n, S = len(sim.c_mass), len(sim.s_rad)
         sim._counters = np.zeros(2, np.int64)
+        sim._pair_room = np.zeros(0, np.int64)
         sim.c_force, sim.c_torque = np.zeros((n, 3)), np.zeros((n, 3))
         sim.c_disp2, sim.c_speed2 = np.zeros(n), np.zeros(n)
         sim.s_pos, sim.s_ref = np.zeros((S, 3)), np.zeros((S, 3))
@@ -752,5 +766,6 @@ class Simulation:
                 for b in ("force", "point"):
                     NB.carry_shear(getattr(sim, f"{a}_start"), getattr(sim, f"{a}_w" if a == "pw" else "pp_j"),
                                    getattr(sim, f"{a}_{b}"), start, j, last[f"{a}_{b}"])
+            sim._mark_rows()
         sim.n_contacts = int(np.any(sim.pp_force != 0, axis=1).sum() + np.any(sim.pw_force != 0, axis=1).sum())
         return sim

@@ -250,34 +250,38 @@ def _clear(k, a, b, c):
 
 
 @nb.njit(inline="always", **JIT)
-def _clear_if_set(k, a, b, c):
-    """Zero row k of a, b and c unless it is zero already (a pair out of contact stays untouched)."""
-    if (a[k, 0] != 0.0 or a[k, 1] != 0.0 or a[k, 2] != 0.0 or b[k, 0] != 0.0 or b[k, 1] != 0.0
-            or b[k, 2] != 0.0 or c[k, 0] != 0.0 or c[k, 1] != 0.0 or c[k, 2] != 0.0):
+def _clear_if_on(k, on, a, b, c):
+    """A pair out of contact: zero row k of a, b and c unless on[k] says they are zero already
+    (most candidates: their rows are not read)."""
+    if on[k]:
         _clear(k, a, b, c)
+        on[k] = 0
 
 
 @nb.njit(parallel=True, **JIT)
 def contact_forces(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
-                   pp_i, pp_j, pp_shear, pp_force, pp_point,
-                   pw_i, pw_w, pw_shear, pw_force, pw_point,
+                   pp_i, pp_j, pp_shear, pp_force, pp_point, pp_on,
+                   pw_i, pw_w, pw_shear, pw_force, pw_point, pw_on,
                    w_center, w_normal, w_u, w_v, w_half, w_vel, w_mat,
                    kn_tab, ks_tab, mu_tab, dt):
     """Forces of every candidate contact: sphere pairs k = (pp_i[k], pp_j[k]) and sphere-wall
-    pairs k = (pw_i[k], pw_w[k]). Returns the active count."""
+    pairs k = (pw_i[k], pw_w[k]). pp_on, pw_on (uint8): 1 where a pair's rows may be non-zero,
+    0 where they are zero; kept so, and 1 after this call exactly for the pairs in contact.
+    Returns the active count."""
     n_active = 0
     for k in prange(pp_j.shape[0]):
         i = pp_i[k]
         j = pp_j[k]
         if _clearly_apart(s_pos, s_rad, i, j):
-            _clear_if_set(k, pp_shear, pp_force, pp_force)
+            _clear_if_on(k, pp_on, pp_shear, pp_force, pp_force)
             continue
         ov, nx, ny, nz, px, py, pz, vrx, vry, vrz = _sphere_pair(s_pos, s_rad, c_pos, c_vel, c_angvel,
                                                                i, j, s_owner[i], s_owner[j])
         if ov <= 0.0:
-            _clear_if_set(k, pp_shear, pp_force, pp_force)
+            _clear_if_on(k, pp_on, pp_shear, pp_force, pp_force)
             continue
         n_active += 1
+        pp_on[k] = 1
         _store_point(pp_point, k, px, py, pz)
         mi, mj = s_mat[i], s_mat[j]
         _contact_law(nx, ny, nz, ov, vrx, vry, vrz, k, pp_shear, pp_force,
@@ -288,9 +292,10 @@ def contact_forces(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
         ov, nx, ny, nz, px, py, pz, vrx, vry, vrz = _sphere_wall(
             s_pos, s_rad, c_pos, c_vel, c_angvel, i, s_owner[i], w, w_center, w_normal, w_u, w_v, w_half, w_vel)
         if ov <= 0.0:
-            _clear_if_set(k, pw_shear, pw_force, pw_force)
+            _clear_if_on(k, pw_on, pw_shear, pw_force, pw_force)
             continue
         n_active += 1
+        pw_on[k] = 1
         _store_point(pw_point, k, px, py, pz)
         mi, mw = s_mat[i], w_mat[w]
         _contact_law(nx, ny, nz, ov, vrx, vry, vrz, k, pw_shear, pw_force,
@@ -300,8 +305,8 @@ def contact_forces(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
 
 @nb.njit(parallel=True, **JIT)
 def contact_forces_fx(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
-                      pp_i, pp_j, pp_shear, pp_force, pp_point,
-                      pw_i, pw_w, pw_shear, pw_force, pw_point,
+                      pp_i, pp_j, pp_shear, pp_force, pp_point, pp_on,
+                      pw_i, pw_w, pw_shear, pw_force, pw_point, pw_on,
                       w_center, w_normal, w_u, w_v, w_half, w_vel, w_mat,
                       kn_tab, ks_tab, mu_tab, dt, c_mass, pp_roll, pw_roll, beta, mu_r, h_E, h_G):
     """contact_forces with the optional effects (see _contact_law_fx); pp_roll, pw_roll: rolling
@@ -311,15 +316,16 @@ def contact_forces_fx(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
         i = pp_i[k]
         j = pp_j[k]
         if _clearly_apart(s_pos, s_rad, i, j):
-            _clear_if_set(k, pp_shear, pp_force, pp_roll)
+            _clear_if_on(k, pp_on, pp_shear, pp_force, pp_roll)
             continue
         ci, cj = s_owner[i], s_owner[j]
         ov, nx, ny, nz, px, py, pz, vrx, vry, vrz = _sphere_pair(s_pos, s_rad, c_pos, c_vel, c_angvel,
                                                                i, j, ci, cj)
         if ov <= 0.0:
-            _clear_if_set(k, pp_shear, pp_force, pp_roll)
+            _clear_if_on(k, pp_on, pp_shear, pp_force, pp_roll)
             continue
         n_active += 1
+        pp_on[k] = 1
         _store_point(pp_point, k, px, py, pz)
         mi, mj = s_mat[i], s_mat[j]
         ri = s_rad[i]
@@ -336,9 +342,10 @@ def contact_forces_fx(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
         ov, nx, ny, nz, px, py, pz, vrx, vry, vrz = _sphere_wall(
             s_pos, s_rad, c_pos, c_vel, c_angvel, i, ci, w, w_center, w_normal, w_u, w_v, w_half, w_vel)
         if ov <= 0.0:
-            _clear_if_set(k, pw_shear, pw_force, pw_roll)
+            _clear_if_on(k, pw_on, pw_shear, pw_force, pw_roll)
             continue
         n_active += 1
+        pw_on[k] = 1
         _store_point(pw_point, k, px, py, pz)
         mi, mw = s_mat[i], w_mat[w]
         _contact_law_fx(nx, ny, nz, ov, vrx, vry, vrz, c_angvel[ci, 0], c_angvel[ci, 1],
@@ -385,9 +392,10 @@ def _add_load(fx, fy, fz, tx, ty, tz, f0, f1, f2, p0, p1, p2):
 
 
 @nb.njit(parallel=True, **JIT)
-def gather_clump_loads(c_pos, ce_start, ce, pp_force, pp_point, pw_force, pw_point, c_force, c_torque):
+def gather_clump_loads(c_pos, ce_start, ce, pp_force, pp_point, pw_force, pw_point, pp_on, pw_on,
+                       c_force, c_torque):
     """Sum contact forces and torques (about the centre of mass) per clump, in the fixed order of
-    its entries ce (see neighbors.clump_entries)."""
+    its entries ce (see neighbors.clump_entries); entries whose on flag is 0 carry no force."""
     P = pp_force.shape[0]
     for c in prange(c_pos.shape[0]):
         fx = fy = fz = 0.0
@@ -395,23 +403,23 @@ def gather_clump_loads(c_pos, ce_start, ce, pp_force, pp_point, pw_force, pw_poi
         X0, X1, X2 = c_pos[c, 0], c_pos[c, 1], c_pos[c, 2]
         for m in range(ce_start[c], ce_start[c + 1]):
             e = ce[m]
-            # most entries are candidates out of contact (zero force): their points are not read
+            # most entries are candidates out of contact (zero force): their rows are not read
             if e >= P:
                 k = e - P
-                if pw_force[k, 0] == 0.0 and pw_force[k, 1] == 0.0 and pw_force[k, 2] == 0.0:
+                if pw_on[k] == 0:
                     continue
                 fx, fy, fz, tx, ty, tz = _add_load(
                     fx, fy, fz, tx, ty, tz, pw_force[k, 0], pw_force[k, 1], pw_force[k, 2],
                     pw_point[k, 0] - X0, pw_point[k, 1] - X1, pw_point[k, 2] - X2)
             elif e >= 0:
-                if pp_force[e, 0] == 0.0 and pp_force[e, 1] == 0.0 and pp_force[e, 2] == 0.0:
+                if pp_on[e] == 0:
                     continue
                 fx, fy, fz, tx, ty, tz = _add_load(
                     fx, fy, fz, tx, ty, tz, pp_force[e, 0], pp_force[e, 1], pp_force[e, 2],
                     pp_point[e, 0] - X0, pp_point[e, 1] - X1, pp_point[e, 2] - X2)
             else:
                 k = -e - 1
-                if pp_force[k, 0] == 0.0 and pp_force[k, 1] == 0.0 and pp_force[k, 2] == 0.0:
+                if pp_on[k] == 0:
                     continue
                 fx, fy, fz, tx, ty, tz = _add_load(
                     fx, fy, fz, tx, ty, tz, -pp_force[k, 0], -pp_force[k, 1], -pp_force[k, 2],
@@ -564,8 +572,8 @@ def advance(n_steps, dt, gravity, alpha, damp_gravity, damp_free_flight, half_sk
             c_pos, c_quat, c_vel, c_angmom, c_angvel, c_mass, c_inertia, c_force, c_torque, c_fixed,
             c_sph_start, c_disp2, c_speed2,
             s_local, s_pos, s_ref, s_rad, s_owner, s_mat,
-            pp_i, pp_j, pp_shear, pp_force, pp_point, ce_start, ce,
-            pw_i, pw_w, pw_shear, pw_force, pw_point,
+            pp_i, pp_j, pp_shear, pp_force, pp_point, pp_on, ce_start, ce,
+            pw_i, pw_w, pw_shear, pw_force, pw_point, pw_on,
             w_center, w_normal, w_u, w_v, w_half, w_vel, w_mat, w_force, w_torque, w_force_sum,
             w_disp, kn_tab, ks_tab, mu_tab, counters,
             pp_roll, pw_roll, use_fx=False, beta=0.0, mu_r=0.0, h_E=0.0, h_G=0.0):
@@ -579,18 +587,19 @@ def advance(n_steps, dt, gravity, alpha, damp_gravity, damp_free_flight, half_sk
     for step in range(n_steps):
         if use_fx:
             counters[1] = contact_forces_fx(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
-                                            pp_i, pp_j, pp_shear, pp_force, pp_point,
-                                            pw_i, pw_w, pw_shear, pw_force, pw_point,
+                                            pp_i, pp_j, pp_shear, pp_force, pp_point, pp_on,
+                                            pw_i, pw_w, pw_shear, pw_force, pw_point, pw_on,
                                             w_center, w_normal, w_u, w_v, w_half, w_vel, w_mat,
                                             kn_tab, ks_tab, mu_tab, dt, c_mass, pp_roll, pw_roll,
                                             beta, mu_r, h_E, h_G)
         else:
             counters[1] = contact_forces(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
-                                         pp_i, pp_j, pp_shear, pp_force, pp_point,
-                                         pw_i, pw_w, pw_shear, pw_force, pw_point,
+                                         pp_i, pp_j, pp_shear, pp_force, pp_point, pp_on,
+                                         pw_i, pw_w, pw_shear, pw_force, pw_point, pw_on,
                                          w_center, w_normal, w_u, w_v, w_half, w_vel, w_mat,
                                          kn_tab, ks_tab, mu_tab, dt)
-        gather_clump_loads(c_pos, ce_start, ce, pp_force, pp_point, pw_force, pw_point, c_force, c_torque)
+        gather_clump_loads(c_pos, ce_start, ce, pp_force, pp_point, pw_force, pw_point, pp_on, pw_on,
+                           c_force, c_torque)
         if use_fx and mu_r > 0.0:
             gather_rolling_moments(ce_start, ce, pp_roll, pw_roll, c_torque)
         gather_wall_loads(pw_w, pw_force, pw_point, w_center, w_force, w_torque)

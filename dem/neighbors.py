@@ -161,6 +161,17 @@ def compact_segments(src, src_start, dst_start, dst):
             dst[k] = src[o + k - dst_start[i]]
 
 
+@nb.njit(parallel=True, **JIT)
+def mark_rows(shear, force, roll, on):
+    """on[k] = 1 where row k of shear, force or roll (each (P, 3)) is non-zero, else 0."""
+    for k in prange(on.shape[0]):
+        set_ = False
+        for a in range(3):
+            if shear[k, a] != 0.0 or force[k, a] != 0.0 or roll[k, a] != 0.0:
+                set_ = True
+        on[k] = 1 if set_ else 0
+
+
 @nb.njit(**JIT)
 def reverse_index(pp_start, pp_j, rv_start, rv_pair, fill):
     """For each sphere j, the pair indices k where it is the higher sphere, ascending in k.

@@ -204,3 +204,26 @@ def test_shear_history_survives_rebuilds_and_removal():
             seg = range(sim.pp_start[na], sim.pp_start[na + 1])
             k = [k for k in seg if sim.pp_j[k] == nb][0]
             np.testing.assert_array_equal(sim.pp_shear[k], s)
+
+
+def test_the_on_flags_mark_exactly_the_pairs_in_contact_as_contacts_come_and_go():
+    """The contact kernels read no row of a pair flagged off: after every chunk of steps (rebuilds
+    between), the pairs flagged on are the last step's contacts (a rebuild zeroes their forces and
+    keeps their shear), and an off pair's rows are zero."""
+    templates, tid, pos, q, vel, angvel, walls, mats = random_scene(4, n=60)
+    sim = Simulation(templates, tid, pos, q, walls, materials=mats, velocities=vel,
+                     angular_velocities=angvel, speed_limit=1e9)
+    sim.set_effects(rolling_friction=0.2)
+    seen_on = seen_off = 0
+    rebuilds = sim.n_rebuilds
+    for _ in range(10):
+        sim.run(40)
+        for on, rows in ((sim.pp_on, (sim.pp_shear, sim.pp_force, sim.pp_roll)),
+                         (sim.pw_on, (sim.pw_shear, sim.pw_force, sim.pw_roll))):
+            np.testing.assert_array_equal(on.astype(bool), np.any(np.hstack(rows) != 0, axis=1))
+            for r in rows:
+                assert not r[on == 0].any()
+        assert int(sim.pp_on.sum() + sim.pw_on.sum()) == sim.n_contacts
+        seen_on += int(sim.pp_on.sum())
+        seen_off += int((sim.pp_on == 0).sum())
+    assert seen_on > 50 and seen_off > 50 and sim.n_rebuilds > rebuilds

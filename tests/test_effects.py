@@ -98,7 +98,8 @@ def test_effects_kernel_with_zero_strengths_is_the_plain_law_bit_for_bit():
         f, wf = np.zeros_like(shear), np.zeros_like(wshear)
         pt, wpt = np.zeros_like(shear), np.zeros_like(wshear)
         args = (sim.s_pos, sim.s_rad, sim.s_owner, sim.s_mat, sim.c_pos, sim.c_vel, sim.c_angvel,
-                sim.pp_i, sim.pp_j, shear, f, pt, sim.pw_i, sim.pw_w, wshear, wf, wpt,
+                sim.pp_i, sim.pp_j, shear, f, pt, np.ones(len(shear), np.uint8), sim.pw_i, sim.pw_w,
+                wshear, wf, wpt, np.ones(len(wshear), np.uint8),
                 sim.w_center, sim.w_normal, sim.w_u, sim.w_v, sim.w_half, sim.w_vel, sim.w_mat,
                 sim.kn_tab, sim.ks_tab, sim.mu_tab, sim.dt)
         if fx:
