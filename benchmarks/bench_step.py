@@ -86,8 +86,8 @@ def main() -> int:
     kernels = {
         "contact_forces": lambda: K.contact_forces(
             s.s_pos, s.s_rad, s.s_owner, s.s_mat, s.c_pos, s.c_vel, s.c_angvel, s.pp_i, s.pp_j, s.pp_shear,
-            s.pp_force, s.pp_point, s.pp_on, s.pw_i, s.pw_w, s.pw_shear, s.pw_force, s.pw_point, s.pw_on, s.w_center, s.w_normal,
-            s.w_u, s.w_v, s.w_half, s.w_vel, s.w_mat, s.kn_tab, s.ks_tab, s.mu_tab, s.dt),
+            s.pp_force, s.pp_point, s.pp_on, s.pw_i, s.pw_w, s.pw_shear, s.pw_force, s.pw_point, s.pw_on,
+            s.w_center, s.w_normal, s.w_u, s.w_v, s.w_half, s.w_vel, s.w_mat, s.kn_tab, s.ks_tab, s.mu_tab, s.dt),
         "gather_clump_loads": lambda: K.gather_clump_loads(
             s.c_pos, s.ce_start, s.ce, s.pp_force, s.pp_point, s.pw_force, s.pw_point, s.pp_on, s.pw_on, s.c_force,
             s.c_torque),

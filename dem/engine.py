@@ -494,7 +494,7 @@ class Simulation:
         scratch = self._pair_room
         counts = np.empty(S, np.int64)
         NB.pair_counts(self.s_pos, self.s_rad, self.s_owner, self.c_pos, c_bound, self.c_sph_start,
-                       cp_start, cp_b, skin, counts, scratch, room_start, True)
+                       cp_start, cp_b, skin, counts, scratch, room_start)
         pp_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         pp_j = np.empty(int(pp_start[-1]), np.int64)
         NB.compact_segments(scratch, room_start, pp_start, pp_j)

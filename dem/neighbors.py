@@ -85,16 +85,16 @@ def clump_pair_counts(c_pos, c_bound, skin, dims, cell_of, cell_start, cell_item
 
 @nb.njit(parallel=True, **JIT)
 def pair_counts(s_pos, s_rad, s_owner, c_pos, c_bound, c_sph_start, cp_start, cp_b, skin, counts,
-                out_j, out_start, fill):
-    """Narrow phase: count (fill=False) or write (fill=True, into out_j at out_start) the candidate
-    partners j > i of each sphere i: spheres of the clumps paired with i's clump (cp_start, cp_b)
-    whose gap to i is below skin. Spheres are numbered clump by clump, so the segments come out
-    sorted by j."""
+                out_j, out_start):
+    """Narrow phase: write into out_j from out_start[i] (room for every sphere of the clumps paired
+    with i's clump) the candidate partners j > i of each sphere i, the spheres of those clumps
+    (cp_start, cp_b) whose gap to i is below skin, and their number into counts[i]. Spheres are
+    numbered clump by clump, so the segments come out sorted by j."""
     for i in prange(s_pos.shape[0]):
         a = s_owner[i]
         xi, yi, zi, ri = s_pos[i, 0], s_pos[i, 1], s_pos[i, 2], s_rad[i]
         n = 0
-        base = out_start[i] if fill else 0
+        base = out_start[i]
         for m in range(cp_start[a], cp_start[a + 1]):
             b = cp_b[m]
             dx = c_pos[b, 0] - xi
@@ -109,8 +109,7 @@ def pair_counts(s_pos, s_rad, s_owner, c_pos, c_bound, c_sph_start, cp_start, cp
                 dz = s_pos[j, 2] - zi
                 reach = ri + s_rad[j] + skin
                 if dx * dx + dy * dy + dz * dz < reach * reach:
-                    if fill:
-                        out_j[base + n] = j
+                    out_j[base + n] = j
                     n += 1
         counts[i] = n
 
