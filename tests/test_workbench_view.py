@@ -71,6 +71,30 @@ def test_plot_data_keeps_paper_points_apart():
     assert np.nansum(ys[0]) == pytest.approx(800.0)
 
 
+def test_the_plot_says_when_the_papers_points_come_from_another_rig_than_the_scene():
+    from dem.config import preset
+    from workbench.app import default_config, rig_note
+    quick = default_config(scene="quick")
+    note = rig_note(quick.plate_size, quick.layer_thickness, quick.box_size)
+    assert "plate 0.05 x 0.05 m, layer 40 mm" in note and "Compare trends, not magnitudes" in note
+    paper = preset("paper")
+    assert "the size of this scene" in rig_note(paper.plate_size, paper.layer_thickness, paper.box_size)
+
+
+@pytest.mark.parametrize("scene", ["quick", "tiny"])
+def test_embedded_beds_open_with_their_contacts(scene):
+    """The page opens on a bed ready to press; its last step's contact forces are saved with it, so
+    the contact count and the force chains show before the first step."""
+    from dem.engine import Simulation
+    from workbench.app import SCENES, default_config
+    sim = Simulation.load(SCENES[scene][1])
+    cfg = default_config(scene=scene)
+    assert sim.extra["config"]["layer_thickness"] == cfg.layer_thickness
+    assert sim.n_contacts > sim.n_clumps  # a settled bed: more contacts than pebbles
+    i, j, f, _ = sim.active_contacts()
+    assert len(i) > 0 and np.all(np.linalg.norm(f, axis=1) > 0)
+
+
 def test_upload_checks(tmp_path):
     png = (PHOTOS / "main.png").read_bytes()
     assert check_upload("a.png", png) == ".png"

@@ -28,6 +28,23 @@ SCENES = {
 so the page opens ready to press. 'quick' is the default; 'tiny' (16 clumps) is for tests."""
 
 
+PAPER_RIG = {"plate_size": (0.1, 0.1), "layer_thickness": 0.0885, "box_size": (0.343, 0.236)}
+
+
+def rig_note(plate_size, layer_thickness: float, box_size) -> str:
+    """The line under the plot: the paper's points are from its own rig, and how this scene differs.
+    plate_size (2,) [m], layer_thickness [m], box_size (3,) [m] of the scene."""
+    rig = PAPER_RIG
+    paper = (f"plate {rig['plate_size'][0]:g} x {rig['plate_size'][1]:g} m, layer {rig['layer_thickness'] * 1e3:g} mm, "
+             f"box {rig['box_size'][0]:g} x {rig['box_size'][1]:g} m")
+    if (np.allclose(plate_size, rig["plate_size"]) and np.isclose(layer_thickness, rig["layer_thickness"])
+            and np.allclose(box_size[:2], rig["box_size"])):
+        return f"_The paper's points are from its rig ({paper}), the size of this scene._"
+    return (f"_The paper's points are from its rig ({paper}). This scene: plate {plate_size[0]:g} x "
+            f"{plate_size[1]:g} m, layer {layer_thickness * 1e3:g} mm, box {box_size[0]:g} x {box_size[1]:g} m. "
+            "Compare trends, not magnitudes._")
+
+
 def default_config(overrides=(), scene: str = "quick"):
     from dem.config import apply_overrides, preset
     if scene not in SCENES:
@@ -100,6 +117,7 @@ class WorkbenchApp:
             self.export_button = gui.add_button("Export", hint="CSV, PNG plot, summary and VTK into the work folder")
             self.plot = self._make_plot()
             cfg = self.controller.cfg
+            self.rig_note = gui.add_markdown(rig_note(cfg.plate_size, cfg.layer_thickness, cfg.box_size))
             with gui.add_folder("Settings"):
                 self.plate_speed_slider = gui.add_slider("Plate speed [mm/s]", 0.5, 40.0, 0.1,
                                                          round(cfg.plate_velocity * 1e3, 2),
@@ -316,6 +334,9 @@ class WorkbenchApp:
                                      + " — press *Build bed*")
         else:
             self.bed_note.content = "_plate speed, friction and damping apply at the next step_"
+        note = rig_note(fr.plate_size, fr.settings.get("layer_thickness", 0.0), fr.box_size)
+        if note != self.rig_note.content:
+            self.rig_note.content = note
         n = len(fr.record.get("force_N", ()))
         if n != self._record_len:
             x, ys = self._plot_data(fr.record)
