@@ -1226,7 +1226,11 @@ class Discovery:
             self.log(f"baseline friction {mu_b:.3f}: every friction from {interval['low']:.3f} to "
                      f"{interval['high']:.3f} fits within chi-square + 4; these tests hardly depend on friction")
         elif at_bound:
-            self.log(f"baseline friction {mu_b:.3f} is at the end of the range {lo}:{hi}; widen --friction-range")
+            side = "low" if mu_b - lo < hi - mu_b else "high"
+            self.log(f"baseline friction {mu_b:.3f} is at the {side} end of the range {lo}:{hi}; "
+                     + ("widen --friction-range" if side == "high" else
+                        "a softening effect may be taken up by friction: widen --friction-range only to "
+                        "frictions the material can have"))
         if not 0.1 <= level_ratio <= 10:
             self.log(f"the measured forces are {level_ratio:.3g} times the fitted baseline's: check the force "
                      "unit (kN instead of N?) and the scene (preset, box, layer)")
@@ -1781,8 +1785,8 @@ def report_markdown(rep: dict) -> str:
                 "effect that changes the force level is fitted against an uncertain baseline (press further, "
                 "or a bed whose response depends on friction).**"
                 if b.get("friction_interval", {}).get("undetermined") else
-                " **It is at the end of the friction range: widen `--friction-range`, or an effect that only "
-                "adds strength may win for the wrong reason.**" if b.get("friction_at_range_end") else "")
+                _friction_end_warning(b["friction"], rep["settings"]["friction_range"])
+                if b.get("friction_at_range_end") else "")
              + (f" **The measured forces are {b['measured_to_model_force_ratio']:.3g} times the fitted "
                 "baseline's: check the force unit (kN instead of N?) and the scene (preset, box, layer "
                 "thickness).**" if not 0.1 <= b.get("measured_to_model_force_ratio", 1) <= 10 else ""),
@@ -1943,6 +1947,18 @@ def _disagreement_lines(rep) -> list[str]:
             lines.append(f"| {v * 1e3:.3g} | {h * 1e3:.3g} | {len(rows)} | {np.mean([r['z'] for r in rows]):+.2f} | "
                          f"{np.mean([r['residual_N'] for r in rows]):+.3g} |")
     return lines
+
+
+def _friction_end_warning(friction: float, friction_range) -> str:
+    """The report's warning for a baseline friction at an end of the range, by which end."""
+    lo, hi = friction_range
+    if friction - lo < hi - friction:
+        return (" **It is at the low end of the friction range: the baseline can be no softer there. A "
+                "softening effect (a compliant machine, soft contacts) may win for that reason, or a lower "
+                "friction may be taking one up. Widen `--friction-range` only to frictions the material can "
+                "have; a friction measured on its own (a tilting or shear test) narrows the range and settles which.**")
+    return (" **It is at the high end of the friction range: widen `--friction-range`, or an effect that "
+            "only adds strength may win for the wrong reason.**")
 
 
 def _friction_interval(b) -> str:

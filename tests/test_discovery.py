@@ -14,7 +14,7 @@ import pytest
 from dem.config import apply_overrides, preset
 from dem.discovery import (TINY_CONDITIONS, TINY_LAID_CONDITIONS, TINY_MEASURED_SEEDS, TINY_SCENE, DiscoverySettings,
                            MeasuredTest, Surrogate,
-                           _cross_correlation, _pooled_correlation, condition_config, discover, load_tests, run_name, synthesize,
+                           _cross_correlation, _friction_end_warning, _pooled_correlation, condition_config, discover, load_tests, run_name, synthesize,
                            tiny_laid_settings, tiny_settings)
 from dem.effects import EFFECTS
 from dem.errors import InputError
@@ -222,6 +222,15 @@ def test_a_reason_that_opens_with_an_effect_keeps_its_name():
     from dem.discovery import _sentence
     assert _sentence("wall_friction scored best on the surrogate") == "`wall_friction` scored best on the surrogate"
     assert _sentence("the baseline fits within the noise") == "The baseline fits within the noise"
+
+
+def test_a_baseline_at_an_end_of_the_friction_range_is_warned_of_by_which_end():
+    """At the low end the baseline can be no softer, so a softening effect may win for that reason, and a
+    wider range lets friction take one up; at the high end a strengthening effect may win."""
+    low = _friction_end_warning(0.2, (0.2, 0.6))
+    assert "low end" in low and "softening effect" in low and "frictions the material can have" in low
+    high = _friction_end_warning(0.6, (0.2, 0.6))
+    assert "high end" in high and "only adds strength" in high and "softening" not in high
 
 
 def test_pooled_correlation_recovers_an_equicorrelated_scatter():
