@@ -1226,7 +1226,7 @@ class Discovery:
             self.log(f"baseline friction {mu_b:.3f}: every friction from {interval['low']:.3f} to "
                      f"{interval['high']:.3f} fits within chi-square + 4; these tests hardly depend on friction")
         elif at_bound:
-            side = "low" if mu_b - lo < hi - mu_b else "high"
+            side = _friction_end(mu_b, s.friction_range)
             self.log(f"baseline friction {mu_b:.3f} is at the {side} end of the range {lo}:{hi}; "
                      + ("widen --friction-range" if side == "high" else
                         "a softening effect may be taken up by friction: widen --friction-range only to "
@@ -1949,10 +1949,15 @@ def _disagreement_lines(rep) -> list[str]:
     return lines
 
 
+def _friction_end(friction: float, friction_range) -> str:
+    """Which end of the friction range (lo, hi) a friction is nearer: "low" or "high"."""
+    lo, hi = friction_range
+    return "low" if friction - lo < hi - friction else "high"
+
+
 def _friction_end_warning(friction: float, friction_range) -> str:
     """The report's warning for a baseline friction at an end of the range, by which end."""
-    lo, hi = friction_range
-    if friction - lo < hi - friction:
+    if _friction_end(friction, friction_range) == "low":
         return (" **It is at the low end of the friction range: the baseline can be no softer there. A "
                 "softening effect (a compliant machine, soft contacts) may win for that reason, or a lower "
                 "friction may be taking one up. Widen `--friction-range` only to frictions the material can "

@@ -6,6 +6,7 @@ newest Frame at up to ``rate_hz`` and sends it inside ``server.atomic()``.
 """
 from __future__ import annotations
 
+import functools
 import json
 import os
 import threading
@@ -28,17 +29,20 @@ SCENES = {
 so the page opens ready to press. 'quick' is the default; 'tiny' (16 clumps) is for tests."""
 
 
-PAPER_RIG = {"plate_size": (0.1, 0.1), "layer_thickness": 0.0885, "box_size": (0.343, 0.236)}
+@functools.lru_cache(maxsize=1)
+def _paper_rig():
+    """(plate_size (2,), layer_thickness, box_size (3,)) [m] of the paper preset: the rig of the paper's points."""
+    from dem.config import preset
+    c = preset("paper")
+    return tuple(c.plate_size), float(c.layer_thickness), tuple(c.box_size)
 
 
 def rig_note(plate_size, layer_thickness: float, box_size) -> str:
     """The line under the plot: the paper's points are from its own rig, and how this scene differs.
     plate_size (2,) [m], layer_thickness [m], box_size (3,) [m] of the scene."""
-    rig = PAPER_RIG
-    paper = (f"plate {rig['plate_size'][0]:g} x {rig['plate_size'][1]:g} m, layer {rig['layer_thickness'] * 1e3:g} mm, "
-             f"box {rig['box_size'][0]:g} x {rig['box_size'][1]:g} m")
-    if (np.allclose(plate_size, rig["plate_size"]) and np.isclose(layer_thickness, rig["layer_thickness"])
-            and np.allclose(box_size[:2], rig["box_size"])):
+    plate, layer, box = _paper_rig()
+    paper = f"plate {plate[0]:g} x {plate[1]:g} m, layer {layer * 1e3:g} mm, box {box[0]:g} x {box[1]:g} m"
+    if np.allclose(plate_size, plate) and np.isclose(layer_thickness, layer) and np.allclose(box_size[:2], box[:2]):
         return f"_The paper's points are from its rig ({paper}), the size of this scene._"
     return (f"_The paper's points are from its rig ({paper}). This scene: plate {plate_size[0]:g} x "
             f"{plate_size[1]:g} m, layer {layer_thickness * 1e3:g} mm, box {box_size[0]:g} x {box_size[1]:g} m. "
