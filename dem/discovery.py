@@ -121,7 +121,9 @@ def design_settings(design: str = "default", scored_porosity: bool = False) -> "
 
 @dataclass(frozen=True)
 class DiscoverySettings:
-    """How hard the workflow looks. friction_range: (lo, hi) of the baseline friction; levels:
+    """How hard the workflow looks. friction_range: (lo, hi) of the baseline friction (lo == hi: a
+    friction measured on its own, kept fixed: the baseline is then not calibrated and each candidate
+    fits its strength alone); levels:
     effect -> strengths of its design (rig_compliance needs none); noise_seeds: extra packing seeds
     for the simulation's scatter; bins: residual bins per test over displacement."""
 
@@ -144,9 +146,10 @@ class DiscoverySettings:
 
     def check(self) -> "DiscoverySettings":
         lo, hi = self.friction_range
-        if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo < hi):
-            raise InputError(f"friction range {lo}:{hi}: need 0 <= LO < HI")
-        if self.friction_levels < 2:
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo <= hi):
+            raise InputError(f"friction range {lo}:{hi}: need 0 <= LO <= HI (LO = HI: a friction measured "
+                             "on its own, kept fixed)")
+        if not self.fixed_friction and self.friction_levels < 2:
             raise InputError("friction levels: need at least 2")
         for name in self.effects:
             if name not in EFFECTS:
@@ -176,7 +179,15 @@ class DiscoverySettings:
         return self
 
     @property
+    def fixed_friction(self) -> bool:
+        """Whether the friction is given (measured on its own) rather than calibrated."""
+        return self.friction_range[0] == self.friction_range[1]
+
+    @property
     def frictions(self) -> np.ndarray:
+        """The design's baseline frictions: one when the friction is fixed."""
+        if self.fixed_friction:
+            return np.round(np.array([float(self.friction_range[0])]), 6)
         return np.round(np.linspace(*self.friction_range, self.friction_levels), 6)
 
 
@@ -352,6 +363,8 @@ class Surrogate:
 
     def _friction_weight(self, friction: float) -> tuple[int, float]:
         fr = self._friction_list
+        if len(fr) == 1:  # a fixed friction: one row
+            return 0, 0.0
         x = min(max(friction, fr[0]), fr[-1])
         k = min(max(bisect_left(fr, x) - 1, 0), len(fr) - 2)
         return k, (x - fr[k]) / (fr[k + 1] - fr[k])
@@ -368,7 +381,8 @@ class Surrogate:
         k, w = self._friction_weight(friction)
         log = self.log_scale(rows)
         a = self._row_value(rows, k, strength, log, 1)
-        b = self._row_value(rows, k + 1, strength, log, 1)
+        k1 = min(k + 1, len(self.frictions) - 1)
+        b = self._row_value(rows, k1, strength, log, 1)
         forces = []
         for t, g, ya, yb in zip(self.tests, self.grids, a, b):
             f = np.sinh((1 - w) * ya + w * yb) * self.scale
@@ -379,9 +393,9 @@ class Surrogate:
             else:
                 forces.append(np.interp(t.d, g, f))
         phi = ((1 - w) * self._row_value(rows, k, strength, log, 2)
-               + w * self._row_value(rows, k + 1, strength, log, 2))
+               + w * self._row_value(rows, k1, strength, log, 2))
         share = ((1 - w) * self._row_value(rows, k, strength, log, 3)
-                 + w * self._row_value(rows, k + 1, strength, log, 3))
+                 + w * self._row_value(rows, k1, strength, log, 3))
         for arr in (*forces, phi, share):
             arr.setflags(write=False)
         got = self._predicted[key] = (forces, phi, share)
@@ -583,7 +597,7 @@ class Discovery:
             base_names = {run_name(c) for c in base_cfgs}
             fx_cfgs = [c for _, c in fx]
             todo = self._plan_of(base_cfgs + fx_cfgs)
-            self.log(f"design: baseline {len(s.frictions)} frictions x {len(seeds)} packings x {n} tests, effects "
+            self.log(f"design: baseline {len(s.frictions)} friction{'s' if len(s.frictions) > 1 else ''} x {len(seeds)} packings x {n} tests, effects "
                      f"{len(plan)} points x {len(fx_seeds)} packings x {n} tests: {todo['presses']} distinct "
                      f"presses, {todo['presses_to_run']} still to run, {todo['beds_to_lay']} beds still to lay; "
                      f"at least {todo['later_presses']} presses after the design")
@@ -945,6 +959,8 @@ class Discovery:
         measurements, or a reference prediction: see score)."""
         from scipy.optimize import minimize, minimize_scalar
         lo, hi = self.s.friction_range
+        if model is None and self.s.fixed_friction:
+            return float(lo), 0.0, float(self.score(sur, None, lo, 0.0, which, reference))
         if model is None:
             grid = np.linspace(lo, hi, 81)
             vals = [self.score(sur, None, m, 0.0, which, reference) for m in grid]
@@ -957,6 +973,15 @@ class Discovery:
         plo, phi, log = self._strength_bounds(sur, model)
         to_p = (lambda u: math.exp(u)) if log else (lambda u: u)
         ulo, uhi = (math.log(plo), math.log(phi)) if log else (plo, phi)
+        if self.s.fixed_friction:  # the strength alone
+            us = np.linspace(ulo, uhi, 41)
+            vals = [self.score(sur, model, lo, to_p(u), which, reference) for u in us]
+            j = int(np.argmin(vals))
+            r = minimize_scalar(lambda u: self.score(sur, model, lo, to_p(u), which, reference), method="bounded",
+                                bounds=(us[max(j - 1, 0)], us[min(j + 1, len(us) - 1)]), options={"xatol": 1e-6})
+            if r.fun <= vals[j]:
+                return float(lo), float(to_p(r.x)), float(r.fun)
+            return float(lo), float(to_p(us[j])), float(vals[j])
         mus = np.linspace(lo, hi, 21)
         us = np.linspace(ulo, uhi, 21)
         vals = np.array([[self.score(sur, model, m, to_p(u), which, reference) for u in us] for m in mus])
@@ -1055,7 +1080,7 @@ class Discovery:
         still leave a chi-square delta_chi2(s); the effect is detectable where that exceeds the AIC
         margin plus the penalty of its extra parameter. Strengths over the design's range."""
         lo, hi = self.s.friction_range
-        mus = np.linspace(lo, hi, 41)
+        mus = np.unique(np.linspace(lo, hi, 41))
         base = [(sur.predict(None, m), sur.predict_porosity(None, m), sur.predict_share(None, m)) for m in mus]
         grid = self._strength_grid(sur, model, points)
         threshold = self.s.aic_margin + 2.0
@@ -1088,6 +1113,8 @@ class Discovery:
         mus, refined by a bounded search between its neighbours."""
         from scipy.optimize import minimize_scalar
         vals = [self.score(sur, model, m, param) for m in mus]
+        if len(mus) == 1:  # a fixed friction
+            return float(vals[0])
         i = int(np.argmin(vals))
         lo, hi = mus[max(i - 1, 0)], mus[min(i + 1, len(mus) - 1)]
         r = minimize_scalar(lambda m: self.score(sur, model, m, param), method="bounded", bounds=(lo, hi),
@@ -1102,7 +1129,7 @@ class Discovery:
         ends refined between grid points by root finding; edge: the range reaches an end of it."""
         from scipy.optimize import brentq
         lo, hi = self.s.friction_range
-        mus = np.linspace(lo, hi, points)
+        mus = np.unique(np.linspace(lo, hi, points))
         grid = self._strength_grid(sur, model, points - 1 if model == RIG else points)
         if model == RIG:  # and a rigid machine
             grid = np.concatenate([[0.0], grid])
@@ -1145,9 +1172,11 @@ class Discovery:
         if weakest < 0.1 or strongest > 10:
             factor = weakest if weakest < 0.1 else strongest
             end = f"friction {lo:g}, the weakest" if weakest < 0.1 else f"friction {hi:g}, the strongest"
+            where = (f"the fixed friction {lo:g}" if self.s.fixed_friction else
+                     f"{end} of --friction-range {lo:g}:{hi:g}")
             raise InputError(
-                f"{self.source}: the measured forces are {factor:.3g} times the model's at {end} of "
-                f"--friction-range {lo:g}:{hi:g}; no fit can bridge that. Check the force unit (kN instead of "
+                f"{self.source}: the measured forces are {factor:.3g} times the model's at {where}; no fit can "
+                "bridge that. Check the force unit (kN instead of "
                 "N? force_N is in newtons) and the scene (preset or config: box, plate, layer, stiffness). "
                 f"The design's runs are kept in {self.runs_dir} for the corrected file.")
 
@@ -1213,9 +1242,10 @@ class Discovery:
                  f"{noise['measurement_sigma_N']:.3g} N per sample")
         # baseline
         mu_b, _, chi_b = self._fit(sur, None)
-        dof_b = max(n_bins - 1, 1)
+        k_b = 0 if s.fixed_friction else 1  # the baseline's fitted parameters: its friction, unless given
+        dof_b = max(n_bins - k_b, 1)
         p_b = float(chi2_dist.sf(chi_b, dof_b))
-        aic_b = self._aic(chi_b, 1, n_bins)
+        aic_b = self._aic(chi_b, k_b, n_bins)
         loo_b = self._loo(sur, None)
         lo, hi = s.friction_range
         at_bound = self._at_friction_end(mu_b)
@@ -1234,19 +1264,21 @@ class Discovery:
         if not 0.1 <= level_ratio <= 10:
             self.log(f"the measured forces are {level_ratio:.3g} times the fitted baseline's: check the force "
                      "unit (kN instead of N?) and the scene (preset, box, layer)")
-        baseline = {"friction": mu_b, "friction_at_range_end": at_bound, "friction_interval": interval,
+        baseline = {"friction": mu_b, "friction_fixed": s.fixed_friction, "friction_at_range_end": at_bound,
+                    "friction_interval": interval,
                     "measured_to_model_force_ratio": level_ratio,
                     "chi2": chi_b, "dof": dof_b, "p_value": p_b, "aic": aic_b,
                     "loo_chi2": loo_b, "rmse_surrogate_N": self.rmse(pred_b)}
-        self.log(f"baseline: friction {mu_b:.3f}, chi2 {chi_b:.1f} on {dof_b} dof (p = {p_b:.2g})")
+        self.log(f"baseline: friction {mu_b:.3f}{' (fixed)' if s.fixed_friction else ''}, chi2 {chi_b:.1f} on "
+                 f"{dof_b} dof (p = {p_b:.2g})")
         cands = []
         for e in self.candidates:
             m, p, c2 = self._fit(sur, e)
-            aic = self._aic(c2, 2, n_bins)
+            aic = self._aic(c2, k_b + 1, n_bins)
             loo = self._loo(sur, e)
             strength = (1.0 / p if p > 0 else math.inf) if e == RIG else p
             cands.append({"effect": e, "strength": strength, "strength_unit": EFFECTS[e][1], "friction": m,
-                          "chi2": c2, "dof": max(n_bins - 2, 1), "aic": aic, "delta_aic": aic_b - aic,
+                          "chi2": c2, "dof": max(n_bins - k_b - 1, 1), "aic": aic, "delta_aic": aic_b - aic,
                           "loo_chi2": loo, "rmse_surrogate_N": self.rmse(sur.predict(e, m, p)),
                           "strength_range": self._interval(sur, e, c2, p),
                           "fit_on_design_edge": self._on_design_edge(sur, e, p),
@@ -1428,7 +1460,8 @@ class Discovery:
                        "base_share_improved": None if imp_share is None else _float(imp_share[k])}
                       for k, t in enumerate(tests)],
             "runs": len(self.used),
-            "settings": {"friction_range": list(s.friction_range), "friction_levels": s.friction_levels,
+            "settings": {"friction_range": list(s.friction_range), "friction_fixed": s.fixed_friction,
+                         "friction_levels": len(s.frictions),
                          "effects": list(self.candidates), "levels": {k: list(v) for k, v in self.levels.items()
                                                                     if k in self.candidates},
                          "noise_seeds": s.noise_seeds, "design_seeds": s.design_seeds,
@@ -1779,8 +1812,11 @@ def report_markdown(rep: dict) -> str:
              *[f"- **Warning:** {w}." for w in rep.get("warnings", [])], *([""] if rep.get("warnings") else []),
              f"- Gap (RMSE over all tests, real runs): {rep['gap_before']:.4g} N before, "
              f"{rep['gap_after']:.4g} N after.",
-             f"- Baseline: friction {b['friction']:.3f}, chi-square {b['chi2']:.1f} on {b['dof']} bins "
-             f"(p = {b['p_value']:.3g}); frictions within chi-square + 4: {_friction_interval(b)}."
+             (f"- Baseline: friction {b['friction']:.3f}, fixed (`--friction`: measured on its own, not "
+              f"calibrated to these tests; every candidate keeps it and fits its strength alone), chi-square "
+              f"{b['chi2']:.1f} on {b['dof']} bins (p = {b['p_value']:.3g})." if b.get("friction_fixed") else
+              f"- Baseline: friction {b['friction']:.3f}, chi-square {b['chi2']:.1f} on {b['dof']} bins "
+              f"(p = {b['p_value']:.3g}); frictions within chi-square + 4: {_friction_interval(b)}.")
              + (" **These tests hardly depend on friction: the friction is not calibrated by them, and an "
                 "effect that changes the force level is fitted against an uncertain baseline (press further, "
                 "or a bed whose response depends on friction).**"

@@ -290,6 +290,58 @@ def test_the_machines_compliance_is_bounded_by_the_force_rise_above_the_seating_
     assert disc._fit_bounds_rig() == pytest.approx(2e-3 / 100.0)
     assert disc._strength_bounds(None, "rig_compliance") == (0.0, pytest.approx(2e-5), False)
 
+def test_a_fixed_friction_keeps_the_baseline_and_fits_each_candidates_strength_alone(tmp_path):
+    """A friction measured on its own (friction range LO = HI): the design has one friction row, the
+    baseline is not fitted (no free parameter), and a candidate fits its strength alone, at that
+    friction: here rolling resistance between design points 0 (40 N/mm) and 1 (60 N/mm) against
+    measurements of 50 N/mm."""
+    from dem.discovery import Discovery
+    cfg = apply_overrides(preset("quick"), list(TINY_SCENE)).check()
+    d = np.linspace(0.05, 2.0, 40)
+    tests = [MeasuredTest(n, v, 0.06, d, 50 * d) for n, v in zip("AB", (0.2, 0.5))]
+    settings = tiny_settings(use_porosity=False, bins=4, friction_range=(0.4, 0.4))
+    assert settings.fixed_friction and list(settings.frictions) == [0.4]
+    disc = Discovery(cfg, tests, settings, tmp_path, log=lambda m: None)
+    disc.rho = 0.0
+    disc._set_weights([np.full(4, 2.0)] * 2, [np.full(4, 0.5)] * 2)
+    sur = Surrogate(tests, settings.frictions, 100, force_scale=0.05)
+    grid = np.linspace(0, 2.2, 100)
+    sur.add(None, 0, 0.0, [(grid, 40 * grid)] * 2)
+    sur.add("rolling_resistance", 0, 0.0, [(grid, 40 * grid)] * 2)
+    sur.add("rolling_resistance", 0, 1.0, [(grid, 60 * grid)] * 2)
+    assert np.allclose(sur.predict(None, 0.25)[0], 40 * d) and np.allclose(sur.predict(None, 0.7)[0], 40 * d)
+    mu, p, c2 = disc._fit(sur, None)
+    assert (mu, p) == (0.4, 0.0) and c2 == pytest.approx(disc.score(sur, None, 0.4, 0.0)) and c2 > 100
+    mu, p, c2 = disc._fit(sur, "rolling_resistance")
+    assert mu == 0.4 and 0.45 < p < 0.56 and c2 < 1.0
+    assert np.allclose(sur.predict("rolling_resistance", mu, p)[0], 50 * d, rtol=5e-3)
+    r = disc._interval(sur, "rolling_resistance", c2, p)
+    assert r["low"] < p < r["high"] and r["high"] - r["low"] < 0.2 and not r["reaches_design_edge"]
+    # the friction interval of a fixed friction is that friction
+    fr = disc._friction_interval(sur, 0.4, disc.score(sur, None, 0.4, 0.0))
+    assert (fr["low"], fr["high"], fr["undetermined"]) == (0.4, 0.4, False)
+
+
+def test_a_fixed_friction_from_the_command_line(capsys, tmp_path):
+    import argparse
+
+    from workbench.discover_commands import register, settings_from_args
+    from workbench.discover_panel import parse_friction_range
+    ap = argparse.ArgumentParser()
+    register(ap.add_subparsers())
+    base = ["discover", "--measured", "m.csv", "--preset", "tiny", "--out", "o"]
+    s = settings_from_args(ap.parse_args(base + ["--friction", "0.4"]))
+    assert s.friction_range == (0.4, 0.4) and s.fixed_friction and list(s.frictions) == [0.4]
+    assert parse_friction_range("0.35") == (0.35, 0.35) and parse_friction_range("0.2:0.6") == (0.2, 0.6)
+    p = _write(tmp_path, _good_rows())
+    for extra, needle in ((["--friction", "0.4", "--friction-range", "0.2:0.6"], "give one"),
+                          (["--friction", "-0.1"], "--friction -0.1: need a friction coefficient >= 0"),
+                          (["--friction-range", "0.4:0.4"], "give a friction measured on its own as --friction 0.4")):
+        rc = main(["discover", "--measured", str(p), "--preset", "quick", "--out", str(tmp_path / "o")] + extra)
+        err = capsys.readouterr().err
+        assert rc == 2 and needle in err and "Traceback" not in err, (extra, err)
+
+
 def test_surrogate_interpolates_the_bed_porosity_over_friction_and_strength():
     from dem.discovery import MeasuredTest
     d = np.linspace(0.02, 2.0, 50)
@@ -1021,17 +1073,17 @@ def test_a_machine_hidden_in_a_laid_file_is_verified_on_the_designs_own_packings
     assert f"| rig_compliance | {', '.join(map(str, design))} (the design's) |" in md
     assert "tests at a second, clearly different thickness separate the two" in md  # one layer here
 
-def _discover_floored(laid_scene, effects, tag):
+def _discover_floored(laid_scene, effects, tag, settings=LAID_SETTINGS, out_tag=None):
     """A laid file whose tests give the box floor's load too (base_force_N)."""
     cfg, root = laid_scene
     csv = synthesize(cfg, TINY_LAID_CONDITIONS, root / f"measured_floored_{tag}.csv", effects=effects,
                      seed=TINY_MEASURED_SEEDS, noise=0.02, runs_dir=root / "runs", beds_dir=root / "beds",
                      log=lambda m: None, base_force=True)
     assert "base_force_N" in csv.read_text().splitlines()[0]
-    rep = discover(cfg, csv, root / f"out_floored_{tag}", LAID_SETTINGS, runs_dir=root / "runs",
-                   beds_dir=root / "beds", log=lambda m: None)
+    out = root / f"out_floored_{out_tag or tag}"
+    rep = discover(cfg, csv, out, settings, runs_dir=root / "runs", beds_dir=root / "beds", log=lambda m: None)
     assert rep["base_share"]["tests"] == len(TINY_LAID_CONDITIONS) * len(TINY_MEASURED_SEEDS)
-    md = (root / f"out_floored_{tag}" / "report.md").read_text()
+    md = (out / "report.md").read_text()
     assert "Floor share (the box floor's load over the plate force" in md and "Floor share gap (RMSE, real runs)" in md
     assert ("| floor share gap |" in md) == bool(rep["verification"])
     return rep
@@ -1060,6 +1112,27 @@ def test_the_floors_load_tells_rough_side_walls_from_rolling_resistance(laid_sce
         assert rep["base_share"]["measured_mean"] < rep["base_share"]["baseline_surrogate"] - 0.05
     else:
         assert abs(rep["base_share"]["measured_mean"] - rep["base_share"]["baseline_surrogate"]) < 0.03
+
+
+def test_a_friction_measured_on_its_own_recovers_the_side_walls_within_30_percent(laid_scene):
+    """The friction given (the scene's 0.4, as a tilting or shear test measures it) instead of
+    calibrated: the side walls hidden in a laid file with floor loads are named and recovered within
+    30 % (-14, +14 and +24 % on the study's three files; within a factor of 2 with the friction
+    calibrated, where the pebbles' friction trades against the walls' in the floor's share). On this
+    file rolling resistance is declared indistinguishable, as the test of the calibrated case allows.
+    The force gap is not halved: the packings' own draw dominates it (docs/discovery.md, session 20)."""
+    from dataclasses import replace
+    rep = _discover_floored(laid_scene, {"wall_friction": 1.0}, "wall_friction",
+                            replace(LAID_SETTINGS, friction_range=(0.4, 0.4)), out_tag="walls_fixed_friction")
+    b = rep["baseline"]
+    assert b["friction_fixed"] and b["friction"] == 0.4 and rep["settings"]["friction_fixed"]
+    assert all(c["friction"] == 0.4 and c["dof"] == b["dof"] - 1 for c in rep["candidates"])
+    assert rep["missing_effect"] == "wall_friction", json.dumps(rep["candidates"], indent=1)[:2000]
+    assert rep["strength"] == pytest.approx(1.0, rel=0.3)
+    assert rep["porosity_gap_after"] <= 0.5 * rep["porosity_gap_before"]
+    assert rep["base_share_gap_after"] <= 0.5 * rep["base_share_gap_before"]
+    md = (laid_scene[1] / "out_floored_walls_fixed_friction" / "report.md").read_text()
+    assert "Baseline: friction 0.400, fixed (`--friction`: measured on its own" in md
 
 
 def test_a_laid_control_with_floor_loads_answers_none(laid_scene):

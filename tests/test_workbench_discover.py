@@ -94,7 +94,10 @@ def test_upload_checks_and_errors_shown_in_page(server, tmp_path):
         assert panel.tests_box.visible and "| A | 5 | 30 | 8 |" in panel.tests_box.content
         # bad settings: shown, nothing queued
         panel.friction_range.value = "0.6:0.2"
-        assert panel.run() is False and "need 0 &lt;= LO &lt; HI" in panel.error_box.content
+        assert panel.run() is False and "need 0 &lt;= LO &lt;= HI" in panel.error_box.content
+        panel.friction_range.value = "0.4"  # one friction, measured on its own: kept fixed
+        _, s = panel.settings()
+        assert s.fixed_friction and list(s.frictions) == [0.4]
         panel.friction_range.value = "abc"
         assert panel.run() is False and "expected LO:HI" in panel.error_box.content
     finally:

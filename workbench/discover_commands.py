@@ -6,6 +6,8 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 from dem.errors import InputError
 
 from .dem_commands import _add_config_args, _log, _out_dir, _parse_range, _resolve
@@ -42,6 +44,17 @@ def parse_strengths(text: str) -> list[tuple[str, float]]:
 DESIGNS = ("default", "tiny")
 
 
+def _friction_range(text: str) -> tuple[float, float]:
+    """--friction-range LO:HI; LO = HI is pointed to --friction."""
+    try:
+        lo, hi = (float(x) for x in text.split(":"))
+    except ValueError:
+        raise InputError(f"--friction-range {text!r}: expected LO:HI, e.g. 0.2:0.6") from None
+    if lo == hi:
+        raise InputError(f"--friction-range {text}: LO = HI; give a friction measured on its own as --friction {lo:g}")
+    return _parse_range(text)
+
+
 def settings_from_args(args, tests=None):
     """DiscoverySettings from the command line: the --design's settings (default: DiscoverySettings'
     own; tiny: the tiny scene's, dem.discovery.tiny_settings, or tiny_laid_settings when the
@@ -54,7 +67,16 @@ def settings_from_args(args, tests=None):
     def given(value, default):
         return default if value is None else value
 
-    return replace(base, friction_range=_parse_range(args.friction_range) if args.friction_range else base.friction_range,
+    friction_range = _friction_range(args.friction_range) if args.friction_range else base.friction_range
+    fixed = getattr(args, "friction", None)
+    if fixed is not None:
+        if args.friction_range:
+            raise InputError("--friction and --friction-range: give one (--friction fixes a friction measured on "
+                             "its own; --friction-range calibrates it)")
+        if not (np.isfinite(fixed) and fixed >= 0):
+            raise InputError(f"--friction {fixed:g}: need a friction coefficient >= 0")
+        friction_range = (float(fixed), float(fixed))
+    return replace(base, friction_range=friction_range,
                    friction_levels=given(args.friction_levels, base.friction_levels), effects=effects,
                    levels={**base.levels, **parse_levels(args.levels)},
                    noise_seeds=given(args.noise_seeds, base.noise_seeds),
@@ -181,6 +203,10 @@ def register(sub) -> None:
                         "over 0.2-0.6, one packing, 3 levels per effect) or tiny (the tiny scene's: 4 frictions, "
                         "3 packings, its levels; with scored porosities 5 frictions over 0.1-0.6; docs/discovery.md)")
     p.add_argument("--friction-range", default=None, help="LO:HI of the baseline friction (default 0.2:0.6)")
+    p.add_argument("--friction", type=float, default=None,
+                   help="a friction measured on its own (tilting or shear test): kept fixed, not calibrated; "
+                        "the candidates fit their strength alone, so an effect that moves the force level is "
+                        "not taken up by the friction")
     p.add_argument("--friction-levels", type=int, default=None, help="friction values of the design (default 5)")
     p.add_argument("--noise-seeds", type=int, default=None, help="extra packing seeds for the scatter (default 2)")
     p.add_argument("--design-seeds", type=int, default=None,

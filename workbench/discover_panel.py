@@ -63,11 +63,17 @@ def save_csv_upload(folder: Path, name: str, content: bytes) -> Path:
 
 
 def parse_friction_range(text: str) -> tuple[float, float]:
+    """'LO:HI' -> (lo, hi); one number, a friction measured on its own, -> (f, f): kept fixed."""
     try:
-        lo, hi = (float(x) for x in text.replace(",", ":").split(":"))
+        values = [float(x) for x in text.replace(",", ":").split(":")]
     except ValueError:
-        raise InputError(f"friction range {text!r}: expected LO:HI, e.g. 0.2:0.6") from None
-    return lo, hi
+        values = []
+    if len(values) == 1:
+        return values[0], values[0]
+    if len(values) != 2:
+        raise InputError(f"friction range {text!r}: expected LO:HI, e.g. 0.2:0.6, or one measured friction, "
+                         "e.g. 0.4")
+    return values[0], values[1]
 
 
 def scene_config(scene: str, laid: bool = False):
@@ -197,7 +203,8 @@ class DiscoverPanel:
                                            "bed poured with friction and little damping, effects on while "
                                            "it is laid (dashpots show in its porosity)")
         self.friction_range = gui.add_text("Friction range", "0.2:0.6", hint="LO:HI of the baseline friction "
-                                           "(follows the scene's design until edited)")
+                                           "(follows the scene's design until edited), or one friction "
+                                           "measured on its own, kept fixed")
         self._suggested_range = self.friction_range.value
         self.noise_seeds = gui.add_number("Noise seeds", 2, min=1, max=10, step=1,
                                           hint="extra packing seeds for the simulation's scatter")
