@@ -58,7 +58,8 @@ def main() -> None:
                          "model gets that many minus one more")
     ap.add_argument("--effect-seeds", type=int, default=None,
                     help="packings every effect level is pressed on (the first of the design's; default: all)")
-    ap.add_argument("--friction-range", default=None, help="LO:HI of the baseline friction (default: the design's)")
+    ap.add_argument("--friction-range", default=None, help="LO:HI of the baseline friction (default: the design's); LO = HI: "
+                         "a friction measured on its own, kept fixed (discover --friction)")
     ap.add_argument("--friction-levels", type=int, default=None, help="frictions of the design (default: the design's)")
     ap.add_argument("--set", action="append", default=[],
                     help="override of the tiny scene, key=value (a larger bed: box_size, plate_size, ...)")

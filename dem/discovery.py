@@ -1997,7 +1997,8 @@ def _friction_end_warning(friction: float, friction_range) -> str:
         return (" **It is at the low end of the friction range: the baseline can be no softer there. A "
                 "softening effect (a compliant machine, soft contacts) may win for that reason, or a lower "
                 "friction may be taking one up. Widen `--friction-range` only to frictions the material can "
-                "have; a friction measured on its own (a tilting or shear test) narrows the range and settles which.**")
+                "have; a friction measured on its own (a tilting or shear test) narrows the range, or is given as "
+                "`--friction` and kept fixed.**")
     return (" **It is at the high end of the friction range: widen `--friction-range`, or an effect that "
             "only adds strength may win for the wrong reason.**")
 

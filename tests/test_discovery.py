@@ -229,6 +229,7 @@ def test_a_baseline_at_an_end_of_the_friction_range_is_warned_of_by_which_end():
     wider range lets friction take one up; at the high end a strengthening effect may win."""
     low = _friction_end_warning(0.2, (0.2, 0.6))
     assert "low end" in low and "softening effect" in low and "frictions the material can have" in low
+    assert "`--friction` and kept fixed" in low
     high = _friction_end_warning(0.6, (0.2, 0.6))
     assert "high end" in high and "only adds strength" in high and "softening" not in high
 
