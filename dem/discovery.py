@@ -1812,7 +1812,7 @@ def report_markdown(rep: dict) -> str:
              *[f"- **Warning:** {w}." for w in rep.get("warnings", [])], *([""] if rep.get("warnings") else []),
              f"- Gap (RMSE over all tests, real runs): {rep['gap_before']:.4g} N before, "
              f"{rep['gap_after']:.4g} N after.",
-             (f"- Baseline: friction {b['friction']:.3f}, fixed (`--friction`: measured on its own, not "
+             (f"- Baseline: friction {b['friction']:.3f}, fixed (given as measured on its own, not "
               f"calibrated to these tests; every candidate keeps it and fits its strength alone), chi-square "
               f"{b['chi2']:.1f} on {b['dof']} bins (p = {b['p_value']:.3g})." if b.get("friction_fixed") else
               f"- Baseline: friction {b['friction']:.3f}, chi-square {b['chi2']:.1f} on {b['dof']} bins "

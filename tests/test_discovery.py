@@ -1133,7 +1133,7 @@ def test_a_friction_measured_on_its_own_recovers_the_side_walls_within_30_percen
     assert rep["porosity_gap_after"] <= 0.5 * rep["porosity_gap_before"]
     assert rep["base_share_gap_after"] <= 0.5 * rep["base_share_gap_before"]
     md = (laid_scene[1] / "out_floored_walls_fixed_friction" / "report.md").read_text()
-    assert "Baseline: friction 0.400, fixed (`--friction`: measured on its own" in md
+    assert "Baseline: friction 0.400, fixed (given as measured on its own" in md
 
 
 def test_a_laid_control_with_floor_loads_answers_none(laid_scene):

@@ -359,6 +359,9 @@ def test_the_answer_names_a_tie_and_marks_a_fit_on_its_design_edge(tmp_path):
     assert "Missing effect: `rig_compliance`" in text and "8.83e+04 k_rig [N/m]" in text
     assert "as close: `hertz_contact` (fit on its design edge)" in text and "`rig_compliance` (fit" not in text
     assert "porosity gap" not in text  # a file without porosities
+    assert "friction 0.410 (baseline 0.350)" in text
+    fixed = answer_markdown({**rep, "friction_with_effect": 0.4, "settings": {"friction_fixed": True}}, tmp_path)
+    assert "friction 0.400 (fixed)" in fixed and "(baseline" not in fixed  # a friction measured on its own
     text = answer_markdown({**rep, "porosity_gap_before": 0.0362, "porosity_gap_after": 0.0041}, tmp_path)
     assert "porosity gap **0.0362 → 0.0041**" in text and "floor share gap" not in text
     text = answer_markdown({**rep, "base_share_gap_before": 0.2183, "base_share_gap_after": 0.0848}, tmp_path)

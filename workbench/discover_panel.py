@@ -128,10 +128,14 @@ def answer_markdown(rep: dict, out: Path) -> str:
         close = (" · as close: " + ", ".join(f"`{c['effect']}`" + (" (fit on its design edge)" if c.get("fit_on_design_edge") else "")
                                              for c in tie["contenders"]
                                              if c["effect"] != rep["missing_effect"])) if tie else ""
+        fixed = (rep.get("settings") or {}).get("friction_fixed")
         head = (f"### Missing effect: `{rep['missing_effect']}`\n\nstrength **{rep['strength']:.4g}{unit}**{span} · "
-                f"friction {rep['friction_with_effect']:.3f} (baseline {rep['friction_baseline']:.3f}){close}  \n")
+                f"friction {rep['friction_with_effect']:.3f} "
+                + ("(fixed)" if fixed else f"(baseline {rep['friction_baseline']:.3f})") + f"{close}  \n")
     else:
-        head = (f"### No missing effect\n\n{rep.get('reason', '')} · friction {rep['friction_baseline']:.3f}  \n")
+        fixed = (rep.get("settings") or {}).get("friction_fixed")
+        head = (f"### No missing effect\n\n{rep.get('reason', '')} · friction {rep['friction_baseline']:.3f}"
+                + (" (fixed)" if fixed else "") + "  \n")
     conf = rep.get("confidence")
     tail = f" · confidence {conf:.2f}" if conf is not None else ""
     if rep.get("unstable"):
