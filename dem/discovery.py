@@ -622,6 +622,12 @@ class Discovery:
         self._baseline_sets = []  # per row: [seed][test] curves, for the noise model
         self._baseline_phi_sets = []  # per row: (seeds, tests) porosity
         self._baseline_share_sets = []  # per row: (seeds, tests) floor share
+        # per effect point: [seed][test] curves on the effect packings (with one friction, the
+        # noise model's packing samples beside the baseline's)
+        q = len(fx_seeds) * n
+        fx_curves = curves[len(base_cfgs):]
+        self._effect_sets = ([[fx_curves[k * q + j * n:k * q + (j + 1) * n] for j in range(len(fx_seeds))]
+                              for k in range(len(plan))] if len(fx_seeds) >= 2 else [])
         for row in range(len(s.frictions)):
             chunk = curves[row * m:(row + 1) * m]
             self._baseline_sets.append([chunk[k * n:(k + 1) * n] for k in range(len(seeds))])
@@ -1229,6 +1235,11 @@ class Discovery:
             sets.append([flat[k * n:(k + 1) * n] for k in range(len(self.seeds))])
             phi_sets.append(flat_phi.reshape(len(self.seeds), n))
             share_sets.append(flat_share.reshape(len(self.seeds), n))
+        if s.fixed_friction:
+            # one friction row holds too few packing deviations for each test's own level of scatter
+            # and the correlation between tests (MIN_LEVEL_SAMPLES): the effect points, pressed on
+            # the same packings, add theirs, as the friction rows of a calibrated design do
+            sets += self._effect_sets
         noise = self._noise(sets)
         porosity_noise = self._porosity_noise(phi_sets) if self.use_phi else None
         share_noise = self._share_noise(share_sets) if self.use_share else None
