@@ -291,6 +291,7 @@ def test_the_machines_compliance_is_bounded_by_the_force_rise_above_the_seating_
     assert disc._fit_bounds_rig() == pytest.approx(2e-3 / 100.0)
     assert disc._strength_bounds(None, "rig_compliance") == (0.0, pytest.approx(2e-5), False)
 
+
 def test_a_fixed_friction_keeps_the_baseline_and_fits_each_candidates_strength_alone(tmp_path):
     """A friction measured on its own (friction range LO = HI): the design has one friction row, the
     baseline is not fitted (no free parameter), and a candidate fits its strength alone, at that
