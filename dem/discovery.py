@@ -980,14 +980,9 @@ class Discovery:
         to_p = (lambda u: math.exp(u)) if log else (lambda u: u)
         ulo, uhi = (math.log(plo), math.log(phi)) if log else (plo, phi)
         if self.s.fixed_friction:  # the strength alone
-            us = np.linspace(ulo, uhi, 41)
-            vals = [self.score(sur, model, lo, to_p(u), which, reference) for u in us]
-            j = int(np.argmin(vals))
-            r = minimize_scalar(lambda u: self.score(sur, model, lo, to_p(u), which, reference), method="bounded",
-                                bounds=(us[max(j - 1, 0)], us[min(j + 1, len(us) - 1)]), options={"xatol": 1e-6})
-            if r.fun <= vals[j]:
-                return float(lo), float(to_p(r.x)), float(r.fun)
-            return float(lo), float(to_p(us[j])), float(vals[j])
+            u, c2 = _grid_minimum(lambda u: self.score(sur, model, lo, to_p(u), which, reference),
+                                  np.linspace(ulo, uhi, 41), 1e-6)
+            return float(lo), float(to_p(u)), c2
         mus = np.linspace(lo, hi, 21)
         us = np.linspace(ulo, uhi, 21)
         vals = np.array([[self.score(sur, model, m, to_p(u), which, reference) for u in us] for m in mus])
@@ -1117,15 +1112,7 @@ class Discovery:
     def _profile(self, sur: Surrogate, model, param: float, mus: np.ndarray) -> float:
         """The chi-square at strength param, minimised over friction: the best of the friction grid
         mus, refined by a bounded search between its neighbours."""
-        from scipy.optimize import minimize_scalar
-        vals = [self.score(sur, model, m, param) for m in mus]
-        if len(mus) == 1:  # a fixed friction
-            return float(vals[0])
-        i = int(np.argmin(vals))
-        lo, hi = mus[max(i - 1, 0)], mus[min(i + 1, len(mus) - 1)]
-        r = minimize_scalar(lambda m: self.score(sur, model, m, param), method="bounded", bounds=(lo, hi),
-                            options={"xatol": 1e-4})
-        return float(min(r.fun, vals[i]))
+        return _grid_minimum(lambda m: self.score(sur, model, m, param), mus, 1e-4)[1]
 
     def _interval(self, sur: Surrogate, model, best_chi2: float, best_param: float, delta: float = 4.0,
                   points: int = 31) -> dict:
@@ -1619,6 +1606,19 @@ class Discovery:
         atomic_write(self.out / "report.json", json.dumps(report, indent=1, default=_json_default))
         plot_discovery(self.out / "discovery.png", self.tests, base_curves, imp_curves, report)
         atomic_write(self.out / "report.md", report_markdown(report))
+
+
+def _grid_minimum(f, grid, xatol: float) -> tuple[float, float]:
+    """(x, f(x)): the least of f over a sorted grid, refined by a bounded search between the best
+    point's neighbours (a grid of one point: that point)."""
+    from scipy.optimize import minimize_scalar
+    vals = [f(x) for x in grid]
+    i = int(np.argmin(vals))
+    if len(grid) == 1:
+        return float(grid[0]), float(vals[0])
+    r = minimize_scalar(f, method="bounded", bounds=(grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]),
+                        options={"xatol": xatol})
+    return (float(r.x), float(r.fun)) if r.fun <= vals[i] else (float(grid[i]), float(vals[i]))
 
 
 def choose_effect(qualified: list[dict], tie_aic: float) -> tuple[dict | None, dict | None]:

@@ -2,11 +2,10 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 from dataclasses import replace
 from pathlib import Path
-
-import numpy as np
 
 from dem.errors import InputError
 
@@ -73,7 +72,7 @@ def settings_from_args(args, tests=None):
         if args.friction_range:
             raise InputError("--friction and --friction-range: give one (--friction fixes a friction measured on "
                              "its own; --friction-range calibrates it)")
-        if not (np.isfinite(fixed) and fixed >= 0):
+        if not (math.isfinite(fixed) and fixed >= 0):
             raise InputError(f"--friction {fixed:g}: need a friction coefficient >= 0")
         friction_range = (float(fixed), float(fixed))
     return replace(base, friction_range=friction_range,
