@@ -464,7 +464,10 @@ def read_measured(path, long_form: bool = False) -> dict[str, dict]:
         text = path.read_text(encoding="utf-8-sig")  # a spreadsheet's byte-order mark is not a column name
     except FileNotFoundError:
         raise InputError(f"{path}: measured file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path}: not UTF-8 text (byte {exc.start} cannot be decoded); save it as a CSV "
+                         "file in UTF-8 (a spreadsheet's \"CSV UTF-8\")") from None
+    except OSError as exc:
         raise InputError(f"{path}: cannot read ({exc})") from None
     need = ["displacement_mm", "force_N"]
     if long_form:

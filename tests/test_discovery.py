@@ -138,6 +138,16 @@ def test_a_spreadsheet_byte_order_mark_is_not_part_of_the_first_column(tmp_path)
     assert t.name == "A" and t.porosity == pytest.approx(0.373) and len(t.d) == 6
 
 
+def test_a_file_saved_in_another_encoding_is_refused_with_the_byte_and_the_fix(tmp_path, capsys):
+    """A spreadsheet's "CSV" in Windows-1252 (an accented test name) is not UTF-8."""
+    p = tmp_path / "latin1.csv"
+    p.write_bytes((HEADER + "".join(r + "\n" for r in _good_rows(test="Gr\xe8s"))).encode("cp1252"))
+    rc = main(["discover", "--measured", str(p), "--preset", "quick", "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "Traceback" not in err
+    assert f"{p}: not UTF-8 text (byte {len(HEADER) + 2} cannot be decoded); save it as a CSV file in UTF-8" in err
+
+
 def test_bad_discovery_settings_are_refused(tmp_path, capsys):
     p = _write(tmp_path, _good_rows())
     for extra, needle in ((["--effects", "magic"], "effect 'magic': unknown"),
