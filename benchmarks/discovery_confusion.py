@@ -114,6 +114,8 @@ def main() -> None:
             row = {"hidden": hidden, "true_strength": strength, "seed": "/".join(map(str, seed)), "named": rep["missing_effect"],
                    "strength": rep["strength"],
                    "strength_range": rep["strength_range"], "gap_before": rep["gap_before"], "gap_after": rep["gap_after"],
+                   "gap_floor": rep["gap_floor"], "gap_beyond_floor_before": rep["gap_beyond_floor_before"],
+                   "gap_beyond_floor_after": rep["gap_beyond_floor_after"],
                    "porosity_gap_before": rep["porosity_gap_before"], "porosity_gap_after": rep["porosity_gap_after"],
                    "base_share_gap_before": rep["base_share_gap_before"], "base_share_gap_after": rep["base_share_gap_after"],
                    "tie": [c["effect"] for c in rep["tie"]["contenders"]] if rep["tie"] else None,
@@ -134,9 +136,9 @@ def main() -> None:
         print(f"| {h} | " + " | ".join(str(c) for c in counts) + " |")
     print("\n## Per case\n")
     print("| hidden | true strength | seeds | named | fitted strength | error | range (chi-square + 4) | gap before [N] | "
-          "gap after [N] | porosity gap before -> after | floor share gap before -> after | confidence | "
+          "gap after [N] | gap floor [N] | beyond the floor before -> after [N] | porosity gap before -> after | floor share gap before -> after | confidence | "
           "hidden effect detectable at |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
         err = (f"{(r['strength'] - r['true_strength']) / r['true_strength']:+.0%}"
                if r["strength"] is not None and r["true_strength"] else "-")
@@ -145,7 +147,8 @@ def main() -> None:
         rg = r["strength_range"]
         rs = "-" if rg is None else f"{rg['low']:.3g}-{rg['high']:.3g}"
         print(f"| {r['hidden']} | {ts} | {r['seed']} | {r['named']} | {fs} | {err} | {rs} | {r['gap_before']:.3g} | "
-              f"{r['gap_after']:.3g} | {phi_gap(r)} | {share_gap(r)} | "
+              f"{r['gap_after']:.3g} | {r['gap_floor']:.3g} | {r['gap_beyond_floor_before']:.3g} -> "
+              f"{r['gap_beyond_floor_after']:.3g} | {phi_gap(r)} | {share_gap(r)} | "
               f"{'-' if r['confidence'] is None else format(r['confidence'], '.2f')} | "
               f"{r['hidden_detectable_at'] or '-'} |")
     print(f"\n{len(results)} discoveries in {time.perf_counter() - t_start:.0f} s")

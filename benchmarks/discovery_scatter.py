@@ -1,7 +1,8 @@
 """Packing scatter against effect signatures: the tiny discovery scene (or a variant) pressed at
 friction 0.4 on several packings, every effect pressed on the same beds; prints, per condition, the
-scatter of the mean force and of the bed's porosity across packings and each effect's change on the
-same packing seed (mean and standard deviation over the packings). With ``--set laying_effects=true``
+scatter of the mean force and of the bed's porosity across packings, how far the porosity predicts
+the force (their correlation), and each effect's change on the same packing seed (mean and standard
+deviation over the packings) and its own beds' scatter. With ``--set laying_effects=true``
 the effects act while the beds are laid too.
 
     python benchmarks/discovery_scatter.py [--set key=value ...] [--conditions 0.005:0.03,0.05:0.03]
@@ -76,7 +77,7 @@ def main() -> None:
         bshape = base[:, half:].mean(1) / base[:, :half].mean(1)
         print(f"  baseline shape (late/early half) {bshape.mean():.3f}, scatter {bshape.std(ddof=1) / bshape.mean():.1%}")
         bphi = np.array([porosity[(v, h, "base", s)] for s in seeds])
-        print(f"  baseline porosity {bphi.mean():.4f} (sd {bphi.std(ddof=1):.4f})")
+        print(f"  baseline porosity {bphi.mean():.4f} (sd {bphi.std(ddof=1):.4f}); {_density(bm, bphi)}")
         for name in models:
             if name == "base":
                 continue
@@ -88,6 +89,20 @@ def main() -> None:
             print(f"  {name:12s} same packing: level {level.mean():+.1%} ± {level.std(ddof=1):.1%}, "
                   f"shape (late/early half) {shape.mean():+.1%} ± {shape.std(ddof=1):.1%}, "
                   f"porosity {dphi.mean():+.4f} ± {dphi.std(ddof=1):.4f}")
+            em = e.mean(axis=1)
+            ephi = dphi + bphi
+            print(f"  {'':12s} its own beds: force {em.mean():.1f} N, scatter {em.std(ddof=1) / em.mean():.1%}, "
+                  f"porosity {ephi.mean():.4f} (sd {ephi.std(ddof=1):.4f}); {_density(em, ephi)}")
+
+
+def _density(force, phi) -> str:
+    """How much of the packings' force scatter their porosity explains: the correlation of the mean
+    force (n,) [N] with the bed's porosity (n,), and the force's sd about the fitted line."""
+    if len(force) < 4 or np.std(phi) == 0:
+        return "porosity does not vary"
+    fit = np.polyval(np.polyfit(phi, force, 1), phi)
+    return (f"force-porosity correlation {np.corrcoef(force, phi)[0, 1]:+.2f}, force sd "
+            f"{force.std(ddof=1):.1f} N, about the porosity's line {np.std(force - fit, ddof=2):.1f} N")
 
 
 if __name__ == "__main__":

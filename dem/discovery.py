@@ -879,7 +879,13 @@ class Discovery:
             pack.append(np.maximum(rel_seed_bins * per_test[k], rel_rep_bins) * np.abs(self.meas_bins[k]))
             free.append(np.sqrt(sp ** 2 / np.maximum(n_in, 1) + (1e-3 * self.force_scale) ** 2))
         self._set_weights(pack, free, 1.0 / s.design_seeds, c_same, c_diff)
-        return {"seed_relative_scatter": rel_seed, "seed_relative_scatter_per_set": [x["total"] for x in scat],
+        # the force gap a right model is expected to leave, per sample: each measured packing's draw
+        # and the draw of the mean of the model's design_seeds packings, plus the sample noise
+        floor = np.concatenate([pack[k][self.idx[k]] ** 2 * (1.0 + 1.0 / s.design_seeds) + point[k] ** 2
+                                for k in range(len(self.tests))])
+        self.gap_floor = float(np.sqrt(np.mean(floor)))
+        return {"gap_floor_N": self.gap_floor,
+                "seed_relative_scatter": rel_seed, "seed_relative_scatter_per_set": [x["total"] for x in scat],
                 "seed_relative_scatter_per_test": {t.name: float(g * rel_seed) for t, g in zip(self.tests, per_test)},
                 "seed_relative_scatter_per_bin": [float(x) for x in rel_seed_bins],
                 "repeat_relative_scatter": rel_rep, "relative_scatter_used": rel,
@@ -910,7 +916,7 @@ class Discovery:
         self.sigma_phi_design = sim / math.sqrt(self.s.design_seeds)
         self._phi_inv = {}
         return {"packing_sd": sim, "repeat_sd": rep, "sigma": self.sigma_phi, "design_sigma": self.sigma_phi_design,
-                "floor": self.s.porosity_floor, "tests": len(self.phi_tests), "beds": len(self.phi_beds)}
+                "gap_floor": math.hypot(self.sigma_phi, self.sigma_phi_design), "floor": self.s.porosity_floor, "tests": len(self.phi_tests), "beds": len(self.phi_beds)}
 
     def _share_noise(self, share_sets: list[np.ndarray]) -> dict:
         """The noise of each test's floor share (sets sigma_share, sigma_share_design, (n_tests,)):
@@ -957,6 +963,7 @@ class Discovery:
                 "sigma": float(np.sqrt(np.mean(self.sigma_share[ks] ** 2))),
                 "sigma_per_test": {self.tests[k].name: float(self.sigma_share[k]) for k in ks},
                 "design_sigma": float(np.sqrt(np.mean(self.sigma_share_design[ks] ** 2))),
+                "gap_floor": float(np.sqrt(np.mean(self.sigma_share[ks] ** 2 + self.sigma_share_design[ks] ** 2))),
                 "same_bed_correlation": self.share_bed_correlation, "same_bed_pairs": len(pairs),
                 "floor": BASE_SHARE_FLOOR, "tests": len(ks)}
 
@@ -1425,7 +1432,9 @@ class Discovery:
             "strength_unit": winner["strength_unit"] if winner else None,
             "strength_range": winner["strength_range"] if winner else None,
             "friction_baseline": mu_b, "friction_with_effect": winner["friction"] if winner else mu_b,
-            "gap_before": gap_before, "gap_after": gap_after,
+            "gap_before": gap_before, "gap_after": gap_after, "gap_floor": self.gap_floor,
+            "gap_beyond_floor_before": _beyond(gap_before, self.gap_floor),
+            "gap_beyond_floor_after": _beyond(gap_after, self.gap_floor),
             "porosity_gap_before": phi_gap_before, "porosity_gap_after": phi_gap_after,
             "base_share_gap_before": share_gap_before, "base_share_gap_after": share_gap_after,
             "real_runs_chi2": real_chi2,
@@ -1606,6 +1615,11 @@ class Discovery:
         atomic_write(self.out / "report.json", json.dumps(report, indent=1, default=_json_default))
         plot_discovery(self.out / "discovery.png", self.tests, base_curves, imp_curves, report)
         atomic_write(self.out / "report.md", report_markdown(report))
+
+
+def _beyond(gap: float, floor: float) -> float:
+    """The part of an RMSE gap [N] beyond the noise's own floor [N], in quadrature (0 within it)."""
+    return math.sqrt(max(gap ** 2 - floor ** 2, 0.0))
 
 
 def _grid_minimum(f, grid, xatol: float) -> tuple[float, float]:
@@ -1822,7 +1836,14 @@ def report_markdown(rep: dict) -> str:
                 else ""), "",
              *[f"- **Warning:** {w}." for w in rep.get("warnings", [])], *([""] if rep.get("warnings") else []),
              f"- Gap (RMSE over all tests, real runs): {rep['gap_before']:.4g} N before, "
-             f"{rep['gap_after']:.4g} N after.",
+             f"{rep['gap_after']:.4g} N after. Even the right model is expected to leave about "
+             f"{rep['gap_floor']:.3g} N, the noise's own gap (each measured test's packing against the mean of "
+             f"{rep['noise']['design_seeds']} simulated ones, and the sample noise); "
+             + ("the gap before is within it: the force curves alone show nothing beyond the noise, and an "
+                "effect is told by the porosity or the floor's share, if at all." if
+                rep["gap_beyond_floor_before"] == 0 else
+                f"beyond it, in quadrature: {rep['gap_beyond_floor_before']:.3g} N before, "
+                f"{rep['gap_beyond_floor_after']:.3g} N after."),
              (f"- Baseline: friction {b['friction']:.3f}, fixed (given as measured on its own, not "
               f"calibrated to these tests; every candidate keeps it and fits its strength alone), chi-square "
               f"{b['chi2']:.1f} on {b['dof']} bins (p = {b['p_value']:.3g})." if b.get("friction_fixed") else
@@ -1852,7 +1873,9 @@ def report_markdown(rep: dict) -> str:
                  f"{rep['porosity']['baseline_surrogate']:.4f}; noise {rep['porosity']['sigma']:.4f} per bed "
                  f"(packings {rep['porosity']['packing_sd']:.4f}, measured repeats "
                  f"{_num4(rep['porosity']['repeat_sd'])}, floor {rep['porosity']['floor']:g}). Porosity gap "
-                 f"(RMSE, real runs): {rep['porosity_gap_before']:.4f} before, {rep['porosity_gap_after']:.4f} after."]),
+                 f"(RMSE, real runs): {rep['porosity_gap_before']:.4f} before, {rep['porosity_gap_after']:.4f} after"
+                 + (f"; the noise's own about {rep['porosity']['gap_floor']:.4f}." if "gap_floor" in rep["porosity"]
+                    else ".")]),
              *([] if not rep.get("base_share") else [
                  f"- Floor share (the box floor's load over the plate force, measured on {rep['base_share']['tests']} "
                  f"tests; the side walls' friction carries the rest): measured mean "
@@ -1860,7 +1883,9 @@ def report_markdown(rep: dict) -> str:
                  f"noise {rep['base_share']['sigma']:.4f} per test (packings {rep['base_share']['packing_sd']:.4f}, "
                  f"measured repeats {_num4(rep['base_share']['repeat_sd'])}, floor {rep['base_share']['floor']:g}). "
                  f"Floor share gap (RMSE, real runs): {rep['base_share_gap_before']:.4f} before, "
-                 f"{rep['base_share_gap_after']:.4f} after."]),
+                 f"{rep['base_share_gap_after']:.4f} after"
+                 + (f"; the noise's own about {rep['base_share']['gap_floor']:.4f}." if "gap_floor" in rep["base_share"]
+                    else ".")]),
              f"- Confidence (Akaike weight of the answer; of all the contenders together when a tie "
              f"declares them indistinguishable): "
              f"{'-' if rep['confidence'] is None else format(rep['confidence'], '.2f')}. Simulations used: {rep['runs']}.",

@@ -495,6 +495,16 @@ def test_noise_gives_each_test_its_own_scatter_level_only_from_enough_packings(t
     # B's bins carry twice A's packing scatter in the covariance (A and B have the same forces)
     sd = np.sqrt(np.diag(disc._cov))
     assert sd[4:8][-1] > 1.5 * sd[:4][-1]
+    # the gap floor is the RMSE a right model leaves: a measured packing of each test against the mean
+    # of three simulated ones, drawn from the same scatter (A, C 5 %, B 10 %; no sample noise)
+    trials = []
+    for _ in range(4000):
+        meas, model = packings(1)[0], packings(3)
+        trials.append(np.mean([np.mean((fm - np.mean([p[k][1] for p in model], axis=0)) ** 2)
+                               for k, (_, fm) in enumerate(meas)]))
+    assert many["gap_floor_N"] == pytest.approx(np.sqrt(np.mean(trials)), rel=0.1)
+    from dem.discovery import _beyond
+    assert _beyond(5.0, 3.0) == pytest.approx(4.0) and _beyond(2.0, 3.0) == 0.0
 
 
 def test_real_runs_bear_out_an_effect_by_the_force_gap_or_by_closing_the_porosity_gap(tmp_path):
@@ -697,6 +707,10 @@ def test_negative_control_answers_none(scene):
     rep = _discover(scene, {}, "none")
     assert rep["missing_effect"] == "none", json.dumps(rep["candidates"], indent=1)[:2000]
     assert rep["gap_after"] == rep["gap_before"]
+    # nothing hidden: the gap is the packings' draw, which the noise model expects (0.77-0.82 x its
+    # floor on the study's three controls, 0.61-0.73 x laid: docs/discovery.md, session 21)
+    assert 0.4 * rep["gap_floor"] < rep["gap_before"] < 1.2 * rep["gap_floor"]
+    assert rep["gap_beyond_floor_before"] == rep["gap_beyond_floor_after"] == 0.0
     assert {c["effect"] for c in rep["candidates"]} == set(PRESS_EFFECTS)
     assert len(rep["tests"]) == len(TINY_CONDITIONS) * len(TINY_MEASURED_SEEDS)
     # the scene's packing scatter, the reason it can show effects the earlier scene could not
@@ -774,6 +788,9 @@ def test_synthesize_and_discover_from_the_command_line(scene, capsys):
     rep = json.loads((out / "report.json").read_text())
     assert rep["missing_effect"] == "rig_compliance" and rep["strength"] == pytest.approx(1e5, rel=0.3)
     assert rep["settings"]["design_seeds"] == 3 and rep["gap_after"] <= 0.5 * rep["gap_before"]
+    assert rep["gap_after"] < 1.5 * rep["gap_floor"]  # the machine found, what is left is the noise's
+    md = (out / "report.md").read_text()
+    assert f"Even the right model is expected to leave about {rep['gap_floor']:.3g} N, the noise's own gap" in md
     # --plan: what the same command would simulate now, all of it cached; nothing written
     capsys.readouterr()
     planned = root / "cli_plan"
@@ -814,6 +831,8 @@ def test_hidden_effect_is_named_recovered_and_closes_the_gap(scene, effect):
     assert rng["low"] <= strength <= rng["high"], rng
     assert rng["low"] <= mine["strength"] <= rng["high"], rng
     assert rep["gap_after"] <= gap_ratio * rep["gap_before"]
+    # what is left is the noise's: the gap beyond its floor closes (37 -> 0 N for the machine on this file)
+    assert rep["gap_beyond_floor_after"] <= 0.5 * rep["gap_beyond_floor_before"]
     # the detection limit agrees: the hidden strength is within what these tests can show
     det = mine["detection"]
     seen = _seen(det)
@@ -857,6 +876,8 @@ def test_effect_below_the_detection_limit_is_not_misnamed(scene, effect):
     strength = BELOW_LIMIT[effect]
     rep = _discover(scene, {effect: strength}, effect)
     assert rep["missing_effect"] in ("none", effect), json.dumps(rep["candidates"], indent=1)[:2000]
+    # its force gap is within the noise's own (0.72-0.90 x the floor on the study's nine files)
+    assert rep["missing_effect"] != "none" or rep["gap_before"] < 1.2 * rep["gap_floor"]
     if effect not in SETTINGS.effects:  # not a candidate here: no other effect may stand in for it
         assert rep["missing_effect"] == "none"
     elif rep["missing_effect"] == "none":

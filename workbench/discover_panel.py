@@ -116,6 +116,8 @@ def tests_markdown(tests) -> str:
 
 def answer_markdown(rep: dict, out: Path) -> str:
     gap = f"gap (RMSE, real runs) **{rep['gap_before']:.4g} N → {rep['gap_after']:.4g} N**"
+    if rep.get("gap_floor") is not None:
+        gap += f" (the noise's own: {rep['gap_floor']:.3g} N)"
     if rep.get("porosity_gap_before") is not None:
         gap += f" · porosity gap **{rep['porosity_gap_before']:.4f} → {rep['porosity_gap_after']:.4f}**"
     if rep.get("base_share_gap_before") is not None:
