@@ -1052,6 +1052,9 @@ def test_laid_negative_control_answers_none(laid_scene):
     assert rep["missing_effect"] == "none", json.dumps(rep["candidates"], indent=1)[:2000]
     assert rep["porosity_gap_after"] == rep["porosity_gap_before"] < 0.015
     assert rep["porosity"]["sigma"] < 0.01  # the packings' porosity scatter (about 0.005 on this scene)
+    # nothing hidden: the gaps are the packings' draw, as the noise model expects (0.79 and 0.70 x)
+    assert rep["gap_before"] < 1.2 * rep["gap_floor"]
+    assert rep["porosity_gap_before"] < 1.2 * rep["porosity"]["gap_floor"]
 
 
 @pytest.mark.slow
@@ -1173,6 +1176,7 @@ def test_a_laid_control_with_floor_loads_answers_none(laid_scene):
     rep = _discover_floored(laid_scene, {}, "none")
     assert rep["missing_effect"] == "none", json.dumps(rep["candidates"], indent=1)[:2000]
     assert rep["base_share_gap_after"] == rep["base_share_gap_before"]
+    assert rep["base_share_gap_before"] < 1.2 * rep["base_share"]["gap_floor"]  # 0.93 x on this file
 
 # ----- the same scene poured as a real gravel is (the tiny_poured preset) --------------------------
 # Rained with friction 0.2 and a local damping of 0.05 (rain_damping), every effect on while the bed
