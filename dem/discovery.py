@@ -1403,6 +1403,9 @@ class Discovery:
                       "margin and on held-out conditions")
         elif winner is None:
             reason = "no candidate beats the baseline by the AIC margin and on held-out conditions"
+        if winner is None and gap_before <= self.gap_floor:
+            reason += (f"; its force gap, {gap_before:.3g} N, is within the {self.gap_floor:.3g} N that the noise "
+                       "alone leaves")
         else:
             reason = f"{winner['effect']} has the lowest AIC of the candidates that beat the baseline" + (
                 f" (the baseline's chi-square alone, p = {p_b:.2g}, is within the noise)" if within_noise else "")

@@ -711,6 +711,8 @@ def test_negative_control_answers_none(scene):
     # floor on the study's three controls, 0.61-0.73 x laid: docs/discovery.md, session 21)
     assert 0.4 * rep["gap_floor"] < rep["gap_before"] < 1.2 * rep["gap_floor"]
     assert rep["gap_beyond_floor_before"] == rep["gap_beyond_floor_after"] == 0.0
+    assert rep["reason"].endswith(f"; its force gap, {rep['gap_before']:.3g} N, is within the "
+                                  f"{rep['gap_floor']:.3g} N that the noise alone leaves")
     assert {c["effect"] for c in rep["candidates"]} == set(PRESS_EFFECTS)
     assert len(rep["tests"]) == len(TINY_CONDITIONS) * len(TINY_MEASURED_SEEDS)
     # the scene's packing scatter, the reason it can show effects the earlier scene could not
