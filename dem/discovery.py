@@ -76,9 +76,11 @@ TINY_LEVELS = {"viscous_damping": (0.3, 0.9), "rolling_resistance": (0.3, 1.0), 
                "hertz_contact": (1e7, 3e7, 1e8, 3e8)}
 # The design levels when the beds are laid with the effects (measured porosities): wall friction has
 # no off point then (walls of the pebbles' friction during the rainfall are not the baseline's bed)
-# and the laid bed's porosity saturates with it (docs/discovery.md), hence a middle level; rolling
+# and the laid bed's porosity saturates with it (docs/discovery.md), hence a middle level, and one at
+# 0.1 for walls smoother than the pebbles (between 0.02 and 0.5 the porosity does not follow log
+# friction: walls of 0.2 were fitted at 0.07-0.10 without it, 0.17-0.18 with it; session 21); rolling
 # resistance loosens the bed from about 0.2 on, steadily above (hence three levels).
-TINY_LAID_LEVELS = {**TINY_LEVELS, "wall_friction": (0.02, 0.5, 2.0), "rolling_resistance": (0.2, 0.5, 1.0)}
+TINY_LAID_LEVELS = {**TINY_LEVELS, "wall_friction": (0.02, 0.1, 0.5, 2.0), "rolling_resistance": (0.2, 0.5, 1.0)}
 # The laid hidden-effect scene (CI): one layer thickness, so that every effect level costs one bed per
 # packing (beds do not depend on the friction: the rainfall is frictionless), and two plate speeds.
 TINY_LAID_CONDITIONS = ((0.2, 0.06, 0.002), (0.5, 0.06, 0.002))
@@ -1403,9 +1405,6 @@ class Discovery:
                       "margin and on held-out conditions")
         elif winner is None:
             reason = "no candidate beats the baseline by the AIC margin and on held-out conditions"
-        if winner is None and gap_before <= self.gap_floor:
-            reason += (f"; its force gap, {gap_before:.3g} N, is within the {self.gap_floor:.3g} N that the noise "
-                       "alone leaves")
         else:
             reason = f"{winner['effect']} has the lowest AIC of the candidates that beat the baseline" + (
                 f" (the baseline's chi-square alone, p = {p_b:.2g}, is within the noise)" if within_noise else "")
@@ -1428,6 +1427,9 @@ class Discovery:
                 others = ", ".join(c["effect"] for c in tie["contenders"] if c["effect"] != winner["effect"])
                 reason += (f"; {others} comes within {s.tie_aic:g} of its AIC, too close to tell apart with these "
                            "tests")
+        if winner is None and gap_before <= self.gap_floor:
+            reason += (f"; its force gap, {gap_before:.3g} N, is within the {self.gap_floor:.3g} N that the noise "
+                       "alone leaves")
         report = {
             "warnings": self.origin_warnings(),
             "missing_effect": winner["effect"] if winner else "none",

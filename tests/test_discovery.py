@@ -7,6 +7,8 @@ press-only one (effects act while pressing; the files' porosities are ignored) a
 (effects act while the beds are laid too, and the porosities are scored).
 """
 import json
+import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -805,6 +807,20 @@ def test_synthesize_and_discover_from_the_command_line(scene, capsys):
     assert not planned.exists()
 
 
+def test_a_gap_no_candidate_explains_is_reported_beyond_the_noise(scene):
+    """The machine's file with the side walls the only candidate: `none`, with a force gap well
+    beyond what the noise leaves, and the report says how far."""
+    cfg, root = scene
+    rep = _discover(scene, {"rig_compliance": 1e5}, "rig_compliance_walls_only",
+                    settings=replace(SETTINGS, effects=("wall_friction",)))
+    assert rep["missing_effect"] == "none" and rep["gap_after"] == rep["gap_before"]
+    assert rep["gap_before"] > 2 * rep["gap_floor"] and "the noise alone leaves" not in rep["reason"]
+    beyond = rep["gap_beyond_floor_before"]
+    assert beyond == rep["gap_beyond_floor_after"] == pytest.approx(math.sqrt(rep["gap_before"] ** 2 - rep["gap_floor"] ** 2))
+    md = (root / "out_rig_compliance_walls_only" / "report.md").read_text()
+    assert f"beyond it, in quadrature: {beyond:.3g} N before, {beyond:.3g} N after" in md
+
+
 def test_a_single_condition_qualifies_its_candidates_on_the_aic_alone(scene):
     cfg, root = scene
     csv = synthesize(cfg, TINY_CONDITIONS[:1], root / "one_test.csv", effects={"rig_compliance": 1e5}, seed=77,
@@ -893,7 +909,6 @@ def test_an_unstable_effect_level_leaves_the_design_and_an_unstable_verification
     the design (the other level stays), and the machine, which the surrogate finds in this file, is
     not borne out when its real runs fail; the report lists both."""
     import dem.studies as studies
-    from dataclasses import replace
     from dem.errors import SimulationError
     cfg, root = scene
     # a machine of its own strength: its fitted verification runs are not among the other tests' cached ones
@@ -1160,7 +1175,6 @@ def test_a_friction_measured_on_its_own_recovers_rolling_resistance_within_30_pe
     packing deviations for the noise model's correlation between tests, so the effect points add
     theirs. The force gap is not halved: the packings' own draw dominates it (docs/discovery.md,
     session 20)."""
-    from dataclasses import replace
     rep = _discover_floored(laid_scene, {"rolling_resistance": 0.6}, "rolling_resistance",
                             replace(LAID_SETTINGS, friction_range=(0.4, 0.4)), out_tag="rolling_fixed_friction")
     b = rep["baseline"]
@@ -1172,6 +1186,20 @@ def test_a_friction_measured_on_its_own_recovers_rolling_resistance_within_30_pe
     assert rep["porosity_gap_after"] <= 0.5 * rep["porosity_gap_before"]
     md = (laid_scene[1] / "out_floored_rolling_fixed_friction" / "report.md").read_text()
     assert "Baseline: friction 0.400, fixed (given as measured on its own" in md
+
+
+def test_a_friction_measured_on_its_own_recovers_smooth_side_walls_within_30_percent(laid_scene):
+    """Side walls smoother than the pebbles (0.2 against 0.4) hidden in a laid file with floor loads,
+    the friction given: named and within 30 % (0.184 and 0.165 on two of the study's three files,
+    `none` on the third). The design's level at 0.1 makes it: with walls at 0.02, 0.5 and 2.0 only,
+    the fit fell at 0.07-0.10. With the friction calibrated a friction of 0.19 takes the walls up
+    (docs/discovery.md, session 21)."""
+    assert 0.1 in LAID_SETTINGS.levels["wall_friction"]
+    rep = _discover_floored(laid_scene, {"wall_friction": 0.2}, "smooth_walls",
+                            replace(LAID_SETTINGS, friction_range=(0.4, 0.4)), out_tag="smooth_walls_fixed_friction")
+    assert rep["missing_effect"] == "wall_friction", json.dumps(rep["candidates"], indent=1)[:2000]
+    assert rep["strength"] == pytest.approx(0.2, rel=0.3)
+    assert rep["porosity_gap_after"] <= 0.5 * rep["porosity_gap_before"]
 
 
 def test_a_laid_control_with_floor_loads_answers_none(laid_scene):
