@@ -136,7 +136,8 @@ def main() -> None:
         print(f"| {h} | " + " | ".join(str(c) for c in counts) + " |")
     print("\n## Per case\n")
     print("| hidden | true strength | seeds | named | fitted strength | error | range (chi-square + 4) | gap before [N] | "
-          "gap after [N] | gap floor [N] | beyond the floor before -> after [N] | porosity gap before -> after | floor share gap before -> after | confidence | "
+          "gap after [N] | gap floor [N] | beyond the floor before -> after [N] | porosity gap before -> after | "
+          "floor share gap before -> after | confidence | "
           "hidden effect detectable at |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in results:

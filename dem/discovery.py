@@ -918,7 +918,8 @@ class Discovery:
         self.sigma_phi_design = sim / math.sqrt(self.s.design_seeds)
         self._phi_inv = {}
         return {"packing_sd": sim, "repeat_sd": rep, "sigma": self.sigma_phi, "design_sigma": self.sigma_phi_design,
-                "gap_floor": math.hypot(self.sigma_phi, self.sigma_phi_design), "floor": self.s.porosity_floor, "tests": len(self.phi_tests), "beds": len(self.phi_beds)}
+                "gap_floor": math.hypot(self.sigma_phi, self.sigma_phi_design), "floor": self.s.porosity_floor,
+                "tests": len(self.phi_tests), "beds": len(self.phi_beds)}
 
     def _share_noise(self, share_sets: list[np.ndarray]) -> dict:
         """The noise of each test's floor share (sets sigma_share, sigma_share_design, (n_tests,)):
@@ -1878,9 +1879,8 @@ def report_markdown(rep: dict) -> str:
                  f"{rep['porosity']['baseline_surrogate']:.4f}; noise {rep['porosity']['sigma']:.4f} per bed "
                  f"(packings {rep['porosity']['packing_sd']:.4f}, measured repeats "
                  f"{_num4(rep['porosity']['repeat_sd'])}, floor {rep['porosity']['floor']:g}). Porosity gap "
-                 f"(RMSE, real runs): {rep['porosity_gap_before']:.4f} before, {rep['porosity_gap_after']:.4f} after"
-                 + (f"; the noise's own about {rep['porosity']['gap_floor']:.4f}." if "gap_floor" in rep["porosity"]
-                    else ".")]),
+                 f"(RMSE, real runs): {rep['porosity_gap_before']:.4f} before, {rep['porosity_gap_after']:.4f} after; "
+                 f"the noise's own about {rep['porosity']['gap_floor']:.4f}."]),
              *([] if not rep.get("base_share") else [
                  f"- Floor share (the box floor's load over the plate force, measured on {rep['base_share']['tests']} "
                  f"tests; the side walls' friction carries the rest): measured mean "
@@ -1888,9 +1888,7 @@ def report_markdown(rep: dict) -> str:
                  f"noise {rep['base_share']['sigma']:.4f} per test (packings {rep['base_share']['packing_sd']:.4f}, "
                  f"measured repeats {_num4(rep['base_share']['repeat_sd'])}, floor {rep['base_share']['floor']:g}). "
                  f"Floor share gap (RMSE, real runs): {rep['base_share_gap_before']:.4f} before, "
-                 f"{rep['base_share_gap_after']:.4f} after"
-                 + (f"; the noise's own about {rep['base_share']['gap_floor']:.4f}." if "gap_floor" in rep["base_share"]
-                    else ".")]),
+                 f"{rep['base_share_gap_after']:.4f} after; the noise's own about {rep['base_share']['gap_floor']:.4f}."]),
              f"- Confidence (Akaike weight of the answer; of all the contenders together when a tie "
              f"declares them indistinguishable): "
              f"{'-' if rep['confidence'] is None else format(rep['confidence'], '.2f')}. Simulations used: {rep['runs']}.",

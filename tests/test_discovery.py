@@ -816,7 +816,8 @@ def test_a_gap_no_candidate_explains_is_reported_beyond_the_noise(scene):
     assert rep["missing_effect"] == "none" and rep["gap_after"] == rep["gap_before"]
     assert rep["gap_before"] > 2 * rep["gap_floor"] and "the noise alone leaves" not in rep["reason"]
     beyond = rep["gap_beyond_floor_before"]
-    assert beyond == rep["gap_beyond_floor_after"] == pytest.approx(math.sqrt(rep["gap_before"] ** 2 - rep["gap_floor"] ** 2))
+    assert beyond == rep["gap_beyond_floor_after"]
+    assert beyond == pytest.approx(math.sqrt(rep["gap_before"] ** 2 - rep["gap_floor"] ** 2))
     md = (root / "out_rig_compliance_walls_only" / "report.md").read_text()
     assert f"beyond it, in quadrature: {beyond:.3g} N before, {beyond:.3g} N after" in md
 
