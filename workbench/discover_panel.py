@@ -122,6 +122,7 @@ def answer_markdown(rep: dict, out: Path) -> str:
         gap += f" · porosity gap **{rep['porosity_gap_before']:.4f} → {rep['porosity_gap_after']:.4f}**"
     if rep.get("base_share_gap_before") is not None:
         gap += f" · floor share gap **{rep['base_share_gap_before']:.3f} → {rep['base_share_gap_after']:.3f}**"
+    fixed = (rep.get("settings") or {}).get("friction_fixed")
     if rep.get("missing_effect", "none") != "none":
         unit = f" {rep['strength_unit']}" if rep.get("strength_unit") else ""
         rng = rep.get("strength_range")
@@ -130,12 +131,10 @@ def answer_markdown(rep: dict, out: Path) -> str:
         close = (" · as close: " + ", ".join(f"`{c['effect']}`" + (" (fit on its design edge)" if c.get("fit_on_design_edge") else "")
                                              for c in tie["contenders"]
                                              if c["effect"] != rep["missing_effect"])) if tie else ""
-        fixed = (rep.get("settings") or {}).get("friction_fixed")
         head = (f"### Missing effect: `{rep['missing_effect']}`\n\nstrength **{rep['strength']:.4g}{unit}**{span} · "
                 f"friction {rep['friction_with_effect']:.3f} "
                 + ("(fixed)" if fixed else f"(baseline {rep['friction_baseline']:.3f})") + f"{close}  \n")
     else:
-        fixed = (rep.get("settings") or {}).get("friction_fixed")
         head = (f"### No missing effect\n\n{rep.get('reason', '')} · friction {rep['friction_baseline']:.3f}"
                 + (" (fixed)" if fixed else "") + "  \n")
     conf = rep.get("confidence")
