@@ -166,7 +166,7 @@ TINY_SCENE = ("box_size=0.06,0.06,0.11", "plate_size=0.058,0.058", "layer_thickn
               "settle_max_time=0.3", "press_mass_scale=1")
 # The tiny scene poured as a real gravel is: with friction and little numerical damping, every effect
 # acting while the bed is laid, so that the contact law decides how the falling pebbles come to rest
-# (the ``tiny_poured`` preset; contact dashpots loosen this bed, docs/discovery.md, session 10).
+# (the ``tiny_poured`` preset; contact dashpots loosen this bed, docs/discovery_studies.md, session 10).
 TINY_POURED = ("laying_effects=true", "rain_friction=0.2", "rain_damping=0.05")
 
 PRESETS = {

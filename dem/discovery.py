@@ -59,7 +59,7 @@ MAX_PRESS_STEPS = 1e7
 # decades, and the side walls' friction coefficient (0.02-2) acts through slip at the wall, which
 # saturates once the walls hold the pebbles beside them (the laid porosity and the floor's share
 # at walls of 1.0 lie halfway between those at 0.5 and 2.0 in log, a third of the way linearly;
-# docs/discovery.md, session 17).
+# docs/discovery_studies.md, session 17).
 LOG_STRENGTH = frozenset({"hertz_contact", "wall_friction"})
 
 # The hidden-effect test scene (CI and benchmarks/discovery_confusion.py), on the quick preset: a
@@ -1545,7 +1545,7 @@ class Discovery:
         effects (porosities scored), as many packings the design never used. A bed laid with an
         effect is a new packing, so its porosity and force differ from the baseline's by the draw as
         well as by the effect; real runs on the design's seeds would replay the very draw the fit
-        was chosen on (a control was named frictionless side walls so: docs/discovery.md, session 11)."""
+        was chosen on (a control was named frictionless side walls so: docs/discovery_studies.md, session 11)."""
         k = self.s.design_seeds
         if not self.use_phi:
             return self.seeds[:k]

@@ -710,7 +710,7 @@ def test_negative_control_answers_none(scene):
     assert rep["missing_effect"] == "none", json.dumps(rep["candidates"], indent=1)[:2000]
     assert rep["gap_after"] == rep["gap_before"]
     # nothing hidden: the gap is the packings' draw, which the noise model expects (0.77-0.82 x its
-    # floor on the study's three controls, 0.61-0.73 x laid: docs/discovery.md, session 21)
+    # floor on the study's three controls, 0.61-0.73 x laid: docs/discovery_studies.md, session 21)
     assert 0.4 * rep["gap_floor"] < rep["gap_before"] < 1.2 * rep["gap_floor"]
     assert rep["gap_beyond_floor_before"] == rep["gap_beyond_floor_after"] == 0.0
     assert rep["reason"].endswith(f"; its force gap, {rep['gap_before']:.3g} N, is within the "
@@ -869,7 +869,7 @@ def test_floor_loads_bring_soft_hertz_contacts_within_30_percent(scene):
     raise the floor's share a little in the slower presses and lower it much in the fast one (the
     floor lags the plate more), a signature of their own, and the share pins the friction (the
     baseline's side walls have the pebbles' friction), so G comes within the issue's 30 % (-28 %;
-    -49 % from the plate force alone) with the gap more than halved (docs/discovery.md, session 14)."""
+    -49 % from the plate force alone) with the gap more than halved (docs/discovery_studies.md, session 14)."""
     cfg, root = scene
     csv = synthesize(cfg, TINY_CONDITIONS, root / "measured_floored_hertz.csv", effects={"hertz_contact": 2e7},
                      seed=TINY_MEASURED_SEEDS, noise=0.02, runs_dir=root / "runs", beds_dir=root / "beds",
@@ -1035,14 +1035,14 @@ def test_a_study_stopped_on_request_keeps_the_runs_done(tmp_path, monkeypatch):
 # ----- hidden effects that act while the bed is laid (the porosity column) -----------------------
 # The same tiny scene with laying_effects: the synthetic beds are laid with the hidden effect on, so
 # the files' porosities carry it, and the workflow lays its design's beds with each effect on and
-# scores the porosity beside the force (docs/discovery.md, "Porosity: effects that act while the bed
+# scores the porosity beside the force (docs/discovery_studies.md, "Porosity: effects that act while the bed
 # is laid"). One layer thickness and two plate speeds (every effect level costs one bed per
 # packing). Rolling resistance and wall friction both loosen the bed and, pressed, soften it within
 # the packing scatter: in this narrow box they are confounded, and the workflow must say so (a tie
 # whose contenders reproduce each other's fitted prediction within the AIC margin) rather than name one
 # of them with false confidence. The candidates here are the two loosening effects and the machine
 # (free: it lays no bed). Contact dashpots stay below their detection limit on a frictionless, damped
-# rainfall (docs/discovery.md, session 7), their beds are the slowest to lay, and CI tests them on the
+# rainfall (docs/discovery_studies.md, session 7), their beds are the slowest to lay, and CI tests them on the
 # poured scene below; soft Hertz contacts are tested press-only above. Their 21 beds and 180 presses
 # would put the discovery tests over their 10 minutes of CI; the full competition on this scene is
 # benchmarks/discovery_confusion.py (docs/discovery.md, "At a glance").
@@ -1148,7 +1148,7 @@ def test_the_floors_load_tells_rough_side_walls_from_rolling_resistance(laid_sce
     """With the floor's load measured, the two effects that loosen the laid bed alike are told apart:
     rough walls carry a share of the plate force past the floor (its share falls by about 0.12 on
     this file), rolling resistance leaves the share as it is. Named alone, no tie; strength within
-    a factor of 2 (the share saturates above wall friction 0.5, docs/discovery.md, session 14); the
+    a factor of 2 (the share saturates above wall friction 0.5, docs/discovery_studies.md, session 14); the
     porosity gap halved in real runs, and for the walls the floor share's gap too. On the packings
     80-82 rolling resistance is still named side walls (docs/discovery.md)."""
     strength = LAID_HIDDEN[effect]
@@ -1174,7 +1174,7 @@ def test_a_friction_measured_on_its_own_recovers_rolling_resistance_within_30_pe
     within 30 % (+25, +3 and +12 % on the study's three files; +35 % on this one with the friction
     calibrated, where the pebbles' friction trades against it). One friction row holds too few
     packing deviations for the noise model's correlation between tests, so the effect points add
-    theirs. The force gap is not halved: the packings' own draw dominates it (docs/discovery.md,
+    theirs. The force gap is not halved: the packings' own draw dominates it (docs/discovery_studies.md,
     session 20)."""
     rep = _discover_floored(laid_scene, {"rolling_resistance": 0.6}, "rolling_resistance",
                             replace(LAID_SETTINGS, friction_range=(0.4, 0.4)), out_tag="rolling_fixed_friction")
@@ -1194,7 +1194,7 @@ def test_a_friction_measured_on_its_own_recovers_smooth_side_walls_within_30_per
     the friction given: named and within 30 % (0.184 and 0.165 on two of the study's three files,
     `none` on the third). The design's level at 0.1 makes it: with walls at 0.02, 0.5 and 2.0 only,
     the fit fell at 0.07-0.10. With the friction calibrated a friction of 0.19 takes the walls up
-    (docs/discovery.md, session 21)."""
+    (docs/discovery_studies.md, session 21)."""
     assert 0.1 in LAID_SETTINGS.levels["wall_friction"]
     rep = _discover_floored(laid_scene, {"wall_friction": 0.2}, "smooth_walls",
                             replace(LAID_SETTINGS, friction_range=(0.4, 0.4)), out_tag="smooth_walls_fixed_friction")
@@ -1214,7 +1214,7 @@ def test_a_laid_control_with_floor_loads_answers_none(laid_scene):
 # is laid: the contact law, not the numerics, decides how the falling pebbles come to rest. In the
 # frictionless, damped rainfall above, dashpots leave the bed as it is; here pebbles without them
 # rattle into a denser bed, and dashpots show in the porosity. CI tries the dashpots alone (the
-# confusion with every candidate: benchmarks/discovery_confusion.py, docs/discovery.md, session 10).
+# confusion with every candidate: benchmarks/discovery_confusion.py, docs/discovery_studies.md, session 10).
 POURED_SETTINGS = tiny_laid_settings(effects=("viscous_damping",))
 
 
