@@ -94,6 +94,11 @@ ANALYTIC = (RIG,)
 MIN_LEVEL_SAMPLES = 4
 # Least noise of a test's floor share (base force over plate force): two load cells of about 1 %.
 BASE_SHARE_FLOOR = 0.01
+# How many times the design may grow a level beyond an end of the named effect's levels, where its
+# fit sits (a strength the design does not reach), before the answer stands as a bound.
+MAX_DESIGN_EXTENSIONS = 2
+# The largest factor between a log-scaled effect's end level and the one added beyond it.
+EXTENSION_FACTOR = 3.0
 
 
 def tiny_settings(**kw) -> "DiscoverySettings":
@@ -425,8 +430,9 @@ class Discovery:
 
     def __init__(self, cfg: CompressionConfig, tests: list[MeasuredTest], settings: DiscoverySettings, out,
                  runs_dir=None, beds_dir=None, workers=None, scheduler=None, log=print, progress=None, source=None,
-                 should_stop=None):
+                 should_stop=None, extensions=None):
         self.cfg, self.tests, self.s = cfg.check(), tests, settings.check()
+        self.extensions = list(extensions or [])  # levels added beyond the design's ends by discover()
         self.source = str(source) if source else "the measured file"
         self.out = Path(out)
         self.runs_dir = Path(runs_dir) if runs_dir else self.out / "runs"
@@ -1451,7 +1457,7 @@ class Discovery:
                                        for k, v in baselines.items()],
             "confidence": self._confidence(winner, tie, cands, baseline, rejected),
             "reason": reason, "rejected_after_verification": rejected or None, "tie": tie, "noise": noise,
-            "unstable": self.dropped or None,
+            "unstable": self.dropped or None, "design_extended": self.extensions or None,
             "porosity": ({**porosity_noise, "laying_effects": True,
                           "baseline_surrogate": float(np.mean(sur.predict_porosity(None, mu_b)[self.phi_tests])),
                           "measured_mean": float(np.mean(self.phi_meas[self.phi_tests]))}
@@ -1841,6 +1847,10 @@ def report_markdown(rep: dict) -> str:
                 if rep["missing_effect"] == RIG and len({t["layer_thickness_m"] for t in rep["tests"]}) == 1
                 else ""), "",
              *[f"- **Warning:** {w}." for w in rep.get("warnings", [])], *([""] if rep.get("warnings") else []),
+             *[f"- Design extended: the fit of `{x['effect']}` ({x['answer_before']['strength']:.4g}) sat on the "
+               f"{x['end']} end of its levels ({', '.join(f'{v:g}' for v in x['levels_before'])}), a bound rather "
+               f"than an optimum, so a level at {x['level']:g} was pressed and the workflow run again."
+               for x in rep.get("design_extended") or []],
              f"- Gap (RMSE over all tests, real runs): {rep['gap_before']:.4g} N before, "
              f"{rep['gap_after']:.4g} N after. Even the right model is expected to leave about "
              f"{rep['gap_floor']:.3g} N, the noise's own gap (each measured test's packing against the mean of "
@@ -2057,11 +2067,60 @@ def _num(x):
     return "-" if x is None else f"{x:.1f}"
 
 
+def extension_level(effect: str, strength: float, levels) -> tuple[float, str] | None:
+    """(level, "high" or "low"): the design level one step beyond the end of ``levels`` on which a
+    fitted strength sits, or None (inside the levels, at the effect's "off" end, or at the end of
+    what the effect allows). A step is the spacing of the two end levels, on a log scale for
+    LOG_STRENGTH effects (at most EXTENSION_FACTOR); downwards only for those, since the others'
+    lower end is their "off" point, 0."""
+    lv = sorted(float(v) for v in levels)
+    if not lv or effect in ANALYTIC:
+        return None
+    lo_allowed, hi_allowed = EFFECTS[effect][2]
+    log = effect in LOG_STRENGTH
+    tol = 1e-6 * max(lv[-1] - lv[0], abs(lv[-1]))
+    if strength >= lv[-1] - tol:
+        if log:
+            new = lv[-1] * (min(lv[-1] / lv[-2], EXTENSION_FACTOR) if len(lv) > 1 else EXTENSION_FACTOR)
+        else:
+            new = lv[-1] + (lv[-1] - lv[-2] if len(lv) > 1 else lv[-1])
+        new = min(new, hi_allowed)
+        return (float(f"{new:.3g}"), "high") if new > lv[-1] * (1 + 1e-6) else None
+    if log and strength <= lv[0] + tol:
+        new = float(f"{lv[0] / (min(lv[1] / lv[0], EXTENSION_FACTOR) if len(lv) > 1 else EXTENSION_FACTOR):.3g}")
+        return (new, "low") if lo_allowed < new < lv[0] else None
+    return None
+
+
 def discover(cfg: CompressionConfig, measured, out, settings: DiscoverySettings | None = None, **kw) -> dict:
-    """Run the workflow on a long-form measured CSV; writes out/report.json, report.md, discovery.png."""
+    """Run the workflow on a long-form measured CSV; writes out/report.json, report.md, discovery.png.
+
+    When the named effect's fit sits on an end of its design levels (the data ask for a strength
+    the design does not reach, so the fit is a bound), a level one step beyond is added and the
+    workflow run again on the same runs, up to MAX_DESIGN_EXTENSIONS times; report.json's
+    ``design_extended`` lists each step and the answer it replaced."""
     tests = load_tests(measured) if not isinstance(measured, list) else measured
     kw.setdefault("source", None if isinstance(measured, list) else measured)
-    return Discovery(cfg, tests, settings or DiscoverySettings(), out, **kw).run()
+    settings = settings or DiscoverySettings()
+    log = kw.get("log", print)
+    extensions: list[dict] = []
+    while True:
+        rep = Discovery(cfg, tests, settings, out, extensions=extensions, **kw).run()
+        effect = rep["missing_effect"]
+        named = next((c for c in rep["candidates"] if c["effect"] == effect), None)
+        if named is None or not named["fit_on_design_edge"] or len(extensions) >= MAX_DESIGN_EXTENSIONS:
+            return rep
+        levels = rep["settings"]["levels"].get(effect, [])
+        step = extension_level(effect, named["strength"], levels)
+        if step is None:
+            return rep
+        level, end = step
+        extensions.append({"effect": effect, "level": level, "end": end, "levels_before": list(levels),
+                           "answer_before": {"missing_effect": effect, "strength": named["strength"],
+                                             "gap_after": rep["gap_after"]}})
+        log(f"design: {effect}'s fit, {named['strength']:.4g}, sits on the {end} end of its levels; adding "
+            f"{level:g} and running again")
+        settings = replace(settings, levels={**settings.levels, effect: tuple(sorted({*levels, level}))})
 
 
 # ----- synthetic measurements -----------------------------------------------------------------

@@ -16,7 +16,8 @@ import pytest
 from dem.config import apply_overrides, preset
 from dem.discovery import (TINY_CONDITIONS, TINY_LAID_CONDITIONS, TINY_MEASURED_SEEDS, TINY_SCENE, DiscoverySettings,
                            MeasuredTest, Surrogate,
-                           _cross_correlation, _friction_end_warning, _pooled_correlation, condition_config, discover, load_tests, run_name, synthesize,
+                           _cross_correlation, _friction_end_warning, _pooled_correlation, condition_config, discover,
+                           extension_level, load_tests, run_name, synthesize,
                            tiny_laid_settings, tiny_settings)
 from dem.effects import EFFECTS
 from dem.errors import InputError
@@ -862,6 +863,51 @@ def test_hidden_effect_is_named_recovered_and_closes_the_gap(scene, effect):
     md = (scene[1] / f"out_{effect}" / "report.md").read_text()
     assert det["detectable"] in md
     assert "second, clearly different thickness" not in md  # these tests have two layer thicknesses
+
+
+def test_a_level_is_added_beyond_the_end_of_the_design_where_the_named_fit_sits():
+    """One step beyond the end level (log effects by the end levels' ratio, at most 3x; the others
+    by their spacing, within the effect's allowed range); none inside the levels, at an effect's
+    "off" end (0) or for the analytic machine."""
+    assert extension_level("hertz_contact", 1.2e7, [1.2e7, 3e7, 1e8, 3e8]) == (4.8e6, "low")
+    assert extension_level("hertz_contact", 3e8, [1e7, 3e7, 1e8, 3e8]) == (9e8, "high")
+    assert extension_level("hertz_contact", 2e7, [1e7, 3e7, 1e8, 3e8]) is None
+    assert extension_level("wall_friction", 0.02, [0.02, 0.1, 0.5, 2.0]) == (0.00667, "low")
+    assert extension_level("wall_friction", 2.0, [0.02, 2.0]) is None  # the most a friction may be here
+    assert extension_level("rolling_resistance", 0.4, [0.05, 0.15, 0.4]) == (0.65, "high")
+    assert extension_level("rolling_resistance", 1.0, [0.3, 1.0]) is None
+    assert extension_level("rolling_resistance", 0.05, [0.05, 0.15, 0.4]) is None  # below it: off, 0
+    assert extension_level("viscous_damping", 0.9, [0.3, 0.9]) == (0.99, "high")
+    assert extension_level("rig_compliance", 1e5, [1e5]) is None
+
+
+def test_a_named_fit_on_the_end_of_its_design_grows_the_design_and_is_fitted_again(scene):
+    """The hidden-Hertz file (G 2e7 Pa) with a design whose softest Hertz level is 1.2e7 Pa: the first
+    answer is Hertz at that end (a bound); a level at 4.8e6 Pa is pressed, and the answer is Hertz at
+    an optimum inside the grown design, as with the CI design's levels (1.03e7 Pa, -49 %: the
+    measured packings are softer than the design's, see HIDDEN)."""
+    cfg, root = scene
+    csv = synthesize(cfg, TINY_CONDITIONS, root / "measured_hertz_contact.csv", effects={"hertz_contact": 2e7},
+                     seed=TINY_MEASURED_SEEDS, noise=0.02, runs_dir=root / "runs", beds_dir=root / "beds",
+                     log=lambda m: None)
+    settings = replace(SETTINGS, levels={**SETTINGS.levels, "hertz_contact": (1.2e7, 3e7, 1e8, 3e8)})
+    lines = []
+    rep = discover(cfg, csv, root / "out_hertz_extended", settings, runs_dir=root / "runs", beds_dir=root / "beds",
+                   log=lines.append)
+    assert rep["missing_effect"] == "hertz_contact", rep["reason"]
+    ext = rep["design_extended"]
+    assert [(x["effect"], x["level"], x["end"]) for x in ext] == [("hertz_contact", 4.8e6, "low")]
+    assert ext[0]["answer_before"]["strength"] == pytest.approx(1.2e7, rel=1e-6)
+    assert rep["settings"]["levels"]["hertz_contact"] == [4.8e6, 1.2e7, 3e7, 1e8, 3e8]
+    named = next(c for c in rep["candidates"] if c["effect"] == "hertz_contact")
+    assert not named["fit_on_design_edge"] and 4.8e6 < rep["strength"] < 1.2e7
+    assert rep["strength"] == pytest.approx(2e7, rel=0.5)
+    assert rep["gap_after"] < 0.6 * rep["gap_before"]
+    assert any("sits on the low end of its levels; adding 4.8e+06" in m for m in lines)
+    md = (root / "out_hertz_extended" / "report.md").read_text()
+    assert "Design extended: the fit of `hertz_contact` (1.2e+07) sat on the low end of its levels" in md
+    saved = json.loads((root / "out_hertz_extended" / "report.json").read_text())
+    assert saved["design_extended"] == ext
 
 
 def test_floor_loads_bring_soft_hertz_contacts_within_30_percent(scene):
