@@ -97,8 +97,14 @@ BASE_SHARE_FLOOR = 0.01
 # How many times the design may grow a level beyond an end of the named effect's levels, where its
 # fit sits (a strength the design does not reach), before the answer stands as a bound.
 MAX_DESIGN_EXTENSIONS = 2
+# A `none` whose measured forces are more than this factor from the fitted baseline's (either way)
+# says that no candidate within its design levels reaches them.
+LEVEL_NOTE_FACTOR = 2.0
 # The largest factor between a log-scaled effect's end level and the one added beyond it.
 EXTENSION_FACTOR = 3.0
+# A fit this close to an end level, as a fraction of the spacing to the next level (in log for
+# LOG_STRENGTH effects), sits on that end: a bounded fit stops just short of its bound.
+EDGE_FRACTION = 0.02
 
 
 def tiny_settings(**kw) -> "DiscoverySettings":
@@ -1434,6 +1440,10 @@ class Discovery:
                 others = ", ".join(c["effect"] for c in tie["contenders"] if c["effect"] != winner["effect"])
                 reason += (f"; {others} comes within {s.tie_aic:g} of its AIC, too close to tell apart with these "
                            "tests")
+        if winner is None and not 1.0 / LEVEL_NOTE_FACTOR <= level_ratio <= LEVEL_NOTE_FACTOR:
+            reason += (f"; the measured forces are {level_ratio:.3g} times the fitted baseline's, which no candidate "
+                       "reaches within its design levels: a missing effect may lie beyond them (give --levels past "
+                       "them, or a wider --friction-range where the material allows)")
         if winner is None and gap_before <= self.gap_floor:
             reason += (f"; its force gap, {gap_before:.3g} N, is within the {self.gap_floor:.3g} N that the noise "
                        "alone leaves")
@@ -2069,24 +2079,31 @@ def _num(x):
 
 def extension_level(effect: str, strength: float, levels) -> tuple[float, str] | None:
     """(level, "high" or "low"): the design level one step beyond the end of ``levels`` on which a
-    fitted strength sits, or None (inside the levels, at the effect's "off" end, or at the end of
-    what the effect allows). A step is the spacing of the two end levels, on a log scale for
-    LOG_STRENGTH effects (at most EXTENSION_FACTOR); downwards only for those, since the others'
-    lower end is their "off" point, 0."""
+    fitted strength sits (within EDGE_FRACTION of the spacing to the next level), or None (inside
+    the levels, at the effect's "off" end, or at the end of what the effect allows). A step is the
+    spacing of the two end levels, on a log scale for LOG_STRENGTH effects (at most
+    EXTENSION_FACTOR); downwards only for those, since the others' lower end is their "off" point, 0."""
     lv = sorted(float(v) for v in levels)
-    if not lv or effect in ANALYTIC:
+    if not lv or effect in ANALYTIC or not strength > 0:
         return None
     lo_allowed, hi_allowed = EFFECTS[effect][2]
     log = effect in LOG_STRENGTH
-    tol = 1e-6 * max(lv[-1] - lv[0], abs(lv[-1]))
-    if strength >= lv[-1] - tol:
+
+    def near(end: float, inner: float) -> bool:
+        if len(lv) < 2:
+            return abs(strength - end) <= 1e-6 * abs(end)
+        if log:
+            return abs(math.log(strength / end)) <= EDGE_FRACTION * abs(math.log(inner / end))
+        return abs(strength - end) <= EDGE_FRACTION * abs(inner - end)
+
+    if strength >= lv[-1] or near(lv[-1], lv[-2] if len(lv) > 1 else lv[-1]):
         if log:
             new = lv[-1] * (min(lv[-1] / lv[-2], EXTENSION_FACTOR) if len(lv) > 1 else EXTENSION_FACTOR)
         else:
             new = lv[-1] + (lv[-1] - lv[-2] if len(lv) > 1 else lv[-1])
         new = min(new, hi_allowed)
         return (float(f"{new:.3g}"), "high") if new > lv[-1] * (1 + 1e-6) else None
-    if log and strength <= lv[0] + tol:
+    if log and (strength <= lv[0] or near(lv[0], lv[1] if len(lv) > 1 else lv[0])):
         new = float(f"{lv[0] / (min(lv[1] / lv[0], EXTENSION_FACTOR) if len(lv) > 1 else EXTENSION_FACTOR):.3g}")
         return (new, "low") if lo_allowed < new < lv[0] else None
     return None
@@ -2108,7 +2125,7 @@ def discover(cfg: CompressionConfig, measured, out, settings: DiscoverySettings 
         rep = Discovery(cfg, tests, settings, out, extensions=extensions, **kw).run()
         effect = rep["missing_effect"]
         named = next((c for c in rep["candidates"] if c["effect"] == effect), None)
-        if named is None or not named["fit_on_design_edge"] or len(extensions) >= MAX_DESIGN_EXTENSIONS:
+        if named is None or len(extensions) >= MAX_DESIGN_EXTENSIONS:
             return rep
         levels = rep["settings"]["levels"].get(effect, [])
         step = extension_level(effect, named["strength"], levels)

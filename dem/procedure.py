@@ -440,7 +440,10 @@ class CompressionTest:
             rig = self.rig_stiffness > 0
             sample = d + 1e-12 >= next_d or (not rig and self._seated and d - self._seat_at >= c.press_depth)
             if sample:
-                self._samples += 1
+                # the next sample point beyond the plate: a step that travels further than one
+                # sample interval (soft contacts, a fast plate) would otherwise leave the points
+                # behind the plate, and the seating origin with them
+                self._samples = max(self._samples + 1, int(d / c.sample_interval) + 1)
                 base = -float(sim.mean_wall_force("bottom", reset=False)[2])
                 f = float(sim.mean_wall_force("plate", reset=True)[2])
                 if not self._seated:

@@ -140,6 +140,31 @@ def test_seating_load_moves_the_displacement_origin_along_the_same_trajectory(be
     assert ds[-1] == pytest.approx(small_cfg.press_depth * 1e3, abs=0.1 * small_cfg.sample_interval * 1e3)
 
 
+def test_a_step_longer_than_a_sample_interval_keeps_the_seating_origin_at_the_plate(bed, small_cfg):
+    """Sample points closer than one step's plate travel: each step is sampled, and the seating
+    origin is where the plate is when it first carries the seating load, within one step of
+    travel, not a sample point that fell behind it on the way down (which once put the origin of
+    a soft bed pressed fast about a millimetre behind the plate)."""
+    from dem.procedure import CompressionTest
+    _, path = bed
+    plain, _ = press_from_bed(small_cfg, path)
+    seat = 0.5 * float(np.max(plain["force_N"]))
+    cfg = apply_overrides(small_cfg, [f"seating_force={seat}"])
+    test = CompressionTest.from_bed(cfg, path)
+    step = cfg.plate_velocity * test.sim.dt * 1e3  # plate travel per step [mm]
+    fine = apply_overrides(cfg, [f"sample_interval={0.25 * step * 1e-3}"])
+    rec = CompressionTest.from_bed(fine, path).press()
+    ds, fs = np.asarray(rec["displacement_mm"]), np.asarray(rec["force_N"])
+    assert ds[0] == 0.0 and fs[0] >= seat
+    gaps = np.diff(ds)
+    assert np.all(gaps > 0) and np.max(gaps[1:]) < 1.5 * step  # one sample per step, none skipped
+    assert ds[1] < 2.0 * step
+    # the same press with the usual interval: the same force at the same displacement from the origin
+    usual = test.press()
+    du, fu = np.asarray(usual["displacement_mm"]), np.asarray(usual["force_N"])
+    assert np.interp(du[5:-5], ds, fs) == pytest.approx(fu[5:-5], rel=0.05, abs=0.02 * float(np.max(fu)))
+
+
 def test_the_floor_carries_the_plate_force_and_the_weight_less_the_side_walls_share(bed, small_cfg):
     """The record's base_force_N is the box floor's load: held still after the press, the bed is in
     equilibrium, floor + the side walls' vertical friction = plate + weight within 2 %, and the floor
