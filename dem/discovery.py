@@ -1857,9 +1857,10 @@ def report_markdown(rep: dict) -> str:
                 if rep["missing_effect"] == RIG and len({t["layer_thickness_m"] for t in rep["tests"]}) == 1
                 else ""), "",
              *[f"- **Warning:** {w}." for w in rep.get("warnings", [])], *([""] if rep.get("warnings") else []),
-             *[f"- Design extended: the fit of `{x['effect']}` ({x['answer_before']['strength']:.4g}) sat on the "
+             *[f"- Design extended: the fit of `{x['effect']}` ({x['answer_before']['fit']:.4g}) sat on the "
                f"{x['end']} end of its levels ({', '.join(f'{v:g}' for v in x['levels_before'])}), a bound rather "
-               f"than an optimum, so a level at {x['level']:g} was pressed and the workflow run again."
+               f"than an optimum, so a level at {x['level']:g} was pressed and the workflow run again (the "
+               f"answer before: `{x['answer_before']['missing_effect']}`)."
                for x in rep.get("design_extended") or []],
              f"- Gap (RMSE over all tests, real runs): {rep['gap_before']:.4g} N before, "
              f"{rep['gap_after']:.4g} N after. Even the right model is expected to leave about "
@@ -2112,10 +2113,11 @@ def extension_level(effect: str, strength: float, levels) -> tuple[float, str] |
 def discover(cfg: CompressionConfig, measured, out, settings: DiscoverySettings | None = None, **kw) -> dict:
     """Run the workflow on a long-form measured CSV; writes out/report.json, report.md, discovery.png.
 
-    When the named effect's fit sits on an end of its design levels (the data ask for a strength
-    the design does not reach, so the fit is a bound), a level one step beyond is added and the
-    workflow run again on the same runs, up to MAX_DESIGN_EXTENSIONS times; report.json's
-    ``design_extended`` lists each step and the answer it replaced."""
+    When the named effect's fit, or that of a qualifying contender within the AIC margin of it, sits
+    on an end of its design levels (the data ask for a strength the design does not reach, so the
+    fit is a bound), a level one step beyond is added and the workflow run again on the same runs,
+    up to MAX_DESIGN_EXTENSIONS times (design_steps); report.json's ``design_extended`` lists each
+    step and the answer it replaced."""
     tests = load_tests(measured) if not isinstance(measured, list) else measured
     kw.setdefault("source", None if isinstance(measured, list) else measured)
     settings = settings or DiscoverySettings()
@@ -2123,21 +2125,37 @@ def discover(cfg: CompressionConfig, measured, out, settings: DiscoverySettings 
     extensions: list[dict] = []
     while True:
         rep = Discovery(cfg, tests, settings, out, extensions=extensions, **kw).run()
-        effect = rep["missing_effect"]
-        named = next((c for c in rep["candidates"] if c["effect"] == effect), None)
-        if named is None or len(extensions) >= MAX_DESIGN_EXTENSIONS:
+        steps = [] if len(extensions) >= MAX_DESIGN_EXTENSIONS else design_steps(rep)
+        if not steps:
             return rep
-        levels = rep["settings"]["levels"].get(effect, [])
-        step = extension_level(effect, named["strength"], levels)
-        if step is None:
-            return rep
-        level, end = step
-        extensions.append({"effect": effect, "level": level, "end": end, "levels_before": list(levels),
-                           "answer_before": {"missing_effect": effect, "strength": named["strength"],
-                                             "gap_after": rep["gap_after"]}})
-        log(f"design: {effect}'s fit, {named['strength']:.4g}, sits on the {end} end of its levels; adding "
-            f"{level:g} and running again")
-        settings = replace(settings, levels={**settings.levels, effect: tuple(sorted({*levels, level}))})
+        levels = dict(settings.levels)
+        for effect, strength, level, end in steps:
+            before = rep["settings"]["levels"].get(effect, [])
+            extensions.append({"effect": effect, "level": level, "end": end, "levels_before": list(before),
+                               "answer_before": {"missing_effect": rep["missing_effect"], "strength": rep["strength"],
+                                                 "gap_after": rep["gap_after"], "fit": strength}})
+            log(f"design: {effect}'s fit, {strength:.4g}, sits on the {end} end of its levels; adding {level:g}")
+            levels[effect] = tuple(sorted({*before, level}))
+        log("design: running again with the grown design")
+        settings = replace(settings, levels=levels)
+
+
+def design_steps(rep: dict) -> list[tuple]:
+    """[(effect, fitted strength, new level, end)]: the levels a report asks for beyond its design's
+    ends, for the named effect and for every qualifying contender within the AIC margin of it whose
+    fit sits on an end of its levels (a bound, so the design's end, not the data, may have put it
+    behind). Nothing for a `none`."""
+    named = next((c for c in rep["candidates"] if c["effect"] == rep["missing_effect"]), None)
+    if named is None:
+        return []
+    margin = rep["settings"]["aic_margin"]
+    steps = []
+    for c in rep["candidates"]:
+        if c is named or (c["qualifies"] and c["aic"] - named["aic"] <= margin):
+            step = extension_level(c["effect"], c["strength"], rep["settings"]["levels"].get(c["effect"], []))
+            if step:
+                steps.append((c["effect"], c["strength"], *step))
+    return steps
 
 
 # ----- synthetic measurements -----------------------------------------------------------------

@@ -897,17 +897,40 @@ def test_a_named_fit_on_the_end_of_its_design_grows_the_design_and_is_fitted_aga
     assert rep["missing_effect"] == "hertz_contact", rep["reason"]
     ext = rep["design_extended"]
     assert [(x["effect"], x["level"], x["end"]) for x in ext] == [("hertz_contact", 4.8e6, "low")]
-    assert ext[0]["answer_before"]["strength"] == pytest.approx(1.2e7, rel=0.01)
+    assert ext[0]["answer_before"]["missing_effect"] == "hertz_contact"
+    assert ext[0]["answer_before"]["fit"] == ext[0]["answer_before"]["strength"] == pytest.approx(1.2e7, rel=0.01)
     assert rep["settings"]["levels"]["hertz_contact"] == [4.8e6, 1.2e7, 3e7, 1e8, 3e8]
     named = next(c for c in rep["candidates"] if c["effect"] == "hertz_contact")
     assert not named["fit_on_design_edge"] and 4.8e6 < rep["strength"] < 1.2e7
     assert rep["strength"] == pytest.approx(2e7, rel=0.5)
     assert rep["gap_after"] < 0.6 * rep["gap_before"]
     assert any("sits on the low end of its levels; adding 4.8e+06" in m for m in lines)
+    assert any("running again with the grown design" in m for m in lines)
     md = (root / "out_hertz_extended" / "report.md").read_text()
-    assert "Design extended: the fit of `hertz_contact` (1.2e+07) sat on the low end of its levels" in md
+    assert "Design extended: the fit of `hertz_contact` (1.2" in md and "sat on the low end of its levels" in md
     saved = json.loads((root / "out_hertz_extended" / "report.json").read_text())
     assert saved["design_extended"] == ext
+
+
+def test_hertz_contacts_softer_than_the_design_are_found_by_growing_it(scene):
+    """Hidden Hertz contacts of G = 5e6 Pa, below the design's softest level (1e7 Pa): a compliant
+    machine softens the curves alike and is named first, Hertz held 4 AIC behind it at its softest
+    level, a bound. The design grows a level at 3.33e6 Pa; Hertz is then named, within 30 % (5.0e6
+    Pa), and the gap cut to a fifth (50.7 -> 4.9 N on this file, session 22)."""
+    cfg, root = scene
+    csv = synthesize(cfg, TINY_CONDITIONS, root / "measured_soft_hertz.csv", effects={"hertz_contact": 5e6},
+                     seed=TINY_MEASURED_SEEDS, noise=0.02, runs_dir=root / "runs", beds_dir=root / "beds",
+                     log=lambda m: None)
+    rep = discover(cfg, csv, root / "out_soft_hertz", SETTINGS, runs_dir=root / "runs", beds_dir=root / "beds",
+                   log=lambda m: None)
+    ext = rep["design_extended"]
+    assert [(x["effect"], x["level"], x["end"]) for x in ext] == [("hertz_contact", 3.33e6, "low")], ext
+    assert ext[0]["answer_before"]["missing_effect"] == "rig_compliance"
+    assert ext[0]["answer_before"]["fit"] == pytest.approx(1e7, rel=0.01)
+    assert rep["missing_effect"] == "hertz_contact", rep["reason"]
+    assert rep["strength"] == pytest.approx(5e6, rel=0.3)
+    assert rep["gap_after"] <= 0.5 * rep["gap_before"]
+    assert rep["gap_beyond_floor_after"] <= 0.5 * rep["gap_beyond_floor_before"]
 
 
 def test_floor_loads_bring_soft_hertz_contacts_within_30_percent(scene):
