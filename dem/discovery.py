@@ -1416,6 +1416,10 @@ class Discovery:
         elif winner is None and within_noise:
             reason = (f"the baseline fits within the noise (p = {p_b:.2g}) and no candidate beats it by the AIC "
                       "margin and on held-out conditions")
+            rep_sd, seed_sd = noise["repeat_relative_scatter"], noise["seed_relative_scatter"]
+            if rep_sd is not None and rep_sd > 2.0 * seed_sd:
+                reason += (f"; that noise is the measured repeats' scatter, {rep_sd:.0%} between them against "
+                           f"{seed_sd:.0%} between the design's packings: tests that scatter so much hide an effect")
         elif winner is None:
             reason = "no candidate beats the baseline by the AIC margin and on held-out conditions"
         else:

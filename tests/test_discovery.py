@@ -759,6 +759,30 @@ def test_a_discovery_asked_to_stop_ends_at_its_next_stage_and_writes_no_report(s
         assert len(calls) == at and not (stopped / "report.json").exists()
 
 
+def test_a_none_far_above_the_model_and_from_scattered_repeats_says_both(scene):
+    """The control's forces x 2.5, its repeats scaled 0.5, 1 and 1.5 on top: no candidate reaches
+    the level within its design, and the repeats scatter by 52 % against the packings' 14 %, which
+    sets a noise that hides everything. The answer stays `none` and its reason says both, with the
+    remedy (a missing effect beyond the design's levels)."""
+    cfg, root = scene
+    csv = synthesize(cfg, TINY_CONDITIONS, root / "measured_none.csv", effects={}, seed=TINY_MEASURED_SEEDS,
+                     noise=0.02, runs_dir=root / "runs", beds_dir=root / "beds", log=lambda m: None)
+    lines = csv.read_text().splitlines()
+    k = lines[0].split(",").index("force_N")
+    scale = {"r1": 1.25, "r2": 2.5, "r3": 3.75}
+    off = root / "measured_far_above.csv"
+    off.write_text("\n".join([lines[0]] + [_column(r, k, lambda f, q=scale[r.split(",")[0][-2:]]: f * q)
+                                            for r in lines[1:]]) + "\n")
+    rep = discover(cfg, off, root / "out_far_above", SETTINGS, runs_dir=root / "runs", beds_dir=root / "beds",
+                   log=lambda m: None)
+    assert rep["missing_effect"] == "none"
+    assert rep["baseline"]["measured_to_model_force_ratio"] > 2
+    assert rep["noise"]["repeat_relative_scatter"] > 2 * rep["noise"]["seed_relative_scatter"]
+    assert "times the fitted baseline's, which no candidate reaches within its design levels" in rep["reason"]
+    assert "that noise is the measured repeats' scatter" in rep["reason"]
+    assert rep["design_extended"] is None
+
+
 def test_forces_in_kilonewtons_are_pointed_out(scene):
     cfg, root = scene
     csv = synthesize(cfg, TINY_CONDITIONS, root / "measured_none.csv", effects={}, seed=TINY_MEASURED_SEEDS,
