@@ -381,7 +381,7 @@ def test_the_file_table_shows_each_tests_floor_share_where_the_file_gives_it():
     assert "floor share" not in tests_markdown(tests[1:])
 
 
-def test_the_answer_points_out_runs_left_out_as_unstable(tmp_path):
+def test_the_answer_points_out_runs_left_out_as_unstable_and_a_grown_design(tmp_path):
     from workbench.discover_panel import answer_markdown
     rep = {"missing_effect": "none", "strength": None, "reason": "rig_compliance scored best on the surrogate, but "
            "its real runs became unstable", "friction_baseline": 0.2, "gap_before": 39.2, "gap_after": 39.2,
@@ -391,3 +391,6 @@ def test_the_answer_points_out_runs_left_out_as_unstable(tmp_path):
     assert "No missing effect" in text and "became unstable" in text
     assert "left out, unstable: `viscous_damping` 0.85" in text
     assert "left out" not in answer_markdown({**rep, "unstable": None}, tmp_path)
+    grown = answer_markdown({**rep, "unstable": None, "design_extended": [
+        {"effect": "hertz_contact", "level": 3.33e6, "end": "low"}]}, tmp_path)
+    assert "design grown past its end: `hertz_contact` 3.33e+06 (see the report)" in grown

@@ -139,6 +139,9 @@ def answer_markdown(rep: dict, out: Path) -> str:
                 + (" (fixed)" if fixed else "") + "  \n")
     conf = rep.get("confidence")
     tail = f" · confidence {conf:.2f}" if conf is not None else ""
+    if rep.get("design_extended"):
+        grown = ", ".join(f"`{x['effect']}` {x['level']:.3g}" for x in rep["design_extended"])
+        tail += f" · design grown past its end: {grown} (see the report)"
     if rep.get("unstable"):
         left = ", ".join(f"`{u['effect']}` {u['strength']:.3g}" for u in rep["unstable"])
         tail += f" · **left out, unstable: {left}** (see the report)"
