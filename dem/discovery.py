@@ -94,8 +94,9 @@ ANALYTIC = (RIG,)
 MIN_LEVEL_SAMPLES = 4
 # Least noise of a test's floor share (base force over plate force): two load cells of about 1 %.
 BASE_SHARE_FLOOR = 0.01
-# How many times the design may grow a level beyond an end of the named effect's levels, where its
-# fit sits (a strength the design does not reach), before the answer stands as a bound.
+# How many levels the design may grow beyond the ends of its levels, where the named effect's fit
+# (or a close contender's) sits on one (a strength the design does not reach; design_steps), before
+# the answer stands as it is.
 MAX_DESIGN_EXTENSIONS = 2
 # A `none` whose measured forces are more than this factor from the fitted baseline's (either way)
 # says that no candidate within its design levels reaches them.
