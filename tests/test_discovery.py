@@ -940,7 +940,7 @@ def test_hertz_contacts_softer_than_the_design_are_found_by_growing_it(scene):
     """Hidden Hertz contacts of G = 5e6 Pa, below the design's softest level (1e7 Pa): a compliant
     machine softens the curves alike and is named first, Hertz held 4 AIC behind it at its softest
     level, a bound. The design grows a level at 3.33e6 Pa; Hertz is then named, within 30 % (5.0e6
-    Pa), and the gap cut to a fifth (50.7 -> 4.9 N on this file, session 22)."""
+    Pa), and the gap cut to a tenth (50.7 -> 4.9 N on this file, session 22)."""
     cfg, root = scene
     csv = synthesize(cfg, TINY_CONDITIONS, root / "measured_soft_hertz.csv", effects={"hertz_contact": 5e6},
                      seed=TINY_MEASURED_SEEDS, noise=0.02, runs_dir=root / "runs", beds_dir=root / "beds",
