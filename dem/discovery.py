@@ -103,6 +103,9 @@ MAX_DESIGN_EXTENSIONS = 2
 LEVEL_NOTE_FACTOR = 2.0
 # The largest factor between a log-scaled effect's end level and the one added beyond it.
 EXTENSION_FACTOR = 3.0
+# How far (AIC) behind the named effect a qualifying contender whose fit sits on an end of its levels
+# still grows the design: a fit pinned at a bound can lie far behind its own optimum.
+GROWTH_AIC_MARGIN = 25.0
 # A fit this close to an end level, as a fraction of the spacing to the next level (in log for
 # LOG_STRENGTH effects), sits on that end: a bounded fit stops just short of its bound.
 EDGE_FRACTION = 0.02
@@ -2147,16 +2150,15 @@ def discover(cfg: CompressionConfig, measured, out, settings: DiscoverySettings 
 
 def design_steps(rep: dict) -> list[tuple]:
     """[(effect, fitted strength, new level, end)]: the levels a report asks for beyond its design's
-    ends, for the named effect and for every qualifying contender within the AIC margin of it whose
+    ends, for the named effect and for every qualifying contender within GROWTH_AIC_MARGIN of it whose
     fit sits on an end of its levels (a bound, so the design's end, not the data, may have put it
     behind). Nothing for a `none`."""
     named = next((c for c in rep["candidates"] if c["effect"] == rep["missing_effect"]), None)
     if named is None:
         return []
-    margin = rep["settings"]["aic_margin"]
     steps = []
     for c in rep["candidates"]:
-        if c is named or (c["qualifies"] and c["aic"] - named["aic"] <= margin):
+        if c is named or (c["qualifies"] and c["aic"] - named["aic"] <= GROWTH_AIC_MARGIN):
             step = extension_level(c["effect"], c["strength"], rep["settings"]["levels"].get(c["effect"], []))
             if step:
                 steps.append((c["effect"], c["strength"], *step))
