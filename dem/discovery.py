@@ -2143,7 +2143,9 @@ def discover(cfg: CompressionConfig, measured, out, settings: DiscoverySettings 
                                "answer_before": {"missing_effect": rep["missing_effect"], "strength": rep["strength"],
                                                  "gap_after": rep["gap_after"], "fit": strength}})
             log(f"design: {effect}'s fit, {strength:.4g}, sits on the {end} end of its levels; adding {level:g}")
-            levels[effect] = tuple(sorted({*before, level}))
+            # from the levels as set, as for every other effect: one left out as unstable is tried and
+            # reported again in the grown run's report
+            levels[effect] = tuple(sorted({*settings.levels.get(effect, before), level}))
         log("design: running again with the grown design")
         settings = replace(settings, levels=levels)
 
