@@ -284,6 +284,18 @@ def apply_overrides(cfg: CompressionConfig, items, source: str = "--set") -> Com
     return out
 
 
+def base_preset_name(preset_name=None, config_path=None):
+    """The preset a scene is built on: preset_name, or the config file's ``preset`` key; None when
+    there is none or the file cannot be read (resolve says why)."""
+    if preset_name:
+        return preset_name
+    try:
+        name = tomllib.loads(Path(config_path).read_text()).get("preset")
+    except (OSError, TypeError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return None
+    return name if isinstance(name, str) else None
+
+
 def resolve(preset_name=None, config_path=None, overrides=()) -> CompressionConfig:
     """preset or config file, then overrides, then checks."""
     if (preset_name is None) == (config_path is None):

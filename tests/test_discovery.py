@@ -162,7 +162,7 @@ def test_bad_discovery_settings_are_refused(tmp_path, capsys):
         assert rc == 2 and needle in err, (extra, err)
 
 
-def test_the_tiny_design_of_the_command_line_is_the_tests_own():
+def test_the_tiny_design_of_the_command_line_is_the_tests_own(tmp_path):
     import argparse
 
     from workbench.discover_commands import register, settings_from_args
@@ -173,8 +173,21 @@ def test_the_tiny_design_of_the_command_line_is_the_tests_own():
     assert settings_from_args(ap.parse_args(base + ["--ignore-porosity"]), with_phi) == tiny_settings(use_porosity=False)
     assert settings_from_args(ap.parse_args(base), with_phi) == tiny_laid_settings()
     assert settings_from_args(ap.parse_args(base + ["--design-seeds", "2", "--effect-seeds", "2"]), None).design_seeds == 2
-    plain = settings_from_args(ap.parse_args(base[:-2]), with_phi)
+    plain = settings_from_args(ap.parse_args(base[:-1] + ["default"]), with_phi)
     assert plain == DiscoverySettings() and plain.friction_levels == 5 and plain.design_seeds == 1
+    # without --design, a tiny preset gets its own design, and so does a config file built on one
+    assert settings_from_args(ap.parse_args(base[:-2]), with_phi) == tiny_laid_settings()
+    tiny_poured = ["discover", "--measured", "m.csv", "--preset", "tiny_poured", "--out", "o", "--ignore-porosity"]
+    assert settings_from_args(ap.parse_args(tiny_poured), with_phi) == tiny_settings(use_porosity=False)
+    assert settings_from_args(ap.parse_args(["discover", "--measured", "m.csv", "--preset", "quick", "--out", "o"]),
+                              with_phi) == DiscoverySettings()
+    on_tiny, on_quick = tmp_path / "tiny.toml", tmp_path / "quick.toml"
+    on_tiny.write_text('preset = "tiny"\nfriction = 0.3\n')
+    on_quick.write_text('preset = "quick"\n')
+    for config, design in ((on_tiny, tiny_settings()), (on_quick, DiscoverySettings()),
+                           (tmp_path / "missing.toml", DiscoverySettings())):
+        args = ap.parse_args(["discover", "--measured", "m.csv", "--config", str(config), "--out", "o"])
+        assert settings_from_args(args, None) == design, config
     assert preset("tiny") == apply_overrides(preset("quick"), list(TINY_SCENE))
     from dem.discovery import design_settings
     with pytest.raises(InputError, match="design 'huge': unknown"):

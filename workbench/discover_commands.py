@@ -40,7 +40,19 @@ def parse_strengths(text: str) -> list[tuple[str, float]]:
     return out
 
 
-DESIGNS = ("default", "tiny")
+DESIGNS = ("auto", "default", "tiny")
+# the presets whose scene the tiny design was made for (the workbench's tiny scenes design alike)
+TINY_DESIGN_PRESETS = ("tiny", "tiny_poured")
+
+
+def design_name(args) -> str:
+    """The --design asked for; auto: tiny on a tiny preset, or a config file built on one
+    (``preset = "tiny"``), else default."""
+    asked = getattr(args, "design", "auto")
+    if asked != "auto":
+        return asked
+    from dem.config import base_preset_name
+    return "tiny" if base_preset_name(args.preset, args.config) in TINY_DESIGN_PRESETS else "default"
 
 
 def _friction_range(text: str) -> tuple[float, float]:
@@ -60,7 +72,7 @@ def settings_from_args(args, tests=None):
     measured tests give porosities that are scored), then every option given explicitly."""
     from dem.discovery import design_settings
     scored_porosity = bool(tests) and any(t.porosity is not None for t in tests) and not args.ignore_porosity
-    base = design_settings(getattr(args, "design", "default"), scored_porosity)
+    base = design_settings(design_name(args), scored_porosity)
     effects = tuple(e.strip() for e in args.effects.split(",") if e.strip()) if args.effects else base.effects
 
     def given(value, default):
@@ -113,6 +125,8 @@ def run_discover(args) -> int:
     tests = load_tests(args.measured)
     settings = settings_from_args(args, tests)
     cfg = _resolve(args)
+    if getattr(args, "design", "auto") == "auto":
+        _log(f"design: {design_name(args)} (--design auto; give --design default or tiny to choose)")
     # the beds beside the cached runs they were laid for (as synthesize keeps them), unless told
     beds = args.beds or (Path(args.runs) / "beds" if args.runs else None)
     if args.plan:  # what the run would simulate, nothing run and nothing written
@@ -197,8 +211,9 @@ def register(sub) -> None:
     p.add_argument("--effects", help="candidate effects, comma-separated (default: all)")
     p.add_argument("--levels", action="append", default=[], metavar="EFFECT=V1,V2,...",
                    help="strength levels of an effect's simulation design")
-    p.add_argument("--design", choices=DESIGNS, default="default",
-                   help="the simulation design's settings before the options below: default (5 frictions "
+    p.add_argument("--design", choices=DESIGNS, default="auto",
+                   help="the simulation design's settings before the options below: auto (tiny on the tiny "
+                        "presets and configs built on them, else default), default (5 frictions "
                         "over 0.2-0.6, one packing, 3 levels per effect) or tiny (the tiny scene's: 4 frictions, "
                         "3 packings, its levels; with scored porosities 5 frictions over 0.1-0.6; docs/discovery.md)")
     p.add_argument("--friction-range", default=None, help="LO:HI of the baseline friction (default 0.2:0.6)")
