@@ -594,8 +594,10 @@ def read_measured(path, long_form: bool = False) -> dict[str, dict]:
             if np.sum(b[b < 0]) < -np.sum(b[b > 0]):
                 raise InputError(f"{where}: base_force_N is mostly negative (median {np.median(b):g} N); the box "
                                  "floor's load is counted positive in compression: flip its sign")
+            # a unit slip is a factor of 1000; a fast press of a soft bed lets the floor lag far behind
+            # the plate (the engine's soft Hertz beds at 0.5 m/s: 0.04 of it)
             ratio = float(np.sum(np.abs(b)) / max(np.sum(np.abs(f)), 1e-300))
-            if not 0.05 <= ratio <= 3.0:
+            if not 0.01 <= ratio <= 10.0:
                 raise InputError(f"{where}: base_force_N is {ratio:.3g} times force_N over the test; the floor "
                                  "carries the plate's force less what the side walls take (plus the bed's weight), "
                                  "so the two are of one order: are they in the same unit (N)?")

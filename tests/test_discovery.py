@@ -88,6 +88,21 @@ def test_bad_measured_files_name_the_file_row_and_problem(tmp_path, capsys, rows
     assert not (out / "report.json").exists()
 
 
+def test_a_floor_that_lags_a_fast_press_is_read_and_a_unit_slip_is_not(tmp_path):
+    """A soft bed pressed fast barely loads its floor (the engine's Hertz beds of 1.2e7 Pa at 0.5 m/s:
+    0.04 of the plate's force): read; a floor load in kN against a plate force in N is refused."""
+    header = HEADER.replace("\n", ",base_force_N\n")
+    for share, ok in ((0.03, True), (8.0, True), (2e-3, False), (20.0, False)):
+        rows = [r + f",{share * float(r.split(',')[4]):g}" for r in _good_rows()]
+        p = _write(tmp_path, rows, header=header, name=f"floor_{share:g}.csv")
+        if ok:
+            (t,) = load_tests(p)
+            assert np.allclose(t.base, share * t.f, rtol=1e-5), share
+        else:
+            with pytest.raises(InputError, match=f"base_force_N is {share:g} times force_N over the test"):
+                load_tests(p)
+
+
 def test_column_names_are_read_whatever_their_case_and_spaces_and_blank_lines_are_skipped(tmp_path):
     header = " Test ,Plate_Velocity_m_s,LAYER_THICKNESS_M,displacement_mm , force_n,operator\n"
     rows = [r + ",bob" for r in _good_rows()]
