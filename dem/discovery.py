@@ -111,6 +111,17 @@ GROWTH_AIC_MARGIN = 25.0
 EDGE_FRACTION = 0.02
 
 
+def tie_hint(tied, has_floor_loads: bool) -> str:
+    """What would tell a tie apart, for its reason ("" where nothing is known): a compliant machine
+    and soft Hertz contacts soften the curve alike, but only the bed's contacts change how much of
+    the plate's force reaches the box floor (docs/discovery_studies.md, session 23)."""
+    if {RIG, "hertz_contact"} <= set(tied) and not has_floor_loads:
+        return ("; the machine's compliance and soft contacts both soften the curve as the force grows, but "
+                "the machine leaves the floor's share of the force as it is: a load cell under the box "
+                "(the base_force_N column) can tell them apart")
+    return ""
+
+
 def tiny_settings(**kw) -> "DiscoverySettings":
     """The discovery settings of the tiny scene: 4 frictions, the baseline and every effect level on
     3 packings."""
@@ -1448,6 +1459,9 @@ class Discovery:
                 others = ", ".join(c["effect"] for c in tie["contenders"] if c["effect"] != winner["effect"])
                 reason += (f"; {others} comes within {s.tie_aic:g} of its AIC, too close to tell apart with these "
                            "tests")
+        if winner is not None and tie:
+            tied = {winner["effect"], *(c["effect"] for c in tie["contenders"]), *(tie.get("indistinguishable") or ())}
+            reason += tie_hint(tied, has_floor_loads=bool(self.share_tests))
         if winner is None and not 1.0 / LEVEL_NOTE_FACTOR <= level_ratio <= LEVEL_NOTE_FACTOR:
             reason += (f"; the measured forces are {level_ratio:.3g} times the fitted baseline's, which no candidate "
                        "reaches within its design levels: a missing effect may lie beyond them (give --levels past "

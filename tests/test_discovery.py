@@ -259,6 +259,16 @@ def test_detection_limits_read_as_ranges_at_either_end_of_the_design():
     assert detectable_ranges(g, [False] * 7) == "not within the design range"
 
 
+def test_a_tie_of_the_machine_and_soft_contacts_points_to_the_floors_load():
+    """The machine and Hertz contacts soften alike; a load cell under the box tells them apart, which
+    the reason says when the file has none (and not for other ties, nor when it has them)."""
+    from dem.discovery import tie_hint
+    assert "load cell under the box (the base_force_N column)" in tie_hint({"rig_compliance", "hertz_contact"}, False)
+    assert tie_hint({"rig_compliance", "hertz_contact", "wall_friction"}, False).startswith("; the machine")
+    assert tie_hint({"rig_compliance", "hertz_contact"}, True) == ""
+    assert tie_hint({"wall_friction", "rolling_resistance"}, False) == ""
+
+
 def test_a_reason_that_opens_with_an_effect_keeps_its_name():
     from dem.discovery import _sentence
     assert _sentence("wall_friction scored best on the surrogate") == "`wall_friction` scored best on the surrogate"
@@ -898,6 +908,8 @@ def test_hidden_effect_is_named_recovered_and_closes_the_gap(scene, effect):
     else:
         assert rep["missing_effect"] == effect, json.dumps(rep["candidates"], indent=1)[:2000]
         assert rep["strength"] == pytest.approx(strength, rel=tol)
+    tied = {c["effect"] for c in (rep["tie"] or {}).get("contenders", [])} | set((rep["tie"] or {}).get("indistinguishable") or ())
+    assert ("load cell under the box" in rep["reason"]) == ({"rig_compliance", "hertz_contact"} <= tied)
     assert mine["qualifies"] and mine["strength"] == pytest.approx(strength, rel=tol)
     rng = mine["strength_range"]  # the profile range the report gives holds the truth and the fit
     assert rng["low"] <= strength <= rng["high"], rng
