@@ -2187,8 +2187,10 @@ def synthesize(cfg: CompressionConfig, conditions, out_csv, effects: dict | None
                rng_seed: int = 0, log=print, base_force: bool = False) -> Path:
     """Long-form 'measured' curves made by the engine with effects switched on, on packing seed
     seed (or one repeat of every condition per seed of a sequence), plus Gaussian noise of noise x
-    the test's largest force, and each test's bed porosity (which effects change only with
-    cfg.laying_effects). conditions: list of (plate_velocity [m/s], layer_thickness [m], depth [m]).
+    the test's largest force, and, with cfg.laying_effects (the beds laid with the effects, as a
+    real material's are), each test's bed porosity: a bed laid without them says nothing of the
+    effects, and its porosity would be scored as if it did. conditions: list of (plate_velocity
+    [m/s], layer_thickness [m], depth [m]).
     base_force: also the box floor's load (column base_force_N, with its own noise of the same
     size, drawn after all the plate forces' so that those stay as without it). The file names no
     effect."""
@@ -2214,14 +2216,15 @@ def synthesize(cfg: CompressionConfig, conditions, out_csv, effects: dict | None
         sd = noise * max(float(np.max(np.abs(f))), 1e-9)
         tests.append((label, c, d[keep], f[keep] + rng.normal(0.0, sd, len(keep)), porosity, name, keep, sd))
     buf = io.StringIO()
-    buf.write("test,plate_velocity_m_s,layer_thickness_m,displacement_mm,force_N,porosity"
+    with_porosity = bool(cfg.laying_effects)
+    buf.write("test,plate_velocity_m_s,layer_thickness_m,displacement_mm,force_N" + (",porosity" if with_porosity else "")
               + (",base_force_N" if base_force else "") + "\n")
     for label, c, dk, fn, porosity, name, keep, sd in tests:
         if base_force:
             _, b = read_base_record(work / name / "force_displacement.csv")
             bn = [f",{x:.5f}" for x in b[keep] + rng.normal(0.0, sd, len(keep))]
         for k, (dd, ff) in enumerate(zip(dk, fn)):
-            buf.write(f"{label},{c.plate_velocity:.6g},{c.layer_thickness:.6g},{dd:.5f},{ff:.5f},{porosity:.4f}"
-                      + (bn[k] if base_force else "") + "\n")
+            buf.write(f"{label},{c.plate_velocity:.6g},{c.layer_thickness:.6g},{dd:.5f},{ff:.5f}"
+                      + (f",{porosity:.4f}" if with_porosity else "") + (bn[k] if base_force else "") + "\n")
     atomic_write(out_csv, buf.getvalue())
     return Path(out_csv)

@@ -848,10 +848,11 @@ def test_synthesize_and_discover_from_the_command_line(scene, capsys):
     common = ["--runs", str(root / "runs"), "--beds", str(root / "beds")]
     assert main(["synthesize", "--preset", "tiny", "--hidden", "rig_compliance=1e5", "--out", str(cli)] + common) == 0
     assert cli.read_bytes() == ref.read_bytes()
-    assert "--ignore-porosity" in capsys.readouterr().err
-    out = root / "cli_discover"
-    assert main(["discover", "--measured", str(cli), "--preset", "tiny", "--design", "tiny", "--ignore-porosity",
+    assert "the file has no porosity column" in capsys.readouterr().err
+    out = root / "cli_discover"  # the issue's command: the tiny preset's own design, the force curves scored
+    assert main(["discover", "--measured", str(cli), "--preset", "tiny",
                  "--effects", ",".join(PRESS_EFFECTS), "--out", str(out)] + common) == 0
+    assert "design: tiny (--design auto" in capsys.readouterr().err
     rep = json.loads((out / "report.json").read_text())
     assert rep["missing_effect"] == "rig_compliance" and rep["strength"] == pytest.approx(1e5, rel=0.3)
     assert rep["settings"]["design_seeds"] == 3 and rep["gap_after"] <= 0.5 * rep["gap_before"]
@@ -1382,20 +1383,23 @@ def test_a_poured_control_is_not_given_dashpots(poured_scene):
 
 
 def test_synthetic_measurements_carry_the_porosity_of_the_laid_bed(tmp_path):
-    """synthesize writes each test's bed porosity; with laying_effects a hidden rolling resistance
-    loosens the bed, without it the bed (and its porosity) is the plain one."""
+    """synthesize writes each test's bed porosity when the beds are laid with the effects, where a
+    hidden rolling resistance loosens the bed; without laying_effects the bed is the plain one, which
+    says nothing of the effect, and the file has no porosity column."""
     cfg = apply_overrides(preset("quick"), list(TINY_SCENE) + ["layer_thickness=0.03", "press_depth=0.0005"]).check()
     cond = [(0.2, 0.03, 0.0005)]
     kw = dict(seed=(77,), runs_dir=tmp_path / "runs", beds_dir=tmp_path / "beds", log=lambda m: None)
     porosity = {}
+    laid = apply_overrides(cfg, ["laying_effects=true"])
     for tag, c, fx in (("plain", cfg, {}), ("hidden", cfg, {"rolling_resistance": 1.0}),
-                       ("laid", apply_overrides(cfg, ["laying_effects=true"]), {"rolling_resistance": 1.0})):
+                       ("laid_plain", laid, {}), ("laid", laid, {"rolling_resistance": 1.0})):
         csv = synthesize(c, cond, tmp_path / f"{tag}.csv", effects=fx, **kw)
         assert "rolling" not in csv.read_text()
+        assert ("porosity" in csv.read_text().splitlines()[0]) == c.laying_effects
         (t,) = load_tests(csv)
         porosity[tag] = t.porosity
-    assert porosity["hidden"] == porosity["plain"] and 0.35 < porosity["plain"] < 0.5
-    assert porosity["laid"] > porosity["plain"] + 0.04
+    assert porosity["hidden"] is None and porosity["plain"] is None
+    assert 0.35 < porosity["laid_plain"] < 0.5 and porosity["laid"] > porosity["laid_plain"] + 0.04
     # --base-force adds the box floor's load with noise of its own; the plate forces stay as they were
     plain = (tmp_path / "plain.csv").read_text().splitlines()
     floored = tmp_path / "floored.csv"

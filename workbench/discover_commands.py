@@ -194,9 +194,9 @@ def run_synthesize(args) -> int:
     _log(f"wrote {out}: {len(conditions) * len(seeds)} tests; hidden effects: "
          + (", ".join(f"{n} = {v:g}" for n, v in hidden) or "none") + " (the file names none of them)")
     if not cfg.laying_effects:
-        _log("the beds were laid without the effects, so the porosity column is the plain beds': discover the "
-             "file with --ignore-porosity to score the force curves only (as the press-only CI tests do), or "
-             "make it with --set laying_effects=true")
+        _log("the beds were laid without the effects, so the file has no porosity column (a plain bed's porosity "
+             "says nothing of them) and discover scores its force curves; --set laying_effects=true lays the "
+             "beds with the effects and writes their porosities")
     print(json.dumps({"measured": str(out), "tests": len(conditions) * len(seeds), "hidden": dict(hidden),
                       "laying_effects": cfg.laying_effects}))
     return 0
