@@ -2208,15 +2208,15 @@ def synthesize(cfg: CompressionConfig, conditions, out_csv, effects: dict | None
     run_presses(list(zip(names, configs)), work, cfg, workers=workers, log=log,
                 beds_dir=beds_dir or work / "beds", plot=False)
     rng = np.random.default_rng(rng_seed)
+    with_porosity = bool(cfg.laying_effects)
     tests = []
     for label, name, c in zip(labels, names, configs):
         d, f = read_record(work / name / "force_displacement.csv")
-        porosity = json.loads((work / name / "summary.json").read_text())["porosity"]  # of the laid bed
+        porosity = json.loads((work / name / "summary.json").read_text())["porosity"] if with_porosity else None
         keep = np.unique(np.linspace(1, len(d) - 1, min(points, len(d) - 1)).round().astype(int))
         sd = noise * max(float(np.max(np.abs(f))), 1e-9)
         tests.append((label, c, d[keep], f[keep] + rng.normal(0.0, sd, len(keep)), porosity, name, keep, sd))
     buf = io.StringIO()
-    with_porosity = bool(cfg.laying_effects)
     buf.write("test,plate_velocity_m_s,layer_thickness_m,displacement_mm,force_N" + (",porosity" if with_porosity else "")
               + (",base_force_N" if base_force else "") + "\n")
     for label, c, dk, fn, porosity, name, keep, sd in tests:
