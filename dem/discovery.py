@@ -137,6 +137,16 @@ def tiny_laid_settings(**kw) -> "DiscoverySettings":
                             **kw})
 
 
+# the presets whose scene the tiny design was made for
+TINY_DESIGN_PRESETS = ("tiny", "tiny_poured")
+
+
+def design_for_preset(name) -> str:
+    """The design a scene built on preset ``name`` gets unless told: "tiny" on the tiny presets, else
+    "default" (the command line's --design auto and the workbench's scene choice)."""
+    return "tiny" if name in TINY_DESIGN_PRESETS else "default"
+
+
 def design_settings(design: str = "default", scored_porosity: bool = False) -> "DiscoverySettings":
     """The settings of a named simulation design: "default" (DiscoverySettings' own) or "tiny" (the
     tiny scene's: tiny_settings, or tiny_laid_settings when measured porosities are scored)."""

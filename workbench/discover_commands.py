@@ -41,8 +41,6 @@ def parse_strengths(text: str) -> list[tuple[str, float]]:
 
 
 DESIGNS = ("auto", "default", "tiny")
-# the presets whose scene the tiny design was made for (the workbench's tiny scenes design alike)
-TINY_DESIGN_PRESETS = ("tiny", "tiny_poured")
 
 
 def design_name(args) -> str:
@@ -52,7 +50,8 @@ def design_name(args) -> str:
     if asked != "auto":
         return asked
     from dem.config import base_preset_name
-    return "tiny" if base_preset_name(args.preset, args.config) in TINY_DESIGN_PRESETS else "default"
+    from dem.discovery import design_for_preset
+    return design_for_preset(base_preset_name(args.preset, args.config))
 
 
 def _friction_range(text: str) -> tuple[float, float]:

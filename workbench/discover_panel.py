@@ -288,8 +288,8 @@ class DiscoverPanel:
 
     def _design(self, scored_porosity: bool):
         """The chosen scene's simulation design (dem.discovery.design_settings)."""
-        from dem.discovery import design_settings
-        return design_settings("tiny" if self.scene.value in TINY_SCENES else "default", scored_porosity)
+        from dem.discovery import design_for_preset, design_settings
+        return design_settings(design_for_preset(TINY_SCENES.get(self.scene.value)), scored_porosity)
 
     def _suggest_friction_range(self) -> None:
         """The friction range of the scene's design (with scored porosities the tiny scenes' laid
