@@ -2090,7 +2090,9 @@ def _friction_end_warning(friction: float, friction_range) -> str:
                 "softening effect (a compliant machine, soft contacts) may win for that reason, or a lower "
                 "friction may be taking one up. Widen `--friction-range` only to frictions the material can "
                 "have; a friction measured on its own (a tilting or shear test) narrows the range, or is given as "
-                "`--friction` and kept fixed.**")
+                "`--friction` and kept fixed. The measured beds may also be a softer draw of packings than the "
+                "design's few, which no friction of the range may make up: more design packings (`--design-seeds 6 "
+                "--noise-seeds 5`) average that draw out.**")
     return (" **It is at the high end of the friction range: widen `--friction-range`, or an effect that "
             "only adds strength may win for the wrong reason.**")
 

@@ -281,6 +281,7 @@ def test_a_baseline_at_an_end_of_the_friction_range_is_warned_of_by_which_end():
     low = _friction_end_warning(0.2, (0.2, 0.6))
     assert "low end" in low and "softening effect" in low and "frictions the material can have" in low
     assert "`--friction` and kept fixed" in low
+    assert "softer draw of packings than the design's few" in low and "`--design-seeds 6 --noise-seeds 5`" in low
     high = _friction_end_warning(0.6, (0.2, 0.6))
     assert "high end" in high and "only adds strength" in high and "softening" not in high
 
