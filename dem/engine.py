@@ -93,7 +93,7 @@ class Simulation:
     c_vel (N, 3) [m/s], c_angmom (N, 3) [kg m2/s] world frame, c_angvel (N, 3) [rad/s],
     c_mass (N,) [kg], c_inertia (N, 3) principal [kg m2], c_template (N,), c_material (N,).
     Sphere arrays (S spheres, grouped by clump): s_local (S, 3) [m] body frame, s_rad (S,) [m],
-    s_owner (S,), s_pos (S, 3) [m] world. Walls: w_center, w_normal, w_u, w_v (W, 3), w_half (W, 2),
+    s_owner (S,), s_pos (S, 3) [m] world. Walls: w_center, w_normal, w_u, w_v (W, 3), w_half (W, 3) (half sizes along u and v, thickness) [m],
     w_vel (W, 3), w_force (W, 3) [N] exerted by the spheres on the wall in the last step.
 
     gravity (3,) [m/s2]; damping: Cundall local damping coefficient alpha; damp_gravity: whether
@@ -172,6 +172,7 @@ class Simulation:
         self.n_rebuilds = 0
         self._pair_room = np.zeros(0, np.int64)
         self._counters = np.zeros(2, dtype=np.int64)
+        self._overlap_watch = np.zeros(1)
         self.c_force = np.zeros((n, 3))
         self.c_torque = np.zeros((n, 3))
         self.c_disp2 = np.zeros(n)
@@ -217,7 +218,9 @@ class Simulation:
         self.w_normal = np.array([w.normal for w in walls], dtype=np.float64).reshape(W, 3)
         self.w_u = np.array([w.u for w in walls], dtype=np.float64).reshape(W, 3)
         self.w_v = np.array([w.v for w in walls], dtype=np.float64).reshape(W, 3)
-        self.w_half = np.array([w.half for w in walls], dtype=np.float64).reshape(W, 2)
+        # (half along u, half along v, thickness) [m]
+        self.w_half = np.array([[*np.asarray(w.half, float)[:2], w.thickness] for w in walls],
+                               dtype=np.float64).reshape(W, 3)
         self.w_vel = np.array([w.velocity for w in walls], dtype=np.float64).reshape(W, 3)
         self.w_mat = np.array([w.material for w in walls], dtype=np.int64).reshape(W)
         self.w_force = np.zeros((W, 3))
@@ -385,7 +388,8 @@ class Simulation:
     def walls_now(self) -> list[Wall]:
         """The walls with their current positions and velocities."""
         return [Wall(nm, self.w_center[k].copy(), self.w_normal[k].copy(), self.w_u[k].copy(),
-                     self.w_v[k].copy(), self.w_half[k].copy(), self.w_vel[k].copy(), int(self.w_mat[k]))
+                     self.w_v[k].copy(), self.w_half[k, :2].copy(), self.w_vel[k].copy(), int(self.w_mat[k]),
+                     float(self.w_half[k, 2]))
                 for k, nm in enumerate(self.wall_names)]
 
     def _empty_wall_history_keep(self):
@@ -517,7 +521,8 @@ class Simulation:
                 self.pw_i, self.pw_w, self.pw_shear, self.pw_force, self.pw_point, self.pw_on,
                 self.w_center, self.w_normal, self.w_u, self.w_v, self.w_half, self.w_vel, self.w_mat,
                 self.w_force, self.w_torque, self.w_force_sum, self.w_disp,
-                self.kn_tab, self.ks_tab, self.mu_tab, self._counters, self.pp_roll, self.pw_roll,
+                self.kn_tab, self.ks_tab, self.mu_tab, self._counters, self._overlap_watch,
+                self.pp_roll, self.pw_roll,
                 *self._effect_args())
             done = int(self._counters[0])
             self.steps += done
@@ -549,6 +554,15 @@ class Simulation:
                 "or with a wall. Reduce dt or stiffness, or start from a looser packing.")
 
     # ----- observables ----------------------------------------------------------------------
+    @property
+    def max_overlap_ratio(self) -> float:
+        """Largest overlap of any contact over the smaller radius of its two spheres (a sphere's own
+        against a wall), over every step since the last reset_overlap_watch()."""
+        return float(self._overlap_watch[0])
+
+    def reset_overlap_watch(self) -> None:
+        self._overlap_watch[0] = 0.0
+
     @property
     def n_clumps(self) -> int:
         return len(self.c_mass)
@@ -729,8 +743,10 @@ class Simulation:
         sim.friction_pairs = {(int(a), int(b)): float(mu) for a, b, mu in meta.get("friction_pairs", [])}
         for k, v in arrays.items():
             setattr(sim, k, np.array(v))
+        half = arrays["w_half"].reshape(len(meta["wall_names"]), -1)
         walls = [Wall(nm, arrays["w_center"][k], arrays["w_normal"][k], arrays["w_u"][k], arrays["w_v"][k],
-                      arrays["w_half"][k], arrays["w_vel"][k], int(arrays["w_mat"][k]))
+                      half[k, :2], arrays["w_vel"][k], int(arrays["w_mat"][k]),
+                      float(half[k, 2]) if half.shape[1] > 2 else 0.0)
                  for k, nm in enumerate(meta["wall_names"])]
         sim._set_walls(walls)
         sim.w_force = np.array(arrays["w_force"])
@@ -752,6 +768,7 @@ class Simulation:
         sim.extra = meta.get("extra", {})
         n, S = len(sim.c_mass), len(sim.s_rad)
         sim._counters = np.zeros(2, np.int64)
+        sim._overlap_watch = np.zeros(1)
         sim._pair_room = np.zeros(0, np.int64)
         sim.c_force, sim.c_torque = np.zeros((n, 3)), np.zeros((n, 3))
         sim.c_disp2, sim.c_speed2 = np.zeros(n), np.zeros(n)

@@ -57,6 +57,26 @@ def _into_tangent_plane(x, y, z, nx, ny, nz):
 
 
 @nb.njit(inline="always", **JIT)
+def _turned_about_normal(x, y, z, nx, ny, nz, angle):
+    """A vector in the plane normal to n turned by angle [rad] about n (right-handed), exactly: the
+    shear spring follows the pair's spin about the normal (YADE's ScGeom::rotate, PFC)."""
+    if angle == 0.0:
+        return x, y, z
+    if abs(angle) < 0.05:
+        # a step's twist is tiny: the series to 5th order is exact to rounding and cheaper
+        a2 = angle * angle
+        c = 1.0 - a2 * (0.5 - a2 / 24.0)
+        s = angle * (1.0 - a2 * (1.0 / 6.0 - a2 / 120.0))
+    else:
+        c = np.cos(angle)
+        s = np.sin(angle)
+    cx = ny * z - nz * y
+    cy = nz * x - nx * z
+    cz = nx * y - ny * x
+    return c * x + s * cx, c * y + s * cy, c * z + s * cz
+
+
+@nb.njit(inline="always", **JIT)
 def _capped(x, y, z, cap):
     """(x, y, z) scaled down to magnitude cap when longer; returns (x, y, z, was_capped)."""
     mag2 = x * x + y * y + z * z
@@ -67,14 +87,16 @@ def _capped(x, y, z, cap):
 
 
 @nb.njit(inline="always", **JIT)
-def _contact_law(nx, ny, nz, overlap, vrx, vry, vrz, s, shear, out, kn, ks, mu, dt):
+def _contact_law(nx, ny, nz, overlap, vrx, vry, vrz, twist, s, shear, out, kn, ks, mu, dt):
     """Linear spring + incremental shear spring with Coulomb cap, for one contact.
 
     n: unit normal from the sphere to the other element; overlap > 0 [m]; vr: velocity of the other
-    element relative to the sphere at the contact point [m/s]; shear[s]: shear force on the sphere,
-    updated in place [N]; out[s]: total force on the sphere [N].
+    element relative to the sphere at the contact point [m/s]; twist: the pair's rotation about n in
+    this step, dt (w_sphere + w_other) . n / 2 [rad]; shear[s]: shear force on the sphere, updated in
+    place [N]; out[s]: total force on the sphere [N].
     """
     fx, fy, fz = _into_tangent_plane(shear[s, 0], shear[s, 1], shear[s, 2], nx, ny, nz)
+    fx, fy, fz = _turned_about_normal(fx, fy, fz, nx, ny, nz, twist)
     vn = vrx * nx + vry * ny + vrz * nz
     fx += ks * (vrx - vn * nx) * dt
     fy += ks * (vry - vn * ny) * dt
@@ -91,11 +113,11 @@ def _contact_law(nx, ny, nz, overlap, vrx, vry, vrz, s, shear, out, kn, ks, mu, 
 
 
 @nb.njit(inline="always", **JIT)
-def _contact_law_fx(nx, ny, nz, overlap, vrx, vry, vrz, wrx, wry, wrz, s, shear, roll, out,
+def _contact_law_fx(nx, ny, nz, overlap, vrx, vry, vrz, twist, wrx, wry, wrz, s, shear, roll, out,
                     kn, ks, mu, dt, m_eff, r_eff, beta, mu_r, h_E, h_G):
     """The contact law with the optional effects (docs/engine.md, "Optional effects").
 
-    As _contact_law, plus: wr = omega_sphere - omega_other [rad/s]; m_eff reduced mass [kg]; r_eff
+    As _contact_law (twist included), plus: wr = omega_sphere - omega_other [rad/s]; m_eff reduced mass [kg]; r_eff
     R* [m]; beta: viscous damping ratio (0: off); mu_r: rolling friction coefficient (0: off);
     h_E, h_G: Hertz-Mindlin E*, G* [Pa] (0: the linear springs kn, ks). roll[s]: rolling spring
     moment on the sphere [N m], updated in place. The Coulomb cap (and the rolling cap) use the
@@ -110,6 +132,7 @@ def _contact_law_fx(nx, ny, nz, overlap, vrx, vry, vrz, wrx, wry, wrz, s, shear,
     else:
         kn_tan = kn
     fx, fy, fz = _into_tangent_plane(shear[s, 0], shear[s, 1], shear[s, 2], nx, ny, nz)
+    fx, fy, fz = _turned_about_normal(fx, fy, fz, nx, ny, nz, twist)
     vn = vrx * nx + vry * ny + vrz * nz
     vtx, vty, vtz = vrx - vn * nx, vry - vn * ny, vrz - vn * nz
     fx += ks * vtx * dt
@@ -134,6 +157,7 @@ def _contact_law_fx(nx, ny, nz, overlap, vrx, vry, vrz, wrx, wry, wrz, s, shear,
     if mu_r > 0.0:
         # elastic-plastic rolling spring (Ai et al. 2011, type C, no viscous part)
         mx, my, mz = _into_tangent_plane(roll[s, 0], roll[s, 1], roll[s, 2], nx, ny, nz)
+        mx, my, mz = _turned_about_normal(mx, my, mz, nx, ny, nz, twist)
         wn = wrx * nx + wry * ny + wrz * nz
         kr = 2.25 * kn_tan * mu_r * mu_r * r_eff * r_eff
         mx -= kr * (wrx - wn * nx) * dt
@@ -151,11 +175,15 @@ def _contact_law_fx(nx, ny, nz, overlap, vrx, vry, vrz, wrx, wry, wrz, s, shear,
 
 @nb.njit(inline="always", **JIT)
 def wall_gap(px, py, pz, w, w_center, w_normal, w_u, w_v, w_half):
-    """Nearest point of rectangular wall w to point p, one-sided.
+    """Nearest point of wall w to point p.
 
+    w_half[w] = (half size along u, half size along v, thickness) [m]. A wall of thickness 0 is a
+    one-sided rectangle: it pushes only from the side its normal points to, and a point behind its
+    plane outside its face is out of its reach. A wall of thickness t > 0 is a slab (a box body, the
+    plate) whose face is the rectangle and which reaches t behind it: its side faces and back push too.
     Returns (dist, nx, ny, nz, valid): dist from p to the wall [m] (signed on the face, may be < 0 when
-    the centre is behind the face), n the unit normal from p towards the wall; valid is False when p is
-    behind the wall outside its face, where the wall has no side to push from.
+    the centre is behind the face), n the unit normal from p towards the wall; valid is False where
+    the wall cannot push p.
     """
     rx = px - w_center[w, 0]
     ry = py - w_center[w, 1]
@@ -165,13 +193,21 @@ def wall_gap(px, py, pz, w, w_center, w_normal, w_u, w_v, w_half):
     sv = rx * w_v[w, 0] + ry * w_v[w, 1] + rz * w_v[w, 2]
     cu = min(max(su, -w_half[w, 0]), w_half[w, 0])
     cv = min(max(sv, -w_half[w, 1]), w_half[w, 1])
+    thick = w_half[w, 2]
     if cu == su and cv == sv:
+        if thick > 0.0 and a < -0.5 * thick:
+            # over the slab's back face
+            return -thick - a, w_normal[w, 0], w_normal[w, 1], w_normal[w, 2], True
         return a, -w_normal[w, 0], -w_normal[w, 1], -w_normal[w, 2], True
-    if a <= 0.0:
+    if thick > 0.0:
+        ca = min(max(a, -thick), 0.0)
+    elif a <= 0.0:
         return 0.0, 0.0, 0.0, 0.0, False
-    dx = rx - cu * w_u[w, 0] - cv * w_v[w, 0]
-    dy = ry - cu * w_u[w, 1] - cv * w_v[w, 1]
-    dz = rz - cu * w_u[w, 2] - cv * w_v[w, 2]
+    else:
+        ca = 0.0
+    dx = rx - cu * w_u[w, 0] - cv * w_v[w, 0] - ca * w_normal[w, 0]
+    dy = ry - cu * w_u[w, 1] - cv * w_v[w, 1] - ca * w_normal[w, 1]
+    dz = rz - cu * w_u[w, 2] - cv * w_v[w, 2] - ca * w_normal[w, 2]
     d = np.sqrt(dx * dx + dy * dy + dz * dz)
     return d, -dx / d, -dy / d, -dz / d, True
 
@@ -267,8 +303,10 @@ def contact_forces(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
     """Forces of every candidate contact: sphere pairs k = (pp_i[k], pp_j[k]) and sphere-wall
     pairs k = (pw_i[k], pw_w[k]). pp_on, pw_on (uint8): 1 where a pair's rows may be non-zero,
     0 where they are zero; kept so, and 1 after this call exactly for the pairs in contact.
-    Returns the active count."""
+    Returns (active count, largest overlap over the smaller radius of the pair: a sphere's own for
+    walls)."""
     n_active = 0
+    worst = 0.0
     for k in prange(pp_j.shape[0]):
         i = pp_i[k]
         j = pp_j[k]
@@ -281,10 +319,14 @@ def contact_forces(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
             _clear_if_on(k, pp_on, pp_shear, pp_force, pp_force)
             continue
         n_active += 1
+        worst = max(worst, ov / min(s_rad[i], s_rad[j]))
         pp_on[k] = 1
         _store_point(pp_point, k, px, py, pz)
         mi, mj = s_mat[i], s_mat[j]
-        _contact_law(nx, ny, nz, ov, vrx, vry, vrz, k, pp_shear, pp_force,
+        ci, cj = s_owner[i], s_owner[j]
+        twist = 0.5 * dt * ((c_angvel[ci, 0] + c_angvel[cj, 0]) * nx + (c_angvel[ci, 1] + c_angvel[cj, 1]) * ny
+                            + (c_angvel[ci, 2] + c_angvel[cj, 2]) * nz)
+        _contact_law(nx, ny, nz, ov, vrx, vry, vrz, twist, k, pp_shear, pp_force,
                      kn_tab[mi, mj], ks_tab[mi, mj], mu_tab[mi, mj], dt)
     for k in prange(pw_w.shape[0]):
         i = pw_i[k]
@@ -295,12 +337,15 @@ def contact_forces(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
             _clear_if_on(k, pw_on, pw_shear, pw_force, pw_force)
             continue
         n_active += 1
+        worst = max(worst, ov / s_rad[i])
         pw_on[k] = 1
         _store_point(pw_point, k, px, py, pz)
         mi, mw = s_mat[i], w_mat[w]
-        _contact_law(nx, ny, nz, ov, vrx, vry, vrz, k, pw_shear, pw_force,
+        ci = s_owner[i]
+        twist = 0.5 * dt * (c_angvel[ci, 0] * nx + c_angvel[ci, 1] * ny + c_angvel[ci, 2] * nz)
+        _contact_law(nx, ny, nz, ov, vrx, vry, vrz, twist, k, pw_shear, pw_force,
                      kn_tab[mi, mw], ks_tab[mi, mw], mu_tab[mi, mw], dt)
-    return n_active
+    return n_active, worst
 
 
 @nb.njit(parallel=True, **JIT)
@@ -310,8 +355,10 @@ def contact_forces_fx(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
                       w_center, w_normal, w_u, w_v, w_half, w_vel, w_mat,
                       kn_tab, ks_tab, mu_tab, dt, c_mass, pp_roll, pw_roll, beta, mu_r, h_E, h_G):
     """contact_forces with the optional effects (see _contact_law_fx); pp_roll, pw_roll: rolling
-    moments on the (lower) sphere [N m], history and output at once. Returns the active count."""
+    moments on the (lower) sphere [N m], history and output at once. Returns (active count, largest
+    overlap ratio) as contact_forces."""
     n_active = 0
+    worst = 0.0
     for k in prange(pp_j.shape[0]):
         i = pp_i[k]
         j = pp_j[k]
@@ -325,13 +372,16 @@ def contact_forces_fx(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
             _clear_if_on(k, pp_on, pp_shear, pp_force, pp_roll)
             continue
         n_active += 1
+        worst = max(worst, ov / min(s_rad[i], s_rad[j]))
         pp_on[k] = 1
         _store_point(pp_point, k, px, py, pz)
         mi, mj = s_mat[i], s_mat[j]
         ri = s_rad[i]
         m_eff = c_mass[ci] * c_mass[cj] / (c_mass[ci] + c_mass[cj])
         r_eff = ri * s_rad[j] / (ri + s_rad[j])
-        _contact_law_fx(nx, ny, nz, ov, vrx, vry, vrz, c_angvel[ci, 0] - c_angvel[cj, 0],
+        twist = 0.5 * dt * ((c_angvel[ci, 0] + c_angvel[cj, 0]) * nx + (c_angvel[ci, 1] + c_angvel[cj, 1]) * ny
+                            + (c_angvel[ci, 2] + c_angvel[cj, 2]) * nz)
+        _contact_law_fx(nx, ny, nz, ov, vrx, vry, vrz, twist, c_angvel[ci, 0] - c_angvel[cj, 0],
                         c_angvel[ci, 1] - c_angvel[cj, 1], c_angvel[ci, 2] - c_angvel[cj, 2], k,
                         pp_shear, pp_roll, pp_force, kn_tab[mi, mj], ks_tab[mi, mj],
                         mu_tab[mi, mj], dt, m_eff, r_eff, beta, mu_r, h_E, h_G)
@@ -345,13 +395,15 @@ def contact_forces_fx(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
             _clear_if_on(k, pw_on, pw_shear, pw_force, pw_roll)
             continue
         n_active += 1
+        worst = max(worst, ov / s_rad[i])
         pw_on[k] = 1
         _store_point(pw_point, k, px, py, pz)
         mi, mw = s_mat[i], w_mat[w]
-        _contact_law_fx(nx, ny, nz, ov, vrx, vry, vrz, c_angvel[ci, 0], c_angvel[ci, 1],
+        twist = 0.5 * dt * (c_angvel[ci, 0] * nx + c_angvel[ci, 1] * ny + c_angvel[ci, 2] * nz)
+        _contact_law_fx(nx, ny, nz, ov, vrx, vry, vrz, twist, c_angvel[ci, 0], c_angvel[ci, 1],
                         c_angvel[ci, 2], k, pw_shear, pw_roll, pw_force, kn_tab[mi, mw],
                         ks_tab[mi, mw], mu_tab[mi, mw], dt, c_mass[ci], s_rad[i], beta, mu_r, h_E, h_G)
-    return n_active
+    return n_active, worst
 
 
 @nb.njit(parallel=True, **JIT)
@@ -575,29 +627,34 @@ def advance(n_steps, dt, gravity, alpha, damp_gravity, damp_free_flight, half_sk
             pp_i, pp_j, pp_shear, pp_force, pp_point, pp_on, ce_start, ce,
             pw_i, pw_w, pw_shear, pw_force, pw_point, pw_on,
             w_center, w_normal, w_u, w_v, w_half, w_vel, w_mat, w_force, w_torque, w_force_sum,
-            w_disp, kn_tab, ks_tab, mu_tab, counters,
+            w_disp, kn_tab, ks_tab, mu_tab, counters, overlap_watch,
             pp_roll, pw_roll, use_fx=False, beta=0.0, mu_r=0.0, h_E=0.0, h_G=0.0):
     """Run up to n_steps steps in the fixed order: contact forces, clump and wall loads, integration,
     wall motion, sphere positions. Stops early when the neighbour list needs a rebuild or the state
-    goes unstable. counters: int64 (2,) = [steps done, active contacts of the last step].
+    goes unstable. counters: int64 (2,) = [steps done, active contacts of the last step];
+    overlap_watch: float64 (1,), raised to the largest contact overlap ratio (overlap over the smaller
+    sphere radius) of any step.
     use_fx: use contact_forces_fx with the optional effects beta, mu_r, h_E, h_G (see there);
     False runs the plain linear law exactly as without effects.
     Returns a STATUS_* code."""
     counters[0] = 0
     for step in range(n_steps):
         if use_fx:
-            counters[1] = contact_forces_fx(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
+            n_active, worst = contact_forces_fx(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
                                             pp_i, pp_j, pp_shear, pp_force, pp_point, pp_on,
                                             pw_i, pw_w, pw_shear, pw_force, pw_point, pw_on,
                                             w_center, w_normal, w_u, w_v, w_half, w_vel, w_mat,
                                             kn_tab, ks_tab, mu_tab, dt, c_mass, pp_roll, pw_roll,
                                             beta, mu_r, h_E, h_G)
         else:
-            counters[1] = contact_forces(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
+            n_active, worst = contact_forces(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
                                          pp_i, pp_j, pp_shear, pp_force, pp_point, pp_on,
                                          pw_i, pw_w, pw_shear, pw_force, pw_point, pw_on,
                                          w_center, w_normal, w_u, w_v, w_half, w_vel, w_mat,
                                          kn_tab, ks_tab, mu_tab, dt)
+        counters[1] = n_active
+        if worst > overlap_watch[0]:
+            overlap_watch[0] = worst
         gather_clump_loads(c_pos, ce_start, ce, pp_force, pp_point, pw_force, pw_point, pp_on, pw_on,
                            c_force, c_torque)
         if use_fx and mu_r > 0.0:

@@ -350,7 +350,7 @@ class CompressionTest:
                 (np.abs(sim.s_pos[:, 1] - cy) < c.plate_size[1] / 2 + sim.s_rad)
         top = float(np.max(sim.s_pos[under, 2] + sim.s_rad[under])) if under.any() else self.bed_height
         if "plate" not in sim.wall_names:
-            sim.add_wall(plate_wall((cx, cy, top), c.plate_size, material=1))
+            sim.add_wall(plate_wall((cx, cy, top), c.plate_size, material=1, thickness=c.plate_thickness))
         else:
             sim.move_wall("plate", (cx, cy, top))
         sim.set_wall_velocity("plate", (0.0, 0.0, -c.plate_velocity))

@@ -175,3 +175,94 @@ def test_blow_up_stops_with_a_named_cause():
     sim = single(tpl, (0.1, 0.1, 0.0005), box_walls([0.2, 0.2, 0.1]), damping=0.0, speed_limit=5.0)
     with pytest.raises(SimulationError, match="overlap"):
         sim.run(1000)
+
+
+def _spinning_pair(spin_i, spin_j):
+    """Two spheres (r 5 mm) overlapping by 0.1 mm along x, held in place (fixed clumps keep their
+    prescribed spins), with a shear spring of 10 N along y set on their contact."""
+    r = 0.005
+    sim = Simulation([sphere_template(r)], [0, 0], [[0.0, 0.0, 0.0], [2 * r - 1e-4, 0.0, 0.0]],
+                     [[1, 0, 0, 0]] * 2, [], gravity=(0, 0, 0), damping=0.0,
+                     materials=[Material(kn=4.8e6, ks=2.4e6, friction=0.5)])
+    sim.run(1)
+    k = int(np.flatnonzero(sim.pp_on)[0])
+    sim.pp_shear[k] = (0.0, 10.0, 0.0)
+    sim.c_fixed[:] = True
+    sim.c_angvel[0] = spin_i
+    sim.c_angvel[1] = spin_j
+    return sim, k
+
+
+def test_shear_spring_turns_with_a_pair_spinning_together_about_the_normal():
+    # both spin at 200 rad/s about the normal (x): no slip at the contact point, so in the frame that
+    # turns with them the shear force stays fixed; in the world it turns by 200 t about x, exactly
+    spin = 200.0
+    sim, k = _spinning_pair((spin, 0, 0), (spin, 0, 0))
+    n = 2000
+    sim.run(n)
+    angle = spin * n * sim.dt
+    assert 0.5 < angle < 3.0  # far enough to tell a turned spring from a fixed one
+    np.testing.assert_allclose(sim.pp_shear[k], [0.0, 10.0 * np.cos(angle), 10.0 * np.sin(angle)],
+                               rtol=0, atol=1e-9)
+    # the normal force is kn_series x overlap throughout (the held spheres do not move)
+    overlap = 2 * sim.s_rad[0] - np.linalg.norm(sim.s_pos[1] - sim.s_pos[0])
+    assert -sim.pp_force[k, 0] == pytest.approx(2.4e6 * overlap, rel=1e-9)
+
+
+def test_opposite_spins_about_the_normal_leave_the_shear_spring_where_it_is():
+    # half the summed spin is zero: a point contact carries no twisting moment, nothing turns
+    sim, k = _spinning_pair((30.0, 0, 0), (-30.0, 0, 0))
+    sim.run(2000)
+    np.testing.assert_allclose(sim.pp_shear[k], [0.0, 10.0, 0.0], rtol=0, atol=1e-12)
+
+
+def test_plate_side_face_pushes_a_sphere_beside_it_outwards():
+    # the plate is a 10 mm slab: lower face at z = 0, reaching up to z = 0.01, edges at x, y = +-0.05
+    r, gap = 0.005, 0.004
+    for thickness, expect in ((0.01, True), (0.0, False)):
+        plate = plate_wall((0.0, 0.0, 0.0), (0.1, 0.1), thickness=thickness)
+        sim = single(sphere_template(r), (0.05 + gap, 0.0, 0.005), [plate], gravity=(0, 0, 0), damping=0.0)
+        sim.run(1)
+        f = sim.c_force[0]
+        if expect:
+            assert f == pytest.approx([sim.kn_tab[0, 0] * (r - gap), 0.0, 0.0], rel=1e-12, abs=1e-12)
+            assert sim.wall_force("plate") == pytest.approx(-f, rel=1e-12)
+        else:  # the lower face alone cannot reach a sphere above its plane
+            assert np.all(f == 0)
+    # over the slab's back face the sphere is pushed up
+    plate = plate_wall((0.0, 0.0, 0.0), (0.1, 0.1), thickness=0.01)
+    sim = single(sphere_template(r), (0.0, 0.0, 0.01 + gap), [plate], gravity=(0, 0, 0), damping=0.0)
+    sim.run(1)
+    assert sim.c_force[0] == pytest.approx([0.0, 0.0, sim.kn_tab[0, 0] * (r - gap)], rel=1e-12, abs=1e-12)
+
+
+def test_a_sphere_jammed_at_the_plate_edge_slips_round_it_without_a_jump_and_stays_outside():
+    # A frictionless sphere on the floor, under the plate's edge, next to a side wall closer than its
+    # diameter: the descending plate pushes it into the wall and slides down its side. From its peak
+    # on, the plate's vertical force must fall smoothly as the contact turns round the edge (no
+    # step-to-step drop above 2 % of the peak: the normal turns by well under a degree per step), and the
+    # side face must hold the sphere outside the plate with the wall's force (a released sphere
+    # would be pushed into the plate by the wall, as the lower face alone lets happen).
+    r = 0.005
+    edge, wall_x = 0.05, 0.05 + 2 * r - 2e-4
+    walls = box_walls([wall_x, 0.2, 0.1])
+    for w in walls:
+        w.center[1] -= 0.1
+    walls = [w for w in walls if w.name in ("bottom", "x_max")]
+    plate = plate_wall((0.0, 0.0, 2 * r - 1e-4), (2 * edge, 0.1), thickness=0.01)
+    sim = single(sphere_template(r), (edge + 0.3 * r, 0.0, r), walls + [plate],
+                 materials=[Material(kn=4.8e6, ks=2.4e6, friction=0.0)], damping=0.3)
+    sim.set_wall_velocity("plate", (0.0, 0.0, -0.05))
+    fz = []
+    while sim.w_center[2, 2] > 0.5 * r:
+        sim.run(1)
+        fz.append(sim.wall_force("plate")[2])
+    fz = np.abs(np.array(fz))
+    assert fz.max() > 1.0  # the edge did press the sphere
+    after_peak = fz[int(fz.argmax()):]
+    assert np.abs(np.diff(after_peak)).max() < 0.02 * fz.max()
+    assert fz[-1] < 1e-3 * fz.max()  # beside the plate, the plate's force is horizontal
+    assert edge < sim.c_pos[0, 0] < wall_x
+    side = sim.wall_force("plate")[0]
+    assert side < -10.0  # the sphere pushes the plate's side towards -x
+    assert side == pytest.approx(-sim.wall_force("x_max")[0], rel=1e-6)

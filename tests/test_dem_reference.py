@@ -33,6 +33,7 @@ def reference_loads(sim):
     F, T = np.zeros((N, 3)), np.zeros((N, 3))
 
     def law(n, overlap, vrel, kn, ks, mu):
+        # fresh contacts: no shear history to turn, so the twist has nothing to act on here
         vt = vrel - (vrel @ n) * n
         fs = ks * vt * sim.dt
         cap = mu * kn * overlap
@@ -68,15 +69,19 @@ def reference_loads(sim):
             rel = sim.s_pos[i] - sim.w_center[w]
             a = rel @ sim.w_normal[w]
             su, sv = rel @ sim.w_u[w], rel @ sim.w_v[w]
-            hu, hv = sim.w_half[w]
+            hu, hv, thick = sim.w_half[w]
             if abs(su) <= hu and abs(sv) <= hv:
-                dist, n = a, -sim.w_normal[w]
+                if thick > 0 and a < -thick / 2:   # over a slab's back face
+                    dist, n = -thick - a, sim.w_normal[w]
+                else:
+                    dist, n = a, -sim.w_normal[w]
                 if dist <= -sim.s_rad[i]:
                     continue
             else:
-                if a <= 0:
+                if a <= 0 and thick == 0:
                     continue
-                x3 = sim.w_center[w] + np.clip(su, -hu, hu) * sim.w_u[w] + np.clip(sv, -hv, hv) * sim.w_v[w]
+                x3 = (sim.w_center[w] + np.clip(su, -hu, hu) * sim.w_u[w] + np.clip(sv, -hv, hv) * sim.w_v[w]
+                      + np.clip(a, -thick, 0.0) * sim.w_normal[w])
                 d = sim.s_pos[i] - x3
                 dist = np.linalg.norm(d)
                 n = -d / dist

@@ -103,10 +103,10 @@ def test_effects_kernel_with_zero_strengths_is_the_plain_law_bit_for_bit():
                 sim.w_center, sim.w_normal, sim.w_u, sim.w_v, sim.w_half, sim.w_vel, sim.w_mat,
                 sim.kn_tab, sim.ks_tab, sim.mu_tab, sim.dt)
         if fx:
-            n = K.contact_forces_fx(*args, sim.c_mass, np.zeros_like(shear), np.zeros_like(wshear),
-                                    0.0, 0.0, 0.0, 0.0)
+            n, _ = K.contact_forces_fx(*args, sim.c_mass, np.zeros_like(shear), np.zeros_like(wshear),
+                                       0.0, 0.0, 0.0, 0.0)
         else:
-            n = K.contact_forces(*args)
+            n, _ = K.contact_forces(*args)
         out.append((n, shear, wshear, f, wf))
     assert out[0][0] == out[1][0] > 0
     for a, b in zip(out[0][1:], out[1][1:]):
