@@ -11,3 +11,8 @@ class SimulationError(RuntimeError):
 
 class Stopped(Exception):
     """A study or discovery stopped at its caller's request (should_stop); the runs finished are kept."""
+
+
+class LayingError(InputError):
+    """The laying crossed the overlap bound (a setting made it unphysical): the message names the
+    phase, the step and a setting that keeps the bound."""

@@ -22,12 +22,22 @@ from shapes.template import ClumpTemplate, load_library
 
 from .config import CompressionConfig
 from .effects import strength
-from .engine import Material, Simulation
-from .errors import InputError
+from .engine import Material, Simulation, matrix_from_quat
+from .errors import InputError, LayingError
 from .measure import bed_surface, solid_fraction
 from .walls import box_walls, plate_wall
 
 G = 9.81
+# the laying keeps every contact's overlap at or below this fraction of its smaller sphere's radius
+# (docs/engine.md, "Laying")
+LAYING_OVERLAP_LIMIT = 0.10
+# a pebble is placed this far [m] above its first touch: it lands at sqrt(2 g c), 0.063 m/s
+LANDING_CLEARANCE = 2e-4
+# a column's next pebble waits LANDING_TIME [s] (1.5 x the fall through the clearance) and until every
+# clump in its cell is slower than LANDED_SPEED [m/s]; the rainfall may take ROW_TIME_LIMIT [s] a row
+LANDING_TIME = 1.5 * math.sqrt(2.0 * LANDING_CLEARANCE / G)
+LANDED_SPEED = 0.15
+ROW_TIME_LIMIT = 0.15
 PHASES = ("new", "rainfall", "settling", "trimming", "ready", "pressing", "done")
 ASSUMED_POROSITY = 0.40
 # rainfall rebuilds neighbours about every this many steps of its fastest pebble (Simulation.skin_steps)
@@ -96,11 +106,10 @@ class CompressionTest:
         self.bed_height: float | None = None
         self.record = {"displacement_mm": [], "force_N": [], "contacts": [], "time_s": []}
         self.effects_applied = False
-        self._job_left = 0
+        self.laying_overlap_ratio = 0.0
         self._settle_start = 0.0
         self._settle_steps = 0
         self._settle_stage = ""
-        self._press = {}
         self._pending = None
         self.rng = np.random.default_rng(cfg.seed)
 
@@ -131,6 +140,7 @@ class CompressionTest:
         nx, ny = int(lx // s), int(ly // s)
         if nx < 1 or ny < 1:
             raise InputError(f"setting box_size {list(c.box_size)} is smaller than one rainfall grid cell")
+        self._check_landing_overlap()
         mean_volume = float(np.mean([t.volume for t in self.templates]))
         n = int(math.ceil(1.15 * lx * ly * c.layer_thickness * (1 - ASSUMED_POROSITY) / mean_volume))
         if c.max_clumps:
@@ -147,9 +157,8 @@ class CompressionTest:
         margin = s / 2 - np.array([t.bounding_radius for t in self.templates])[tid]
         shift = self.rng.uniform(-1.0, 1.0, (n, 2)) * (margin * single)[:, None]
         pos[:, :2] += shift
-        column = float(pos[:, 2].max() + s)
-        # side walls reach above the rainfall column, as a guide for the falling pebbles
-        walls = box_walls(c.box_size, height=max(lz, column), material=1)
+        # side walls reach above the highest placed pebble, as a guide
+        walls = box_walls(c.box_size, height=max(lz, 2.0 * c.layer_thickness + s), material=1)
         # the whole unbalanced force is damped (Eq. 14-15), but only for clumps in contact, so that
         # pebbles fall at 1 g between collisions
         self.sim = Simulation(self.templates, tid, pos, quat, walls, materials=self._materials(True),
@@ -159,62 +168,98 @@ class CompressionTest:
         self._scale_mass(c.rain_density_scale, keep_weight=False)
         if c.laying_effects:
             self._apply_effects()
-        self.column_height = column
-        self.fall_time = math.sqrt(2 * column / G)
-        # Pebbles high above the pile fall alone, undamped and without spin: they wait outside the
-        # simulation on the exact free-fall trajectory of its integrator and join it before anything
-        # can reach them (see _release_pending). The bed is the same; the cost follows the pile.
-        reach_k = np.array([self.templates[t].bounding_radius for t in tid])
-        self._pending = {"tid": tid, "pos": pos, "quat": quat, "reach": reach_k, "step0": self.sim.steps}
+        # Each grid cell is a column of pebbles that wait outside the simulation. A column's next
+        # pebble is placed, at rest, LANDING_CLEARANCE above the first point where it would touch the
+        # pile if dropped straight down, once the column's last pebble has landed and its cell is calm:
+        # every pebble lands at sqrt(2 g clearance) whatever the bed's height (docs/engine.md, "Laying").
+        cells = nx * ny
+        self._pending = {"tid": tid, "pos": pos, "quat": quat, "column": k % cells, "next": 0}
+        self._column_last = np.full(cells, -1, np.int64)
+        self._column_placed_at = np.zeros(cells)
         self.sim.remove_clumps(np.ones(n, bool))
-        self._release_pending(0.0)
-        self._begin_settle("rainfall", self.fall_time + c.settle_max_time)
+        self.sim.reset_overlap_watch()
+        self.laying_overlap_ratio = 0.0
+        rows = int(math.ceil(n / cells))
+        self._release_pending()
+        self._begin_settle("rainfall", rows * ROW_TIME_LIMIT + c.settle_max_time)
 
-    def _free_fall(self, steps: int) -> tuple[float, float]:
-        """(drop [m], downward speed [m/s]) after steps of the leapfrog from rest in gravity."""
-        g, dt = -float(self.sim.gravity[2]), self.sim.dt
-        return g * dt * dt * steps * (steps + 1) / 2.0, g * dt * steps
+    def _drop_height(self, template_id: int, xy, quat) -> float:
+        """Height [m] of a pebble's centre where, lowered straight down at xy (2,) [m] with
+        orientation quat (4,), it first touches a simulated sphere or the floor."""
+        sim, tpl = self.sim, self.templates[template_id]
+        local = tpl.centers @ matrix_from_quat(quat).T
+        rad = tpl.radii
+        lowest = float(np.max(rad - local[:, 2]))
+        if sim.n_spheres:
+            reach = tpl.bounding_radius + float(sim.s_rad.max())
+            near = np.all(np.abs(sim.s_pos[:, :2] - xy) < reach, axis=1)
+            if near.any():
+                other, r_other = sim.s_pos[near], sim.s_rad[near]
+                gap2 = np.sum((xy + local[:, None, :2] - other[None, :, :2]) ** 2, axis=2)
+                touch2 = (rad[:, None] + r_other[None, :]) ** 2
+                hit = gap2 < touch2
+                if hit.any():
+                    z = other[None, :, 2] + np.sqrt(np.where(hit, touch2 - gap2, 0.0)) - local[:, 2:3]
+                    lowest = max(lowest, float(np.max(np.where(hit, z, -np.inf))))
+        return lowest
 
-    def _release_pending(self, horizon: float) -> None:
-        """Move into the simulation every waiting pebble that could touch something within the next
-        horizon [s]. Obstacles are the floor and every clump no longer in free fall (touched, spun or
-        slowed); above the highest obstacle at most two rows of free-falling pebbles can land in one
-        check (a row falls one grid spacing in more than a check at the paper's column heights), so
-        a waiting pebble joins once its lowest point, at the end of the horizon, is within two grid
-        spacings of the obstacles' top, plus their rise over the horizon and one more spacing."""
+    def _column_ready(self, column: int, xy) -> bool:
+        """Whether a column's next pebble may be placed: its last one has had LANDING_TIME to land, and every
+        clump reaching into the column's cell (centre xy (2,) [m]) moves slower than LANDED_SPEED, so
+        that nothing can rise into the new pebble's clearance before it lands."""
+        sim = self.sim
+        if self._column_last[column] >= 0 and sim.time - self._column_placed_at[column] < LANDING_TIME:
+            return False
+        if not sim.n_spheres:
+            return True
+        reach = 0.5 * self.cfg.grid_spacing + float(sim.s_rad.max())
+        near = np.all(np.abs(sim.s_pos[:, :2] - xy) < reach, axis=1)
+        if not near.any():
+            return True
+        owners = np.unique(sim.s_owner[near])
+        return float(np.sqrt(sim.c_speed2[owners].max())) < LANDED_SPEED
+
+    def _release_pending(self) -> None:
+        """Place the next waiting pebble of every column whose last pebble has landed."""
         pend = self._pending
-        if pend is None or not len(pend["tid"]):
+        if pend is None or pend["next"] >= len(pend["tid"]):
             return
-        sim, s = self.sim, self.cfg.grid_spacing
-        n = sim.steps - pend["step0"]
-        drop, speed = self._free_fall(n)
-        free_v = np.array([0.0, 0.0, -speed])
-        moving = (np.abs(sim.c_vel - free_v).max(axis=1) > 1e-6) | (np.abs(sim.c_angmom).max(axis=1) > 0) \
-            | (np.abs(sim.c_force).max(axis=1) > 0) if sim.n_clumps else np.zeros(0, bool)
-        top = 0.0
-        rise = 0.0
-        if moving.any():
-            sph = moving[sim.s_owner]
-            top = float(np.max(sim.s_pos[sph, 2] + sim.s_rad[sph]))
-            rise = float(np.sqrt(np.max(np.sum(sim.c_vel[moving] ** 2, axis=1)))) * horizon
-        if math.isinf(horizon):
-            go = np.ones(len(pend["tid"]), bool)
-        else:
-            drop_ahead, _ = self._free_fall(n + int(math.ceil(horizon / sim.dt)) + 1)
-            low_later = pend["pos"][:, 2] - pend["reach"] - drop_ahead
-            go = low_later < top + rise + 3.0 * s + sim.skin
-        if not go.any():
+        take = []
+        for col in range(len(self._column_last)):
+            left = np.flatnonzero(pend["column"][pend["next"]:] == col)
+            if len(left):
+                k = pend["next"] + int(left[0])
+                if self._column_ready(col, pend["pos"][k, :2]):
+                    take.append(k)
+        if not take:
             return
-        pos = pend["pos"][go].copy()
-        pos[:, 2] -= drop
-        vel = np.tile(free_v, (int(go.sum()), 1))
-        sim.add_clumps(pend["tid"][go], pos, pend["quat"][go], vel, mass_scale=self.mass_scale)
-        self._pending = {k: (v[~go] if isinstance(v, np.ndarray) else v) for k, v in pend.items()}
+        take = np.array(sorted(take))
+        pos = pend["pos"][take].copy()
+        for m, k in enumerate(take):
+            pos[m, 2] = self._drop_height(int(pend["tid"][k]), pos[m, :2], pend["quat"][k]) + LANDING_CLEARANCE
+        first = self.sim.n_clumps
+        self.sim.add_clumps(pend["tid"][take], pos, pend["quat"][take], np.zeros((len(take), 3)),
+                            mass_scale=self.mass_scale)
+        cols = pend["column"][take]
+        self._column_last[cols] = first + np.arange(len(take))
+        self._column_placed_at[cols] = self.sim.time
+        # the columns are filled row by row: a taken pebble leaves the queue as a hole, marked by
+        # its column -1, and the queue's head moves past the holes
+        pend["column"] = pend["column"].copy()
+        pend["column"][take] = -1
+        while pend["next"] < len(pend["tid"]) and pend["column"][pend["next"]] < 0:
+            pend["next"] += 1
+        if pend["next"] >= len(pend["tid"]):
+            # every pebble placed: the pile settles for settle_max_time at most from here
+            self._settle_start = self.sim.time
+            self._settle_max = self.cfg.settle_max_time
 
     @property
     def pending_clumps(self) -> int:
-        """Pebbles of the rainfall still waiting above the simulated column."""
-        return 0 if self._pending is None else int(len(self._pending["tid"]))
+        """Pebbles of the rainfall still waiting to be placed."""
+        if self._pending is None:
+            return 0
+        return int(np.count_nonzero(self._pending["column"][self._pending["next"]:] >= 0))
 
     def _scale_mass(self, factor: float, keep_weight: bool) -> None:
         """Multiply masses and inertias (relative to the true ones) by factor; with keep_weight the
@@ -251,8 +296,7 @@ class CompressionTest:
         return ratio, vmax
 
     def _settled(self) -> bool:
-        if self.phase == "rainfall" and (self.pending_clumps or
-                                         self.sim.time - self._settle_start < self.fall_time):
+        if self.phase == "rainfall" and self.pending_clumps:
             return False
         ratio, vmax = self.settle_state()
         return ratio < self.cfg.settle_ratio and vmax < self.cfg.settle_speed
@@ -267,11 +311,12 @@ class CompressionTest:
         while done < max_steps:
             into = self._settle_steps % check
             if into == 0 and self.phase == "rainfall":
-                self._release_pending(check * sim.dt)
+                self._release_pending()
             k = min(check - into, max_steps - done)
             sim.run(k)
             done += k
             self._settle_steps += k
+            self._check_laying_overlap()
             if self._settle_steps % check:
                 break
             elapsed = sim.time - self._settle_start
@@ -285,7 +330,10 @@ class CompressionTest:
     def _after_settle(self) -> None:
         c = self.cfg
         if self.phase == "rainfall":
-            self._release_pending(math.inf)
+            if self.pending_clumps:
+                raise InputError(f"the rainfall did not place every pebble within its time ({self._settle_max:.3g} s "
+                                 f"simulated): {self.pending_clumps} still wait. Raise settle_max_time "
+                                 f"(now {c.settle_max_time:g} s)")
             self._pending = None
             self.sim.skin_steps = 0
             self.phase = "trimming"
@@ -317,6 +365,49 @@ class CompressionTest:
                     "settle_max_time")
             self.phase = "ready"
             self.progress = 1.0
+
+    def predicted_landing_overlap_ratio(self) -> float:
+        """The overlap ratio of the heaviest pebble landing on the floor at sqrt(2 g clearance), on
+        its smallest ball, with the laying's density scale: v sqrt(m / k) / r (a pebble's first
+        impact; pebbles that slide or tip off later land faster, which the run itself watches)."""
+        c = self.cfg
+        k_wall = 0.5 * c.kn  # two equal elements in series
+        speed = math.sqrt(2.0 * G * LANDING_CLEARANCE)
+        return max(speed * math.sqrt(t.mass * c.rain_density_scale / k_wall) / float(t.radii.min())
+                   for t in self.templates)
+
+    def _check_landing_overlap(self) -> None:
+        """Refuse, before anything runs, a laying whose first impacts would pass the overlap bound."""
+        ratio = self.predicted_landing_overlap_ratio()
+        if ratio > LAYING_OVERLAP_LIMIT:
+            c = self.cfg
+            works = max(1.0, math.floor(c.rain_density_scale * (0.5 * LAYING_OVERLAP_LIMIT / ratio) ** 2))
+            raise InputError(
+                f"setting rain_density_scale = {c.rain_density_scale:g} with kn = {c.kn:g} N/m would lay the bed "
+                f"unphysically: a pebble landing at {math.sqrt(2 * G * LANDING_CLEARANCE):.3f} m/s would overlap "
+                f"by {ratio:.3g} of its smallest ball's radius (limit {LAYING_OVERLAP_LIMIT:g}). Use "
+                f"rain_density_scale = {works:g} or less, or a stiffer kn")
+
+    def _check_laying_overlap(self) -> None:
+        """Stop the laying once a contact's overlap has passed LAYING_OVERLAP_LIMIT of its smaller
+        sphere's radius, naming the phase, the step and a density scale that keeps it below."""
+        ratio = self.sim.max_overlap_ratio
+        self.laying_overlap_ratio = max(self.laying_overlap_ratio, ratio)
+        if ratio <= LAYING_OVERLAP_LIMIT:
+            return
+        c = self.cfg
+        advice = []
+        if c.rain_density_scale > 1:
+            # impact overlaps grow as sqrt(mass): the scale times (limit / ratio)^2, with room
+            works = max(1.0, math.floor(c.rain_density_scale * (0.8 * LAYING_OVERLAP_LIMIT / ratio) ** 2))
+            advice.append(f"lower rain_density_scale (now {c.rain_density_scale:g}; try {works:g})")
+        if self.laying_damping < 0.7:
+            advice.append(f"raise the damping while the bed is laid (rain_damping, now {self.laying_damping:g})")
+        advice.append(f"use a stiffer kn (now {c.kn:g} N/m)")
+        raise LayingError(
+            f"the bed is not laid physically: in phase {self.phase}, by step {self.sim.steps}, a contact "
+            f"overlapped by {ratio:.3g} of its smaller sphere's radius (limit {LAYING_OVERLAP_LIMIT:g}). "
+            + "; or ".join(advice).capitalize())
 
     def _measure_bed(self) -> None:
         sim, c = self.sim, self.cfg
@@ -366,6 +457,7 @@ class CompressionTest:
         self._seat_at = 0.0
         self._seat_force = 0.0
         self._press_t0 = sim.time
+        sim.reset_overlap_watch()
         sim.mean_wall_force("plate", reset=True)
         self.phase = "pressing"
         self.progress = 0.0
@@ -539,6 +631,11 @@ class CompressionTest:
             "kn": c.kn, "ks": c.ks, "effects": dict(c.effects),
             "contacts_at_max": int(self.record["contacts"][-1]) if len(f) > 1 else None,
             "phase": self.phase,
+            # largest contact overlap over the smaller sphere's radius while the bed was laid
+            # (rainfall, trim, settling) and while it was pressed
+            "max_overlap_ratio": {"laying": self.laying_overlap_ratio,
+                                  "press": sim.max_overlap_ratio if sim and self.phase in ("pressing", "done")
+                                  else None},
         }
         for dmm in (0.9255, 3.5, 4.0, 4.2):
             if len(f) > 1 and dmm <= out["max_displacement_mm"] + 1e-9:
@@ -552,6 +649,7 @@ class CompressionTest:
         self.sim.save(path, extra={"kind": "compression_bed", "config": self.cfg.to_dict(),
                                    "porosity": self.porosity, "bed_height": self.bed_height,
                                    "mass_scale": self.mass_scale,
+                                   "max_overlap_ratio": {"laying": self.laying_overlap_ratio},
                                    "settle_reached": list(getattr(self, "settle_reached", ()))})
 
     @classmethod
@@ -578,6 +676,8 @@ class CompressionTest:
         test.porosity = extra["porosity"]
         test.bed_height = extra["bed_height"]
         test.mass_scale = extra["mass_scale"]
+        # None: a bed saved before the engine watched its overlaps
+        test.laying_overlap_ratio = extra.get("max_overlap_ratio", {}).get("laying")
         test.record = {"displacement_mm": [], "force_N": [], "contacts": [], "time_s": []}
         test.effects_applied = False
         test.rng = np.random.default_rng(cfg.seed)

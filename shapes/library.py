@@ -11,6 +11,7 @@ from scipy import stats
 
 from . import synthetic
 from .errors import InputError
+from .template import ClumpTemplate
 from .pipeline import BUDGETS, DEFAULT_MODE, LIBRARY_BUDGET, Scale, import_views, view_from_photo_array
 
 PAPER_SIZES = {
@@ -53,8 +54,22 @@ def silhouette_photo(mesh, view: str, mm_per_px: float) -> np.ndarray:
     return np.repeat(np.clip(img, 0, 255).astype(np.uint8)[..., None], 3, axis=2)
 
 
+# A ball that the fit shrank below this fraction of its pebble's largest ball is left out of a library
+# template at the compact DEM budget: it adds under 0.02 % of a ball's volume to the union, and a ball that small at a pebble's
+# tip cannot keep a contact's overlap at 10 % of its radius in a rainfall (docs/engine.md, "Laying").
+MIN_BALL_FRACTION = 0.05
+
 LIBRARY_META = ("mode", "n_main", "max_spheres", "budget", "coefficients", "metrics")
 """Template meta kept in library files (the photo sources, scale and frame are the same for all)."""
+
+
+def _without_specks(t: ClumpTemplate) -> ClumpTemplate:
+    """t without the balls smaller than MIN_BALL_FRACTION of its largest, mass properties anew."""
+    keep = t.radii >= MIN_BALL_FRACTION * t.radii.max()
+    if keep.all():
+        return t
+    return ClumpTemplate.from_spheres(t.centers[keep], t.radii[keep], t.density, name=t.name,
+                                      meta=dict(t.meta))
 
 
 def make_library(count: int = 50, seed: int = 1, n_main: int = 4, mode: str = DEFAULT_MODE,
@@ -86,7 +101,15 @@ def make_library(count: int = 50, seed: int = 1, n_main: int = 4, mode: str = DE
         res.report["true_dims_mm"] = [float(v) for v in ext]
         res.report["true_volume_mm3"] = float(mesh.volume)
         res.report["generator"] = {"seed": seed, "index": i, **peb.params}
+        # a sphere count the caller sets is kept as set
+        template = _without_specks(res.template) if max_spheres is None else res.template
+        res.report["n_spheres_dropped"] = res.template.n_spheres - template.n_spheres
+        res.report["n_spheres"] = template.n_spheres
+        res.report["volume_mm3"] = float(template.volume * 1e9)
+        res.report["mass_g"] = float(template.mass * 1e3)
+        res.template = template
         meta = {k: res.template.meta[k] for k in LIBRARY_META if k in res.template.meta}
+        meta["n_spheres_dropped"] = res.report["n_spheres_dropped"]
         meta["source"] = {"generator": "shapes.synthetic.random_pebble", "seed": seed, "index": i}
         meta["true_dims_mm"] = res.report["true_dims_mm"]
         meta["true_volume_mm3"] = res.report["true_volume_mm3"]

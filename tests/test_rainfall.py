@@ -1,13 +1,14 @@
-"""Rainfall bookkeeping: clumps added mid-run, pebbles waiting on their exact free-fall path, and the
-speed-adaptive skin. None of them may change the physics; every test asserts numbers."""
+"""Laying: clumps added mid-run, pebbles placed where they first touch the pile, the overlap bound,
+and the speed-adaptive skin. Every test asserts numbers."""
 import numpy as np
 import pytest
 
 from dem import Material, Simulation, box_walls
 from dem.config import apply_overrides, preset
 from dem.discovery import TINY_SCENE
-from dem.errors import InputError
-from dem.procedure import CompressionTest, generated_library, library_for
+from dem.errors import InputError, LayingError
+from dem.procedure import (LANDING_CLEARANCE, LAYING_OVERLAP_LIMIT, CompressionTest, generated_library,
+                           library_for)
 from dem_helpers import asymmetric_template, sphere_template
 
 
@@ -51,47 +52,80 @@ def test_added_clump_mass_scale_and_velocity():
     assert sim.s_owner[-1] == 1 and len(sim.s_rad) == 2 * tpl.n_spheres
 
 
-def test_waiting_pebbles_follow_the_integrators_free_fall_exactly():
-    tpl = sphere_template(0.004)
-    sim = Simulation([tpl], [0], [[0.1, 0.1, 2.0]], [[1, 0, 0, 0]], [], damping=0.7, dt=1e-5)
-    sim.damp_free_flight = False
-    n = 30000
-    sim.run(n)
+def test_a_pebble_is_placed_where_it_would_first_touch_when_lowered_straight_down():
+    # one-ball pebbles of radius 4 mm over a resting ball of 5 mm at (0.05, 0.05, 0.005): offset by
+    # rho horizontally, the first touch is sqrt((4 + 5)^2 - rho^2) mm above the resting ball's centre;
+    # beyond 9 mm the floor stops it at its radius
+    tpl, low = sphere_template(0.004), sphere_template(0.005)
     test = CompressionTest.__new__(CompressionTest)
-    test.sim = sim
-    drop, speed = test._free_fall(n)
-    assert sim.c_pos[0, 2] == pytest.approx(2.0 - drop, abs=1e-12)
-    assert -sim.c_vel[0, 2] == pytest.approx(speed, rel=1e-12)
+    test.templates = [tpl, low]
+    test.sim = Simulation([tpl, low], [1], [[0.05, 0.05, 0.005]], [[1, 0, 0, 0]], box_walls([0.1, 0.1, 0.1]))
+    for rho in (0.0, 0.003, 0.0089):
+        z = test._drop_height(0, np.array([0.05 + rho, 0.05]), np.array([1.0, 0, 0, 0]))
+        assert z == pytest.approx(0.005 + np.sqrt(0.009 ** 2 - rho ** 2), rel=1e-12)
+    assert test._drop_height(0, np.array([0.05 + 0.0091, 0.05]), np.array([1.0, 0, 0, 0])) == pytest.approx(0.004)
 
 
-def test_rainfall_releases_every_pebble_before_anything_can_touch_it():
+def test_rainfall_places_every_pebble_clear_of_the_pile_and_lands_it_slowly():
     cfg = apply_overrides(preset("quick"), list(TINY_SCENE) + ["seed=3"]).check()
     test = CompressionTest(cfg)
     test.start_build()
     planned = test.sim.n_clumps + test.pending_clumps
-    assert test.pending_clumps > planned // 2  # most of the column waits
+    assert test.pending_clumps > planned // 2  # most of the pebbles wait
     release = test._release_pending
     gaps = []
 
-    def checked(horizon):
+    def checked():
         n0, s0 = test.sim.n_clumps, test.sim.n_spheres
-        release(horizon)
+        release()
         sim = test.sim
         if sim.n_clumps > n0 and s0:
             new, old = np.arange(s0, sim.n_spheres), np.arange(s0)
             d = np.linalg.norm(sim.s_pos[new, None, :] - sim.s_pos[None, old, :], axis=2)
             gaps.append(float((d - sim.s_rad[new, None] - sim.s_rad[None, old]).min()))
+            assert np.all(sim.c_vel[n0:] == 0)  # placed at rest
     test._release_pending = checked
     while test.phase == "rainfall":
         test.advance(2000)
     assert test.pending_clumps == 0
-    assert gaps and min(gaps) > 0.0  # no pebble joins touching another one
+    # no pebble joins touching another; the gap is at most the clearance (straight down it is exact)
+    assert gaps and min(gaps) > 0.0 and max(gaps) <= LANDING_CLEARANCE * (1 + 1e-9)
     assert test.sim.skin_steps == 0 and test.sim.skin == test.sim.skin_base
     test._release_pending = release
     test.build_bed()
     assert test.phase == "ready"
     assert test.sim.n_clumps < planned  # trimmed
     assert 0.35 < test.porosity < 0.47
+
+
+@pytest.mark.parametrize("scene", ["tiny", "quick"])
+def test_laying_keeps_every_overlap_within_a_tenth_of_the_smaller_radius(scene, tmp_path):
+    """The issue's bound for stiff linear contacts (docs/engine.md, "Laying"), watched at every step
+    of the rainfall, trim and settling; summary.json and the saved bed carry the figure."""
+    test = CompressionTest(preset(scene).check())
+    test.build_bed()
+    assert test.phase == "ready"
+    assert 0.0 < test.laying_overlap_ratio <= LAYING_OVERLAP_LIMIT == 0.10
+    assert test.summary()["max_overlap_ratio"] == {"laying": test.laying_overlap_ratio, "press": None}
+    test.save_bed(tmp_path / "bed.npz")
+    again = CompressionTest.from_bed(test.cfg, tmp_path / "bed.npz")
+    assert again.laying_overlap_ratio == test.laying_overlap_ratio
+
+
+def test_a_laying_that_crosses_the_overlap_bound_stops_with_the_phase_step_and_a_setting_that_works():
+    # the soft tiny scene at the quick preset's density scale x25: impacts and the bed's own weight
+    # press its contacts past a tenth of a radius within the rainfall
+    cfg = apply_overrides(preset("tiny"), ["rain_density_scale=25"]).check()
+    test = CompressionTest(cfg)
+    with pytest.raises(LayingError, match=r"in phase rainfall, by step \d+, a contact overlapped by 0\.\d+ of its "
+                                          r"smaller sphere's radius \(limit 0\.1\)\. Lower rain_density_scale "
+                                          r"\(now 25; try \d+\)") as exc:
+        test.build_bed()
+    assert isinstance(exc.value, InputError)  # the command line's exit code 2
+    # a scale that would pass the bound on the very first landing is refused before anything runs
+    with pytest.raises(InputError, match=r"setting rain_density_scale = 1e\+06 with kn = 100000 N/m would lay "
+                                         r"the bed unphysically.*Use rain_density_scale = \d+ or less"):
+        CompressionTest(apply_overrides(preset("tiny"), ["rain_density_scale=1e6"]).check()).start_build()
 
 
 def test_bed_does_not_depend_on_how_the_run_is_chunked():
@@ -123,7 +157,8 @@ def test_one_ball_pebbles_are_shifted_in_their_cells_and_fill_the_bed():
     test = CompressionTest(cfg)
     test.start_build()
     s = cfg.grid_spacing
-    x, reach = test._pending["pos"][:, 0], test._pending["reach"]  # the box is two cells wide
+    x = test._pending["pos"][:, 0]  # the box is two cells wide
+    reach = np.array([test.templates[t].bounding_radius for t in test._pending["tid"]])
     assert np.ptp(x) > s and np.all(np.abs((x % s) - s / 2) <= s / 2 - reach + 1e-12)  # inside its cell
     assert len(np.unique(np.round(x, 9))) > 100  # not the grid's two columns
     test.build_bed()
@@ -139,14 +174,15 @@ def test_one_ball_pebbles_are_shifted_in_their_cells_and_fill_the_bed():
 
 
 def test_a_bed_that_cannot_come_to_rest_is_refused_with_the_cause():
-    """No damping and a frictionless rainfall: nothing takes the pebbles' energy, they keep
-    bouncing, and the bed is refused with the setting to change, not handed to the press (whose
-    seating load it could never reach)."""
+    """No damping and a frictionless laying: nothing takes the pebbles' energy, they keep bouncing
+    and hit each other ever harder, and the laying is refused with the setting to change, not handed
+    to the press."""
     cfg = apply_overrides(preset("quick"), list(TINY_SCENE) + ["damping=0"]).check()
     test = CompressionTest(cfg)
-    with pytest.raises(InputError, match=r"did not come to rest: its surface is at 0\.\d+ m for a layer of 0\.06 m") as exc:
+    with pytest.raises(LayingError, match=r"not laid physically: in phase rainfall.*Raise the damping while the "
+                                          r"bed is laid \(rain_damping, now 0\)") as exc:
         test.build_bed()
-    assert "Raise damping (now 0 while the bed is laid" in str(exc.value)
+    assert "rain_density_scale" not in str(exc.value)  # already the true density: no use lowering it
     assert test.phase != "ready"
 
 

@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 
 from shapes import load_library
-from shapes.library import make_library, sample_dims
+from shapes.library import MIN_BALL_FRACTION, make_library, sample_dims
 from workbench.cli import main as cli_main
 
 SET = Path(__file__).resolve().parents[1] / "assets" / "photos" / "pebble_b"
@@ -86,10 +86,13 @@ def test_library_generation_and_bundled_library():
         assert t.name == e["name"]
         n_left = n_left_rule(4, e["length_mm"], e["width_mm"])
         # the budget follows the photo dimensions, which agree with the clump's to ~1 %
-        assert t.n_spheres == e["n_spheres"] and t.n_spheres in {4 * n_left, 4 * (n_left + 1), 4 * (n_left - 1)}
+        # less the balls the fit shrank below MIN_BALL_FRACTION of the largest, which are left out
+        placed = t.n_spheres + t.meta["n_spheres_dropped"]
+        assert t.n_spheres == e["n_spheres"] and placed in {4 * n_left, 4 * (n_left + 1), 4 * (n_left - 1)}
+        assert t.radii.min() >= MIN_BALL_FRACTION * t.radii.max()
         assert t.meta["n_main"] == 4 and "coefficients" in t.meta and "metrics" in t.meta
         assert min(e["iou"].values()) > 0.8 and abs(e["volume_mm3"] / e["true_volume_mm3"] - 1) < 0.12
-        counts.append(t.n_spheres)
+        counts.append(placed)
     n_left_mean = np.mean([n_left_rule(4, e["length_mm"], e["width_mm"]) for e in index["templates"]])
     assert abs(np.mean(counts) - 4 * n_left_mean) < 0.5 and 10 <= np.mean(counts) <= 15
     ext = np.array([t.extent for t in lib]) * 1e3

@@ -23,8 +23,6 @@ def register(sub) -> None:
     p.add_argument("--ks", type=float, default=2.4e6, help="element shear stiffness [N/m]")
     p.add_argument("--friction", type=float, default=0.4, help="Coulomb friction coefficient")
     p.add_argument("--damping", type=float, default=0.7, help="Cundall local damping alpha")
-    p.add_argument("--no-damp-gravity", action="store_true",
-                   help="leave gravity out of the damped force (YADE dampGravity=False)")
     p.add_argument("--sum-mass", action="store_true",
                    help="clump mass as the sum of its spheres (YADE's appendClumped), not the union")
     p.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
@@ -58,7 +56,7 @@ def run_simulate(args) -> int:
     scene = load_scene(args.scene)
     mat = Material(kn=args.kn, ks=args.ks, friction=args.friction)
     sim = scene_simulation(scene, mat, damping=args.damping, dt=args.dt,
-                           damp_gravity=not args.no_damp_gravity, overlap_mass=not args.sum_mass)
+                           overlap_mass=not args.sum_mass)
     n_steps = int(np.ceil(args.time / sim.dt - 1e-9))
     chunk = max(1, min(1000, n_steps // 100 or 1))
     bar = None
