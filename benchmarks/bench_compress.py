@@ -1,7 +1,8 @@
-"""Wall time of the compression test: `compress --preset quick` end to end, and each phase of the
-paper preset (rainfall, trim + settle, press), printed as they finish.
+"""Wall time of the compression test: each phase (rainfall, trim + settle, press) of a preset,
+printed as they finish, with the largest contact overlap over the smaller sphere's radius of the
+laying and of the press (the laying holds it at or below 0.10, docs/engine.md "Laying").
 
-    python benchmarks/bench_compress.py [--preset quick|paper|both] [--threads 2]
+    python benchmarks/bench_compress.py [--preset quick|paper|tiny|both] [--threads 2]
 """
 import argparse
 import json
@@ -20,8 +21,8 @@ def run(name):
     test = CompressionTest(cfg)
     test.start_build()
     phases, last, t_last = {}, test.phase, t0
-    print(f"{name}: {test.sim.n_clumps + test.pending_clumps} clumps raining ({test.sim.n_clumps} simulated, "
-          f"{test.pending_clumps} waiting above the pile), dt {test.sim.dt:.3g} s", flush=True)
+    print(f"{name}: {test.sim.n_clumps + test.pending_clumps} clumps to place ({test.sim.n_clumps} placed), "
+          f"density x{cfg.rain_density_scale:g} while laid, dt {test.sim.dt:.3g} s", flush=True)
     while test.advance(5000):
         if test.phase != last:
             now = time.perf_counter()
@@ -31,22 +32,25 @@ def run(name):
     now = time.perf_counter()
     phases[last] = now - t_last
     print(f"  {last}: {now - t_last:.1f} s (bed: {test.sim.n_clumps} clumps, {test.sim.n_spheres} spheres, "
-          f"porosity {test.porosity:.3f})", flush=True)
+          f"porosity {test.porosity:.3f}); laying's largest overlap ratio {test.laying_overlap_ratio:.3f}",
+          flush=True)
     t1 = time.perf_counter()
     test.press()
     phases["pressing"] = time.perf_counter() - t1
     steps = test.sim.steps
     total = time.perf_counter() - t0
-    print(f"  pressing: {phases['pressing']:.1f} s (dt {test.sim.dt:.3g} s)")
+    press_ratio = test.sim.max_overlap_ratio
+    print(f"  pressing: {phases['pressing']:.1f} s (dt {test.sim.dt:.3g} s); largest overlap ratio {press_ratio:.3f}")
     print(f"  total: {total:.1f} s, {steps} steps, force at {test.record['displacement_mm'][-1]:.2f} mm: "
           f"{test.record['force_N'][-1]:.1f} N")
     return {"preset": name, "phases_s": phases, "total_s": total, "steps": steps,
-            "spheres": test.sim.n_spheres, "clumps": test.sim.n_clumps, "porosity": test.porosity}
+            "spheres": test.sim.n_spheres, "clumps": test.sim.n_clumps, "porosity": test.porosity,
+            "max_overlap_ratio": {"laying": test.laying_overlap_ratio, "press": press_ratio}}
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--preset", default="quick", choices=("quick", "paper", "both"))
+    ap.add_argument("--preset", default="quick", choices=("quick", "paper", "tiny", "both"))
     ap.add_argument("--threads", type=int, default=2)
     a = ap.parse_args()
     numba.set_num_threads(min(a.threads, numba.config.NUMBA_NUM_THREADS))

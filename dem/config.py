@@ -55,7 +55,7 @@ class CompressionConfig:
                                  # the contact law, not the numerics, decide how falling pebbles come to rest)
     # numerics
     dt_safety: float = 0.3
-    rain_density_scale: float = 25.0   # density x this while the bed is laid (weight and inertia: impact
+    rain_density_scale: float = 6.0    # density x this while the bed is laid (weight and inertia: impact
                                        # overlaps grow as its square root, docs/engine.md "Laying")
     press_mass_scale: float = 100.0    # inertia x this while pressing, weight unchanged
     settle_ratio: float = 0.05         # settled when mean unbalanced / mean contact force is below
@@ -162,11 +162,12 @@ def _toml_value(v):
 
 # The discovery workflow's tiny scene (docs/discovery.md, dem/discovery.py): overrides of the quick
 # preset, the ``tiny`` preset.
-# Its soft contacts take the true density while the bed is laid: at the quick preset's x25 its impacts
-# and its bed's own weight pass the laying's overlap bound (dem/procedure.py, LAYING_OVERLAP_LIMIT).
+# Its soft contacts are laid at half the true density (a scale below 1 is the same device as above it:
+# weight and inertia together, a fall unchanged): pebbles tipping over onto a tip ball reach 0.07-0.08
+# of its radius there and passed the laying's overlap bound at the true density (0.105 on one packing).
 TINY_SCENE = ("box_size=0.06,0.06,0.11", "plate_size=0.058,0.058", "layer_thickness=0.06", "kn=1e5", "ks=5e4",
               "rain_friction=0", "seating_force=40", "plate_velocity=0.2", "press_depth=0.002",
-              "settle_max_time=0.3", "press_mass_scale=1", "rain_density_scale=1")
+              "settle_max_time=0.3", "press_mass_scale=1", "rain_density_scale=0.5")
 # The tiny scene poured as a real gravel is: with friction and little numerical damping, every effect
 # acting while the bed is laid, so that the contact law decides how the falling pebbles come to rest
 # (the ``tiny_poured`` preset; contact dashpots loosen this bed, docs/discovery_studies.md, session 10).

@@ -146,17 +146,17 @@ class CompressionTest:
         if c.max_clumps:
             n = min(n, c.max_clumps)
         k = np.arange(n)
-        x0, y0 = (lx - nx * s) / 2, (ly - ny * s) / 2
-        pos = np.column_stack([x0 + (k % nx + 0.5) * s, y0 + ((k // nx) % ny + 0.5) * s,
-                               (k // (nx * ny) + 0.5) * s])
+        # the box is divided into nx x ny cells of at least grid_spacing; each pebble is placed at a
+        # random point of its cell as far as its size lets it, so that the pebbles reach the whole
+        # floor and the walls, as a scattering rainfall does (a pebble placed gently keeps its x, y)
+        wx, wy = lx / nx, ly / ny
+        self._cell_half = 0.5 * max(wx, wy)
+        pos = np.column_stack([(k % nx + 0.5) * wx, ((k // nx) % ny + 0.5) * wy, (k // (nx * ny) + 0.5) * s])
         tid = self.rng.integers(0, len(self.templates), n)
         quat = self.rng.normal(size=(n, 4))
-        # A one-ball pebble has no orientation to break the grid's symmetry: dropped exactly on top of
-        # each other, frictionless balls would stack into columns. Each is shifted within its cell.
-        single = np.array([t.n_spheres == 1 for t in self.templates])[tid]
-        margin = s / 2 - np.array([t.bounding_radius for t in self.templates])[tid]
-        shift = self.rng.uniform(-1.0, 1.0, (n, 2)) * (margin * single)[:, None]
-        pos[:, :2] += shift
+        reach = np.array([t.bounding_radius for t in self.templates])[tid]
+        margin = np.column_stack([wx / 2 - reach, wy / 2 - reach])
+        pos[:, :2] += self.rng.uniform(-1.0, 1.0, (n, 2)) * margin
         # side walls reach above the highest placed pebble, as a guide
         walls = box_walls(c.box_size, height=max(lz, 2.0 * c.layer_thickness + s), material=1)
         # the whole unbalanced force is damped (Eq. 14-15), but only for clumps in contact, so that
@@ -212,7 +212,7 @@ class CompressionTest:
             return False
         if not sim.n_spheres:
             return True
-        reach = 0.5 * self.cfg.grid_spacing + float(sim.s_rad.max())
+        reach = self._cell_half + float(sim.s_rad.max())
         near = np.all(np.abs(sim.s_pos[:, :2] - xy) < reach, axis=1)
         if not near.any():
             return True
@@ -224,19 +224,30 @@ class CompressionTest:
         pend = self._pending
         if pend is None or pend["next"] >= len(pend["tid"]):
             return
-        take = []
+        # each column's next pebble and the height it would be placed at; the columns fill evenly (a
+        # pebble is placed only where the pile is within half a grid spacing of its lowest column),
+        # so no column grows into a tower against a wall
+        heads, heights = [], []
         for col in range(len(self._column_last)):
             left = np.flatnonzero(pend["column"][pend["next"]:] == col)
             if len(left):
                 k = pend["next"] + int(left[0])
-                if self._column_ready(col, pend["pos"][k, :2]):
-                    take.append(k)
+                heads.append((col, k))
+                heights.append(self._drop_height(int(pend["tid"][k]), pend["pos"][k, :2], pend["quat"][k]))
+        if not heads:
+            return
+        lowest = min(heights)
+        take, drop_z = [], []
+        for (col, k), z in zip(heads, heights):
+            if z <= lowest + 0.5 * self.cfg.grid_spacing and self._column_ready(col, pend["pos"][k, :2]):
+                take.append(k)
+                drop_z.append(z)
         if not take:
             return
-        take = np.array(sorted(take))
+        order = np.argsort(take)
+        take = np.array(take)[order]
         pos = pend["pos"][take].copy()
-        for m, k in enumerate(take):
-            pos[m, 2] = self._drop_height(int(pend["tid"][k]), pos[m, :2], pend["quat"][k]) + LANDING_CLEARANCE
+        pos[:, 2] = np.array(drop_z)[order] + LANDING_CLEARANCE
         first = self.sim.n_clumps
         self.sim.add_clumps(pend["tid"][take], pos, pend["quat"][take], np.zeros((len(take), 3)),
                             mass_scale=self.mass_scale)
@@ -332,8 +343,10 @@ class CompressionTest:
         if self.phase == "rainfall":
             if self.pending_clumps:
                 raise InputError(f"the rainfall did not place every pebble within its time ({self._settle_max:.3g} s "
-                                 f"simulated): {self.pending_clumps} still wait. Raise settle_max_time "
-                                 f"(now {c.settle_max_time:g} s)")
+                                 f"simulated): {self.pending_clumps} still wait, the pile never coming to rest "
+                                 f"enough to take the next one (pebbles in a cell faster than {LANDED_SPEED:g} m/s). "
+                                 f"Raise the damping while the bed is laid (rain_damping, now "
+                                 f"{self.laying_damping:g})")
             self._pending = None
             self.sim.skin_steps = 0
             self.phase = "trimming"
@@ -381,7 +394,7 @@ class CompressionTest:
         ratio = self.predicted_landing_overlap_ratio()
         if ratio > LAYING_OVERLAP_LIMIT:
             c = self.cfg
-            works = max(1.0, math.floor(c.rain_density_scale * (0.5 * LAYING_OVERLAP_LIMIT / ratio) ** 2))
+            works = float(f"{c.rain_density_scale * (0.5 * LAYING_OVERLAP_LIMIT / ratio) ** 2:.2g}")
             raise InputError(
                 f"setting rain_density_scale = {c.rain_density_scale:g} with kn = {c.kn:g} N/m would lay the bed "
                 f"unphysically: a pebble landing at {math.sqrt(2 * G * LANDING_CLEARANCE):.3f} m/s would overlap "
@@ -399,7 +412,7 @@ class CompressionTest:
         advice = []
         if c.rain_density_scale > 1:
             # impact overlaps grow as sqrt(mass): the scale times (limit / ratio)^2, with room
-            works = max(1.0, math.floor(c.rain_density_scale * (0.8 * LAYING_OVERLAP_LIMIT / ratio) ** 2))
+            works = float(f"{c.rain_density_scale * (0.8 * LAYING_OVERLAP_LIMIT / ratio) ** 2:.2g}")
             advice.append(f"lower rain_density_scale (now {c.rain_density_scale:g}; try {works:g})")
         if self.laying_damping < 0.7:
             advice.append(f"raise the damping while the bed is laid (rain_damping, now {self.laying_damping:g})")
@@ -407,7 +420,7 @@ class CompressionTest:
         raise LayingError(
             f"the bed is not laid physically: in phase {self.phase}, by step {self.sim.steps}, a contact "
             f"overlapped by {ratio:.3g} of its smaller sphere's radius (limit {LAYING_OVERLAP_LIMIT:g}). "
-            + "; or ".join(advice).capitalize())
+            + (lambda text: text[0].upper() + text[1:])("; or ".join(advice)))
 
     def _measure_bed(self) -> None:
         sim, c = self.sim, self.cfg

@@ -171,7 +171,8 @@ def test_the_floor_carries_the_plate_force_and_the_weight_less_the_side_walls_sh
     carries less than the plate and the weight (the walls take a share)."""
     from dem.procedure import CompressionTest
     _, path = bed
-    test = CompressionTest.from_bed(small_cfg, path)
+    # pressed to 4 mm, so that the plate holds a load of the bed's weight's order or more
+    test = CompressionTest.from_bed(apply_overrides(small_cfg, ["press_depth=0.004"]), path)
     rec = test.press()
     base, plate = np.asarray(rec["base_force_N"]), np.asarray(rec["force_N"])
     assert len(base) == len(plate) and np.all(base[1:] > 0)

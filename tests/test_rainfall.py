@@ -113,18 +113,18 @@ def test_laying_keeps_every_overlap_within_a_tenth_of_the_smaller_radius(scene, 
 
 
 def test_a_laying_that_crosses_the_overlap_bound_stops_with_the_phase_step_and_a_setting_that_works():
-    # the soft tiny scene at the quick preset's density scale x25: impacts and the bed's own weight
-    # press its contacts past a tenth of a radius within the rainfall
-    cfg = apply_overrides(preset("tiny"), ["rain_density_scale=25"]).check()
+    # the soft tiny scene at a density scale of 3 (its own is 0.5): a first landing stays within the
+    # bound, but pebbles that tip over press their contacts past a tenth of a radius in the rainfall
+    cfg = apply_overrides(preset("tiny"), ["rain_density_scale=3"]).check()
     test = CompressionTest(cfg)
     with pytest.raises(LayingError, match=r"in phase rainfall, by step \d+, a contact overlapped by 0\.\d+ of its "
                                           r"smaller sphere's radius \(limit 0\.1\)\. Lower rain_density_scale "
-                                          r"\(now 25; try \d+\)") as exc:
+                                          r"\(now 3; try [\d.]+\)") as exc:
         test.build_bed()
     assert isinstance(exc.value, InputError)  # the command line's exit code 2
     # a scale that would pass the bound on the very first landing is refused before anything runs
     with pytest.raises(InputError, match=r"setting rain_density_scale = 1e\+06 with kn = 100000 N/m would lay "
-                                         r"the bed unphysically.*Use rain_density_scale = \d+ or less"):
+                                         r"the bed unphysically.*Use rain_density_scale = [\d.]+ or less"):
         CompressionTest(apply_overrides(preset("tiny"), ["rain_density_scale=1e6"]).check()).start_build()
 
 
@@ -148,29 +148,34 @@ def test_bed_does_not_depend_on_how_the_run_is_chunked():
     assert a.porosity == b.porosity
 
 
-def test_one_ball_pebbles_are_shifted_in_their_cells_and_fill_the_bed():
-    """Balls dropped exactly on top of each other stack into columns (before the shift, a bed of
-    one-ball pebbles kept 33 of 513 and had a porosity of 0.96); each is shifted within its rainfall
-    cell, and pebbles of several balls, whose random orientation breaks the symmetry, stay on the
-    grid's centres."""
+def test_pebbles_are_placed_at_random_points_of_their_cells_and_one_ball_pebbles_fill_the_bed():
+    """Placed gently, a pebble keeps its x, y: each is placed at a random point of its cell (the
+    box divided into cells of at least grid_spacing) as far as its size lets it, so that the pebbles
+    reach the whole floor and every wall; one-ball pebbles, which no orientation spreads, fill a bed
+    of ordinary porosity."""
     cfg = apply_overrides(preset("quick"), list(TINY_SCENE) + ["n_main=1"]).check()
     test = CompressionTest(cfg)
     test.start_build()
     s = cfg.grid_spacing
-    x = test._pending["pos"][:, 0]  # the box is two cells wide
+    x = test._pending["pos"][:, 0]  # the 0.06 m box is two cells of 0.03 m wide
     reach = np.array([test.templates[t].bounding_radius for t in test._pending["tid"]])
     assert np.ptp(x) > s and np.all(np.abs((x % s) - s / 2) <= s / 2 - reach + 1e-12)  # inside its cell
-    assert len(np.unique(np.round(x, 9))) > 100  # not the grid's two columns
+    assert len(np.unique(np.round(x, 9))) > 100
     test.build_bed()
     assert test.sim.n_clumps > 300 and 0.35 < test.porosity < 0.47
     # the next bed of one-ball pebbles in this process reuses their library (it takes ~20 s to make)
     hits = generated_library.cache_info().hits
     assert [t.n_spheres for t in library_for(cfg)] == [1] * len(test.templates)
     assert generated_library.cache_info().hits == hits + 1
-    grid = CompressionTest(apply_overrides(preset("quick"), list(TINY_SCENE)).check())  # the bundled 4-ball pebbles
-    grid.start_build()
-    xs = np.concatenate([grid._pending["pos"][:, 0], grid.sim.c_pos[:, 0]])
-    np.testing.assert_allclose(np.sort(np.unique(np.round(xs, 12))), [s / 2, 3 * s / 2], atol=1e-12)
+    # the bundled pebbles in the quick box (4 x 3 cells of 0.03 x 0.0333 m): spread over their cells
+    quick = CompressionTest(preset("quick").check())
+    quick.start_build()
+    xy = quick._pending["pos"][:, :2]
+    reach = np.array([quick.templates[t].bounding_radius for t in quick._pending["tid"]])
+    cell = np.array([0.03, 0.1 / 3])
+    offset = xy - (np.floor(xy / cell) + 0.5) * cell
+    assert np.all(np.abs(offset) <= cell / 2 - reach[:, None] + 1e-12)
+    assert np.std(offset[:, 1]) > 0.002  # not the cells' centres
 
 
 def test_a_bed_that_cannot_come_to_rest_is_refused_with_the_cause():
@@ -179,10 +184,12 @@ def test_a_bed_that_cannot_come_to_rest_is_refused_with_the_cause():
     to the press."""
     cfg = apply_overrides(preset("quick"), list(TINY_SCENE) + ["damping=0"]).check()
     test = CompressionTest(cfg)
-    with pytest.raises(LayingError, match=r"not laid physically: in phase rainfall.*Raise the damping while the "
-                                          r"bed is laid \(rain_damping, now 0\)") as exc:
+    # either the bouncing pebbles pass the overlap bound, or the pile never calms enough to take
+    # the next pebble: both name the damping
+    with pytest.raises(InputError, match=r"in phase rainfall|did not place every pebble") as exc:
         test.build_bed()
-    assert "rain_density_scale" not in str(exc.value)  # already the true density: no use lowering it
+    assert "Raise the damping while the bed is laid (rain_damping, now 0)" in str(exc.value)
+    assert "rain_density_scale" not in str(exc.value)  # the energy is not the density's: no use lowering it
     assert test.phase != "ready"
 
 
