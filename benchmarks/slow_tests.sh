@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# The checks kept out of CI's suite (pytest marker `slow`): the laid hidden-effect files without the
-# floor's load, and the press-only file with dashpots below their detection limit. They lay the
-# press-only and the laid designs their CI neighbours share: about 6 minutes on 2 cores.
+# The checks kept out of CI's suite (pytest marker `slow`): the paper preset's bed laid within the
+# overlap bound (tens of minutes on 2 cores), and discovery's laid hidden-effect files and
+# dashpots below their detection limit (not run while discovery's decisions are re-derived on the
+# physical beds, tests/test_discovery.py TUNED_ON_FORMER_BEDS).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 python -m pytest -q -m slow tests/ "$@"

@@ -206,3 +206,13 @@ def test_a_pebble_wider_than_a_rainfall_cell_is_refused_before_it_falls():
     narrow = CompressionTest(apply_overrides(cfg, [f"grid_spacing={widest * 0.9}"]).check())
     with pytest.raises(InputError, match=r"grid_spacing = .* m is smaller than the largest pebble \(0\.\d+ m across\)"):
         narrow.start_build()
+
+
+@pytest.mark.slow
+def test_the_paper_bed_is_laid_within_the_overlap_bound():
+    """The paper preset's bed (6,425 pebbles placed): the same bound as the CI beds. Tens of minutes
+    on 2 cores: benchmarks/slow_tests.sh runs it."""
+    test = CompressionTest(preset("paper").check())
+    test.build_bed()
+    assert test.phase == "ready"
+    assert 0.0 < test.laying_overlap_ratio <= LAYING_OVERLAP_LIMIT

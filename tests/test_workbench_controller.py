@@ -164,7 +164,11 @@ def test_export_writes_outputs(app, tmp_path):
     assert lines[0].startswith("test,plate_velocity_m_s,layer_thickness_m,displacement_mm,force_N")
     assert len(lines) > 10
     vtk = (tmp_path / "exp" / "spheres.vtk").read_text()
-    assert "POINTS 228 double" in vtk and "VECTORS velocity double" in vtk
+    # one point per sphere of the embedded bed
+    from dem.engine import Simulation
+    from workbench.app import SCENES
+    spheres = Simulation.load(SCENES["tiny"][1]).n_spheres
+    assert f"POINTS {spheres} double" in vtk and "VECTORS velocity double" in vtk
     assert (tmp_path / "exp" / "force_displacement.png").read_bytes()[:4] == b"\x89PNG"
 
 
