@@ -220,7 +220,8 @@ class CompressionTest:
         return float(np.sqrt(sim.c_speed2[owners].max())) < LANDED_SPEED
 
     def _release_pending(self) -> None:
-        """Place the next waiting pebble of every column whose last pebble has landed."""
+        """Place the next waiting pebble of every column that is ready (_column_ready) and within half a
+        grid spacing of the lowest column."""
         pend = self._pending
         if pend is None or pend["next"] >= len(pend["tid"]):
             return
