@@ -55,7 +55,7 @@ class CompressionConfig:
                                  # the contact law, not the numerics, decide how falling pebbles come to rest)
     # numerics
     dt_safety: float = 0.3
-    rain_density_scale: float = 3.0    # density x this while the bed is laid (weight and inertia: impact
+    rain_density_scale: float = 6.0    # density x this while the bed is laid (weight and inertia: impact
                                        # overlaps grow as its square root, docs/engine.md "Laying")
     press_mass_scale: float = 100.0    # inertia x this while pressing, weight unchanged
     settle_ratio: float = 0.05         # settled when mean unbalanced / mean contact force is below
