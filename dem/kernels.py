@@ -77,6 +77,18 @@ def _turned_about_normal(x, y, z, nx, ny, nz, angle):
 
 
 @nb.njit(inline="always", **JIT)
+def _twist(c_angvel, ci, cj, nx, ny, nz, dt):
+    """A contact's rotation about its normal n in one step [rad]: dt (w_ci + w_cj) . n / 2, with
+    cj = -1 for a wall (which does not spin)."""
+    wx, wy, wz = c_angvel[ci, 0], c_angvel[ci, 1], c_angvel[ci, 2]
+    if cj >= 0:
+        wx += c_angvel[cj, 0]
+        wy += c_angvel[cj, 1]
+        wz += c_angvel[cj, 2]
+    return 0.5 * dt * (wx * nx + wy * ny + wz * nz)
+
+
+@nb.njit(inline="always", **JIT)
 def _capped(x, y, z, cap):
     """(x, y, z) scaled down to magnitude cap when longer; returns (x, y, z, was_capped)."""
     mag2 = x * x + y * y + z * z
@@ -324,8 +336,7 @@ def contact_forces(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
         _store_point(pp_point, k, px, py, pz)
         mi, mj = s_mat[i], s_mat[j]
         ci, cj = s_owner[i], s_owner[j]
-        twist = 0.5 * dt * ((c_angvel[ci, 0] + c_angvel[cj, 0]) * nx + (c_angvel[ci, 1] + c_angvel[cj, 1]) * ny
-                            + (c_angvel[ci, 2] + c_angvel[cj, 2]) * nz)
+        twist = _twist(c_angvel, ci, cj, nx, ny, nz, dt)
         _contact_law(nx, ny, nz, ov, vrx, vry, vrz, twist, k, pp_shear, pp_force,
                      kn_tab[mi, mj], ks_tab[mi, mj], mu_tab[mi, mj], dt)
     for k in prange(pw_w.shape[0]):
@@ -342,7 +353,7 @@ def contact_forces(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
         _store_point(pw_point, k, px, py, pz)
         mi, mw = s_mat[i], w_mat[w]
         ci = s_owner[i]
-        twist = 0.5 * dt * (c_angvel[ci, 0] * nx + c_angvel[ci, 1] * ny + c_angvel[ci, 2] * nz)
+        twist = _twist(c_angvel, ci, -1, nx, ny, nz, dt)
         _contact_law(nx, ny, nz, ov, vrx, vry, vrz, twist, k, pw_shear, pw_force,
                      kn_tab[mi, mw], ks_tab[mi, mw], mu_tab[mi, mw], dt)
     return n_active, worst
@@ -379,8 +390,7 @@ def contact_forces_fx(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
         ri = s_rad[i]
         m_eff = c_mass[ci] * c_mass[cj] / (c_mass[ci] + c_mass[cj])
         r_eff = ri * s_rad[j] / (ri + s_rad[j])
-        twist = 0.5 * dt * ((c_angvel[ci, 0] + c_angvel[cj, 0]) * nx + (c_angvel[ci, 1] + c_angvel[cj, 1]) * ny
-                            + (c_angvel[ci, 2] + c_angvel[cj, 2]) * nz)
+        twist = _twist(c_angvel, ci, cj, nx, ny, nz, dt)
         _contact_law_fx(nx, ny, nz, ov, vrx, vry, vrz, twist, c_angvel[ci, 0] - c_angvel[cj, 0],
                         c_angvel[ci, 1] - c_angvel[cj, 1], c_angvel[ci, 2] - c_angvel[cj, 2], k,
                         pp_shear, pp_roll, pp_force, kn_tab[mi, mj], ks_tab[mi, mj],
@@ -399,7 +409,7 @@ def contact_forces_fx(s_pos, s_rad, s_owner, s_mat, c_pos, c_vel, c_angvel,
         pw_on[k] = 1
         _store_point(pw_point, k, px, py, pz)
         mi, mw = s_mat[i], w_mat[w]
-        twist = 0.5 * dt * (c_angvel[ci, 0] * nx + c_angvel[ci, 1] * ny + c_angvel[ci, 2] * nz)
+        twist = _twist(c_angvel, ci, -1, nx, ny, nz, dt)
         _contact_law_fx(nx, ny, nz, ov, vrx, vry, vrz, twist, c_angvel[ci, 0], c_angvel[ci, 1],
                         c_angvel[ci, 2], k, pw_shear, pw_roll, pw_force, kn_tab[mi, mw],
                         ks_tab[mi, mw], mu_tab[mi, mw], dt, c_mass[ci], s_rad[i], beta, mu_r, h_E, h_G)
