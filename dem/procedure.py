@@ -38,6 +38,9 @@ LANDING_CLEARANCE = 2e-4
 LANDING_TIME = 1.5 * math.sqrt(2.0 * LANDING_CLEARANCE / G)
 LANDED_SPEED = 0.15
 ROW_TIME_LIMIT = 0.15
+# a column takes its next pebble only while its pile is within this many grid spacings of the lowest
+# column's, so that the columns fill evenly
+LEVEL_TOLERANCE = 0.5
 PHASES = ("new", "rainfall", "settling", "trimming", "ready", "pressing", "done")
 ASSUMED_POROSITY = 0.40
 # rainfall rebuilds neighbours about every this many steps of its fastest pebble (Simulation.skin_steps)
@@ -151,6 +154,7 @@ class CompressionTest:
         # floor and the walls, as a scattering rainfall does (a pebble placed gently keeps its x, y)
         wx, wy = lx / nx, ly / ny
         self._cell_half = 0.5 * max(wx, wy)
+        self._grid = (nx, ny, wx, wy)
         pos = np.column_stack([(k % nx + 0.5) * wx, ((k // nx) % ny + 0.5) * wy, (k // (nx * ny) + 0.5) * s])
         tid = self.rng.integers(0, len(self.templates), n)
         quat = self.rng.normal(size=(n, 4))
@@ -183,17 +187,39 @@ class CompressionTest:
         self._release_pending()
         self._begin_settle("rainfall", rows * ROW_TIME_LIMIT + c.settle_max_time)
 
-    def _drop_height(self, template_id: int, xy, quat) -> float:
-        """Height [m] of a pebble's centre where, lowered straight down at xy (2,) [m] with
-        orientation quat (4,), it first touches a simulated sphere or the floor."""
+    def _spheres_by_column(self) -> None:
+        """Index the simulated spheres by the rainfall cell their centre lies over: a column's
+        neighbourhood (its cell and the eight around it) holds every sphere that its next pebble
+        or its calm check can reach (a pebble is at most one cell across)."""
+        sim = self.sim
+        nx, ny, wx, wy = self._grid
+        ix = np.clip((sim.s_pos[:, 0] // wx).astype(np.int64), 0, nx - 1)
+        iy = np.clip((sim.s_pos[:, 1] // wy).astype(np.int64), 0, ny - 1)
+        cell = (iy * nx + ix).astype(np.int16 if nx * ny < 2 ** 15 else np.int64)
+        self._by_cell = np.argsort(cell, kind="stable")
+        self._cell_start = np.searchsorted(cell[self._by_cell], np.arange(nx * ny + 1))
+
+    def _near_column(self, column: int) -> np.ndarray:
+        """Indices of the spheres over a column's cell and its eight neighbours (_spheres_by_column)."""
+        nx, ny, _, _ = self._grid
+        cx, cy = column % nx, column // nx
+        parts = [self._by_cell[self._cell_start[q]:self._cell_start[q + 1]]
+                 for y in range(max(cy - 1, 0), min(cy + 2, ny)) for x in range(max(cx - 1, 0), min(cx + 2, nx))
+                 for q in (y * nx + x,)]
+        return np.concatenate(parts)
+
+    def _drop_height(self, template_id: int, xy, quat, column: int) -> float:
+        """Height [m] of a pebble's centre where, lowered straight down at xy (2,) [m] (in its
+        column's cell) with orientation quat (4,), it first touches a simulated sphere or the floor."""
         sim, tpl = self.sim, self.templates[template_id]
         local = tpl.centers @ matrix_from_quat(quat).T
         rad = tpl.radii
         lowest = float(np.max(rad - local[:, 2]))
         if sim.n_spheres:
             reach = tpl.bounding_radius + float(sim.s_rad.max())
-            near = np.all(np.abs(sim.s_pos[:, :2] - xy) < reach, axis=1)
-            if near.any():
+            cand = self._near_column(column)
+            near = cand[np.all(np.abs(sim.s_pos[cand, :2] - xy) < reach, axis=1)]
+            if len(near):
                 other, r_other = sim.s_pos[near], sim.s_rad[near]
                 gap2 = np.sum((xy + local[:, None, :2] - other[None, :, :2]) ** 2, axis=2)
                 touch2 = (rad[:, None] + r_other[None, :]) ** 2
@@ -213,8 +239,9 @@ class CompressionTest:
         if not sim.n_spheres:
             return True
         reach = self._cell_half + float(sim.s_rad.max())
-        near = np.all(np.abs(sim.s_pos[:, :2] - xy) < reach, axis=1)
-        if not near.any():
+        cand = self._near_column(column)
+        near = cand[np.all(np.abs(sim.s_pos[cand, :2] - xy) < reach, axis=1)]
+        if not len(near):
             return True
         owners = np.unique(sim.s_owner[near])
         return float(np.sqrt(sim.c_speed2[owners].max())) < LANDED_SPEED
@@ -229,18 +256,19 @@ class CompressionTest:
         # pebble is placed only where the pile is within half a grid spacing of its lowest column),
         # so no column grows into a tower against a wall
         heads, heights = [], []
+        self._spheres_by_column()
         for col in range(len(self._column_last)):
             left = np.flatnonzero(pend["column"][pend["next"]:] == col)
             if len(left):
                 k = pend["next"] + int(left[0])
                 heads.append((col, k))
-                heights.append(self._drop_height(int(pend["tid"][k]), pend["pos"][k, :2], pend["quat"][k]))
+                heights.append(self._drop_height(int(pend["tid"][k]), pend["pos"][k, :2], pend["quat"][k], col))
         if not heads:
             return
         lowest = min(heights)
         take, drop_z = [], []
         for (col, k), z in zip(heads, heights):
-            if z <= lowest + 0.5 * self.cfg.grid_spacing and self._column_ready(col, pend["pos"][k, :2]):
+            if z <= lowest + LEVEL_TOLERANCE * self.cfg.grid_spacing and self._column_ready(col, pend["pos"][k, :2]):
                 take.append(k)
                 drop_z.append(z)
         if not take:

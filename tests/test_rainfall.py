@@ -60,10 +60,15 @@ def test_a_pebble_is_placed_where_it_would_first_touch_when_lowered_straight_dow
     test = CompressionTest.__new__(CompressionTest)
     test.templates = [tpl, low]
     test.sim = Simulation([tpl, low], [1], [[0.05, 0.05, 0.005]], [[1, 0, 0, 0]], box_walls([0.1, 0.1, 0.1]))
+    # a 3 x 3 rainfall grid of 1/30 m cells: the resting ball lies over the middle one, column 4
+    test._grid = (3, 3, 0.1 / 3, 0.1 / 3)
+    test._spheres_by_column()
     for rho in (0.0, 0.003, 0.0089):
-        z = test._drop_height(0, np.array([0.05 + rho, 0.05]), np.array([1.0, 0, 0, 0]))
+        z = test._drop_height(0, np.array([0.05 + rho, 0.05]), np.array([1.0, 0, 0, 0]), 4)
         assert z == pytest.approx(0.005 + np.sqrt(0.009 ** 2 - rho ** 2), rel=1e-12)
-    assert test._drop_height(0, np.array([0.05 + 0.0091, 0.05]), np.array([1.0, 0, 0, 0])) == pytest.approx(0.004)
+    assert test._drop_height(0, np.array([0.05 + 0.0091, 0.05]), np.array([1.0, 0, 0, 0]), 4) == pytest.approx(0.004)
+    # the corner column 0 neighbours the middle cell: its drop test finds the ball there too
+    assert test._drop_height(0, np.array([0.05, 0.05]), np.array([1.0, 0, 0, 0]), 0) == pytest.approx(0.014)
 
 
 def test_rainfall_places_every_pebble_clear_of_the_pile_and_lands_it_slowly():
