@@ -93,18 +93,18 @@ def clump_mesh(centers: np.ndarray, radii: np.ndarray, subdivisions: int = 2):
 
 def _view_background(view, geom, mm_per_px: float, px_mm: float):
     """Photo warped into the centred view frame [mm] for display; returns (image RGB, extent)."""
-    if view.image is None or view.affine is None:
+    A = view.image_to_aligned() if view.image is not None else None
+    if A is None:
         return None, None
     margin = 0.08 * float(geom.size.max())
     x0, x1 = -0.5 * geom.size[0] - margin, 0.5 * geom.size[0] + margin
     y0, y1 = -0.5 * geom.size[1] - margin, 0.5 * geom.size[1] + margin
     w, h = int(np.ceil((x1 - x0) / px_mm)), int(np.ceil((y1 - y0) / px_mm))
-    # image (col, row) -> aligned px (u, v) -> centred mm (X, Y) -> display (c, r)
-    A = np.vstack([view.affine, [0, 0, 1]])
+    # image (col, row) -> (rectified) aligned px (u, v) -> centred mm (X, Y) -> display (c, r)
     S = np.array([[mm_per_px, 0, -0.5 * geom.size[0]], [0, mm_per_px, -0.5 * geom.size[1]], [0, 0, 1]])
     D = np.array([[1 / px_mm, 0, -x0 / px_mm], [0, -1 / px_mm, y1 / px_mm], [0, 0, 1]])
-    M = (D @ S @ A)[:2]
-    img = cv2.warpAffine(view.image, M, (w, h), flags=cv2.INTER_AREA, borderMode=cv2.BORDER_REPLICATE)
+    M = D @ S @ A
+    img = cv2.warpPerspective(view.image, M, (w, h), flags=cv2.INTER_AREA, borderMode=cv2.BORDER_REPLICATE)
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB), (x0, x1, y0, y1)
 
 

@@ -18,6 +18,7 @@ from .curves import edge_curves, fit_view, n_left_rule, EdgeFit
 from .errors import InputError
 from .filling import (ViewGeometry, paper_fill, reconstruct_solid, fitted_fill, projection_iou,
                       project_spheres)
+from .perspective import apply_homography, marker_perspective
 from .photo_io import read_photo
 from .silhouette import align_contour, segment
 from .template import ClumpTemplate
@@ -65,6 +66,10 @@ class View:
     outline_px: (N, 2) [px] aligned (major axis horizontal, up positive, bbox corner at 0);
     reduction: working-pixel size / original-pixel size; affine: (2, 3) image px -> aligned px;
     marker_side_px: side of the square marker [working px] or None; image: working photo or None.
+    homography: None, or (3, 3) image px -> rectified px, the marker's plane seen square-on (then
+    outline_px, affine, angle_deg and marker_side_px are in rectified px, and `plain` holds the photo's
+    own: a View without homography); perspective: the marker's MarkerPerspective or None;
+    segmentation: the Segmentation's figures (shapes.silhouette.Segmentation.quality) or None.
     """
 
     name: str
@@ -75,10 +80,25 @@ class View:
     affine: np.ndarray | None = None
     marker_side_px: float | None = None
     image: np.ndarray | None = None
+    homography: np.ndarray | None = None
+    perspective: object = None
+    plain: "View | None" = None
+    segmentation: dict | None = None
 
     @property
     def size_px(self) -> np.ndarray:
         return self.outline_px.max(axis=0) - self.outline_px.min(axis=0)
+
+    def image_to_aligned(self) -> np.ndarray | None:
+        """(3, 3) image px -> aligned px (affine after the homography), or None without an affine."""
+        if self.affine is None:
+            return None
+        A = np.vstack([self.affine, [0.0, 0.0, 1.0]])
+        return A @ self.homography if self.homography is not None else A
+
+    def unrectified(self) -> "View":
+        """The view measured in the photo's own pixels (itself when it has no homography)."""
+        return self.plain if self.plain is not None else self
 
 
 def view_from_photo(path, name: str) -> View:
@@ -91,8 +111,17 @@ def view_from_photo_array(img: np.ndarray, name: str, source: str, reduction: fl
     """A view from an already decoded photo (H, W, 3) uint8 BGR."""
     seg = segment(img, source=source)
     outline, affine, angle = align_contour(seg.pebble.contour)
-    return View(name=name, source=source, outline_px=outline, angle_deg=angle, reduction=reduction,
-                affine=affine, marker_side_px=seg.marker_side_px, image=img)
+    quality = seg.quality() if hasattr(seg, "quality") else None
+    plain = View(name=name, source=source, outline_px=outline, angle_deg=angle, reduction=reduction,
+                 affine=affine, marker_side_px=seg.marker_side_px, image=img, segmentation=quality)
+    persp = marker_perspective(seg.marker.contour, img.shape) if seg.marker is not None else None
+    plain.perspective = persp
+    if persp is None or not persp.seen:
+        return plain  # no perspective the marker can show: measured in the photo's own pixels
+    r_outline, r_affine, r_angle = align_contour(apply_homography(persp.homography, seg.pebble.contour))
+    return View(name=name, source=source, outline_px=r_outline, angle_deg=r_angle, reduction=reduction,
+                affine=r_affine, marker_side_px=persp.side_px, image=img, homography=persp.homography,
+                perspective=persp, plain=plain, segmentation=quality)
 
 
 def view_from_contour(contour_px: np.ndarray, name: str, source: str) -> View:
@@ -112,6 +141,10 @@ def view_scales(views: dict, scale: Scale) -> dict:
             if v.marker_side_px is None:
                 raise InputError(f"{v.source}: no square scale marker found; --marker-mm needs a square of "
                                  "known side in every photo (or use --mm-per-px / --dims-mm)")
+            if v.perspective is not None and v.perspective.problem:
+                raise InputError(f"{v.source}: the scale marker is not a square seen in perspective: "
+                                 f"{v.perspective.problem}. Use a flat, fully visible square of known side "
+                                 "(or --mm-per-px / --dims-mm)")
             out[name] = float(scale.marker_mm) / v.marker_side_px
         else:
             L, W, H = (float(d) for d in scale.dims_mm)
@@ -265,6 +298,8 @@ def import_views(views: dict, scale: Scale, n_main: int = DEFAULT_N_MAIN, mode: 
         raise InputError(f"density must be positive, got {density}")
     n_main = int(n_main)
     max_spheres = check_max_spheres(max_spheres)
+    if scale.marker_mm is None:  # --mm-per-px and --dims-mm measure in the photos' own pixels
+        views = {k: v.unrectified() for k, v in views.items()}
     mmpp = view_scales(views, scale)
     outlines = {k: views[k].outline_px * mmpp[k] for k in VIEWS}
     sizes = {k: o.max(axis=0) - o.min(axis=0) for k, o in outlines.items()}
@@ -306,6 +341,11 @@ def import_views(views: dict, scale: Scale, n_main: int = DEFAULT_N_MAIN, mode: 
         "inertia_kg_m2": [float(v) for v in template.inertia],
         "mm_per_px": {k: float(mmpp[k] / views[k].reduction) for k in VIEWS},
         "rotation_deg": {k: views[k].angle_deg for k in VIEWS},
+        "rectified": {k: views[k].homography is not None for k in VIEWS},
+        "tilt_deg": {k: (views[k].perspective.tilt_deg if views[k].perspective is not None else None)
+                     for k in VIEWS},
+        "perspective": {k: (views[k].perspective.to_dict() if views[k].perspective is not None else None)
+                        for k in VIEWS},
         "sources": {k: views[k].source for k in VIEWS},
         "scale": {k: (list(v) if isinstance(v, tuple) else v) for k, v in scale.__dict__.items() if v is not None},
         "fit_rms_mm": {k: {"upper": fits[k].rms_up, "lower": fits[k].rms_down} for k in VIEWS},
