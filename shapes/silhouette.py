@@ -46,6 +46,14 @@ def distance_from_background(img: np.ndarray, border_frac: float = 0.02):
     img: (H, W, 3) uint8 BGR. The background colour is the median of a frame of width border_frac,
     or, where the frame's half-sides differ by more than UNEVEN_BORDER, a fitted smooth field.
     """
+    dmap, frame, _, _ = background_model(img, border_frac)
+    return dmap, frame
+
+
+def background_model(img: np.ndarray, border_frac: float = 0.02):
+    """(dmap (H, W) float32 colour distance from the background, frame (H, W) bool border mask,
+    f (H, W, 3) uint8 the image blurred by 1 px, bg: (3,) float32 background colour or (H, W, 3)
+    float32 fitted background field)."""
     f = cv2.GaussianBlur(img, (0, 0), 1.0)
     h, w = f.shape[:2]
     b = max(3, int(round(border_frac * min(h, w))))
@@ -53,11 +61,11 @@ def distance_from_background(img: np.ndarray, border_frac: float = 0.02):
     frame[:b] = frame[-b:] = True
     frame[:, :b] = frame[:, -b:] = True
     strips = [f[:b].reshape(-1, 3), f[-b:].reshape(-1, 3), f[b:-b, :b].reshape(-1, 3), f[b:-b, -b:].reshape(-1, 3)]
-    bg = np.median(np.concatenate(strips), axis=0)
-    dmap = _colour_distance(f, bg.astype(np.float32))
+    bg = np.median(np.concatenate(strips), axis=0).astype(np.float32)
     if border_unevenness(f, b) > UNEVEN_BORDER:
-        dmap = _distance_from_shaded_background(f, frame)
-    return dmap, frame
+        dmap, field = _distance_from_shaded_background(f, frame)
+        return dmap, frame, f, field
+    return _colour_distance(f, bg), frame, f, bg
 
 
 UNEVEN_BORDER = 30.0  # colour distance between the border's half-sides that marks uneven lighting (of 0-441)
@@ -74,25 +82,30 @@ def border_unevenness(f: np.ndarray, b: int) -> float:
     return float(np.max(np.linalg.norm(med[:, None] - med[None], axis=2)))
 
 
-def _distance_from_shaded_background(f: np.ndarray, frame: np.ndarray) -> np.ndarray:
-    """(H, W) float32 distance of each pixel from a smooth background field: a quadratic surface in
-    x, y per colour channel, fitted to the pixels that look like background (the border frame
-    first, then every pixel well below the Otsu level of the distance from the last fit)."""
+def _distance_from_shaded_background(f: np.ndarray, frame: np.ndarray):
+    """((H, W) float32 distance of each pixel from a smooth background field, the field (H, W, 3)
+    float32): a quadratic surface in x, y per colour channel, fitted to the pixels that look like
+    background (the border frame first, then every pixel well below the Otsu level of the distance
+    from the last fit). The field is evaluated on the fitting grid and interpolated (it is smooth)."""
     h, w = f.shape[:2]
     step = max(1, int(np.sqrt(h * w / 2.0e5)))  # fit on about 200,000 pixels
     ys, xs = np.mgrid[0:h:step, 0:w:step]
+    gh, gw = ys.shape
     u, v = (xs.ravel() / w - 0.5) * 2, (ys.ravel() / h - 0.5) * 2
     basis = np.column_stack([np.ones_like(u), u, v, u * u, u * v, v * v])
     colours = f[::step, ::step].reshape(-1, 3).astype(np.float64)
     chosen = frame[::step, ::step].ravel()
-    yy, xx = np.mgrid[0:h, 0:w]
-    full_u, full_v = (xx / w - 0.5) * 2, (yy / h - 0.5) * 2
+    ff = f.astype(np.float32)
     for _ in range(3):
         coef, *_ = np.linalg.lstsq(basis[chosen], colours[chosen], rcond=None)
-        field = np.stack([coef[0, c] + coef[1, c] * full_u + coef[2, c] * full_v + coef[3, c] * full_u ** 2
-                          + coef[4, c] * full_u * full_v + coef[5, c] * full_v ** 2 for c in range(3)], axis=2)
-        dmap = np.sqrt(np.sum((f.astype(np.float32) - field.astype(np.float32)) ** 2, axis=2))
-        top = max(float(np.percentile(dmap, 99.9)), 1e-6)
+        grid = (basis @ coef).reshape(gh, gw, 3).astype(np.float32)
+        # grid point (i, j) sits at pixel (j step, i step): resize maps pixel centres, so scale exactly
+        M = np.float32([[1.0 / step, 0, 0], [0, 1.0 / step, 0]])
+        field = cv2.warpAffine(grid, M, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                               borderMode=cv2.BORDER_REPLICATE) if step > 1 else grid
+        diff = ff - field
+        dmap = np.sqrt(np.sum(diff * diff, axis=2))
+        top = max(float(np.percentile(dmap[::2, ::2], 99.9)), 1e-6)
         d8 = np.clip(dmap * (255.0 / top), 0, 255).astype(np.uint8)
         t_otsu, _ = cv2.threshold(d8, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
         away = cv2.dilate((d8 >= 0.5 * t_otsu).astype(np.uint8), np.ones((9, 9), np.uint8)) == 0
@@ -100,7 +113,7 @@ def _distance_from_shaded_background(f: np.ndarray, frame: np.ndarray) -> np.nda
         if sample.sum() < basis.shape[1] * 50:
             break
         chosen = sample
-    return dmap.astype(np.float32)
+    return dmap.astype(np.float32), field
 
 
 @nb.njit(cache=True, nogil=True)
