@@ -1,7 +1,7 @@
 """The packing scatter of a scene: the same press on many packings (rainfall seeds), every
 observable kept per packing, written as data that the noise model and the reports read.
 
-    python benchmarks/packing_ensemble.py --preset tiny  [--seeds 5001:5024] [--runs DIR] [--out assets/noise/tiny.json]
+    python benchmarks/packing_ensemble.py --preset tiny  [--seeds 5001:5020] [--runs DIR] [--out assets/noise/tiny.json]
     python benchmarks/packing_ensemble.py --preset quick [--seeds 5001:5020] [--runs DIR] [--out assets/noise/quick.json]
 
 The conditions are the scene's own: on `tiny` the discovery scene's three tests (plate velocity,
@@ -30,7 +30,7 @@ from shapes.template import atomic_write
 
 FORMAT = "arrester.packing_ensemble/1"
 BINS = 10
-DEFAULT_SEEDS = {"tiny": (5001, 5024), "quick": (5001, 5020)}
+DEFAULT_SEEDS = {"tiny": (5001, 5020), "quick": (5001, 5020)}
 
 
 def conditions_for(name: str, cfg) -> list[tuple[float, float, float]]:
