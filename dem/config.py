@@ -23,51 +23,177 @@ from .errors import InputError
 PAPER_PLATE_VELOCITY = 0.2 / 60.0
 
 
+LIVE, PRESS, BED = "live", "press", "bed"
+"""When a setting takes effect: LIVE at the running test's next step (the workbench's sliders),
+PRESS at the next press, also of a loaded bed, BED only on a new bed (a loaded bed keeps its own)."""
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One setting of CompressionConfig, described once: every surface reads it from here (the
+    command line's --set and flags, the workbench's sliders and limits, Material's defaults, the
+    validation messages).
+
+    default: its value in a new CompressionConfig; unit: SI unit ("" for a pure number); bounds:
+    (lo, hi) every value (each element of a tuple) lies in, None on a side without a bound; open:
+    whether lo and hi are themselves excluded; applies: LIVE, PRESS or BED; help: one line;
+    fallback: a negative value stands for that other setting's value (bounds hold for values >= 0);
+    slider: (lo, hi, step) of the workbench's slider in SI units, inside the bounds; shown: (unit,
+    factor from SI) the workbench shows it in."""
+
+    name: str
+    default: object
+    unit: str
+    bounds: tuple | None
+    applies: str
+    help: str
+    open: tuple = (False, False)
+    fallback: str | None = None
+    slider: tuple | None = None
+    shown: tuple = ("", 1.0)
+
+    @property
+    def kind(self) -> type:
+        """The Python type of one value: float for tuples, else the default's own."""
+        return float if isinstance(self.default, tuple) else type(self.default)
+
+    def within(self, x) -> bool:
+        """Whether one value x (a tuple's element) is a valid value of this setting."""
+        if self.kind in (float, int):
+            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+                return False
+            if self.kind is int and not isinstance(x, int):
+                return False
+            if self.fallback and x < 0:
+                return True
+        if self.bounds is None:
+            return True
+        lo, hi = self.bounds
+        (lo_open, hi_open) = self.open
+        return ((lo is None or (x > lo if lo_open else x >= lo))
+                and (hi is None or (x < hi if hi_open else x <= hi)))
+
+    def bounds_text(self, with_unit: bool = True) -> str:
+        """The bounds in words, with the unit unless with_unit is False, e.g. '> 0 and < 1 m/s'."""
+        if self.bounds is None:
+            return "any value"
+        lo, hi = self.bounds
+        parts = []
+        if lo is not None:
+            parts.append(f"{'>' if self.open[0] else '>='} {lo:g}")
+        if hi is not None:
+            parts.append(f"{'<' if self.open[1] else '<='} {hi:g}")
+        text = " and ".join(parts) + (f" {self.unit}" if self.unit and with_unit else "")
+        if self.kind is int:
+            text = f"a whole number {text}"
+        if self.fallback:
+            text += f", or negative for the {self.fallback}"
+        return text
+
+    def check(self, value, source: str = "setting"):
+        """value when every element is within the bounds, else InputError naming the setting, its
+        bounds and a value that works (the default); source: what gave the value, "setting" or the
+        option's prefix ("--" for --name)."""
+        values = value if isinstance(value, tuple) else (value,)
+        if not all(self.within(x) for x in values):
+            label = f"{source}{self.name}" if source.endswith("-") else f"{source} {self.name}"
+            raise InputError(f"{label} = {_fmt(value)} must be {self.bounds_text()} "
+                             f"({self.help}); e.g. {self.name}={_flag_value(self.default)}")
+        return value
+
+    def parse(self, text, source: str = "setting"):
+        """A value of this setting from text (or a number), checked."""
+        return self.check(_coerce(self.name, text, source), source)
+
+
+def _setting(default, unit, bounds, applies, help, **kw):
+    """A CompressionConfig field with its Setting description as metadata."""
+    meta = {"setting": dict(unit=unit, bounds=bounds, applies=applies, help=help, **kw)}
+    if isinstance(default, dict):
+        return field(default_factory=dict, metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+POSITIVE = (0.0, None)
+OPEN_LOW = (True, False)
+
+
 @dataclass(frozen=True)
 class CompressionConfig:
-    """The compression test (paper sections 3-5). SI units: m, s, kg, N."""
+    """The compression test (paper sections 3-5). SI units: m, s, kg, N. Each field's Setting
+    (SETTINGS[name]) gives its unit, bounds, help and when it takes effect."""
 
-    seed: int = 1
+    seed: int = _setting(1, "", (0, None), BED, "packing seed of the rainfall")
     # rig
-    box_size: tuple = (0.343, 0.236, 0.1635)
-    plate_size: tuple = (0.1, 0.1)
-    plate_thickness: float = 0.01
-    plate_velocity: float = PAPER_PLATE_VELOCITY
-    press_depth: float = 0.0042
+    box_size: tuple = _setting((0.343, 0.236, 0.1635), "m", POSITIVE, BED, "box length, width and height",
+                               open=OPEN_LOW)
+    plate_size: tuple = _setting((0.1, 0.1), "m", POSITIVE, PRESS, "plate length and width", open=OPEN_LOW)
+    plate_thickness: float = _setting(0.01, "m", POSITIVE, PRESS, "plate slab thickness", open=OPEN_LOW)
+    plate_velocity: float = _setting(
+        PAPER_PLATE_VELOCITY, "m/s", (0.0, 1.0), LIVE,
+        "the plate's downward speed; the paper's 200 mm/min = 0.00333 m/s", open=(True, True),
+        slider=(0.5e-3, 40e-3, 0.1e-3), shown=("mm/s", 1e3))
+    press_depth: float = _setting(0.0042, "m", POSITIVE, PRESS, "plate travel into the bed, below layer_thickness",
+                                  open=OPEN_LOW)
     # bed
-    layer_thickness: float = 0.0885
-    n_main: int = 4
-    library: str = ""            # folder of template JSON files; "" = the bundled library
-    n_templates: int = 50
-    grid_spacing: float = 0.030  # rainfall grid [m]
-    max_clumps: int = 0          # 0: as many as fill the box to the layer thickness plus a margin
+    layer_thickness: float = _setting(0.0885, "m", (0.0, 1.0), BED,
+                                      "bed thickness after the trim, below the box height", open=(True, True),
+                                      slider=(0.010, 0.5, 0.5e-3), shown=("mm", 1e3))
+    n_main: int = _setting(4, "", (1, 40), BED, "balls along a pebble's main axis", slider=(1, 15, 1))
+    library: str = _setting("", "", None, BED, "folder of template JSON files; empty: the bundled library")
+    n_templates: int = _setting(50, "", (1, None), BED, "templates drawn from the library")
+    grid_spacing: float = _setting(0.030, "m", POSITIVE, BED, "rainfall grid spacing", open=OPEN_LOW)
+    max_clumps: int = _setting(0, "", (0, None), BED,
+                               "most pebbles rained; 0: as many as fill the box to the layer plus a margin")
     # material: element stiffnesses combine in series. The paper prints "shear and normal stiffness
     # 2.4e7 and 4.8e6 N/m"; we keep its normal stiffness and take ks = kn / 2 (ks > kn would mean a
     # negative Poisson ratio); the same model as the YADE peer in shared/bench. See docs/compression.md.
-    kn: float = 4.8e6
-    ks: float = 2.4e6
-    friction: float = 0.4
-    wall_friction: float = -1.0  # < 0: the pebbles' friction
-    rain_friction: float = 0.1   # friction while raining and settling (a looser bed above); < 0: the pebbles' friction
-    density: float = 2777.0
-    damping: float = 0.7
-    rain_damping: float = -1.0   # local damping while raining and settling; < 0: damping (a lower one lets
-                                 # the contact law, not the numerics, decide how falling pebbles come to rest)
+    kn: float = _setting(4.8e6, "N/m", POSITIVE, PRESS, "element normal stiffness, combined in series per contact",
+                         open=OPEN_LOW)
+    ks: float = _setting(2.4e6, "N/m", POSITIVE, PRESS, "element shear stiffness, combined in series per contact",
+                         open=OPEN_LOW)
+    friction: float = _setting(0.4, "", (0.0, 2.0), LIVE, "Coulomb friction coefficient of the pebbles",
+                               slider=(0.0, 1.0, 0.01))
+    wall_friction: float = _setting(-1.0, "", (0.0, 2.0), PRESS,
+                                    "friction coefficient of every wall and the plate against the pebbles; "
+                                    "effects.wall_friction sets the four side walls alone", fallback="friction")
+    rain_friction: float = _setting(0.1, "", (0.0, 2.0), BED,
+                                    "friction while the bed is rained and settled (a looser bed above)",
+                                    fallback="friction")
+    density: float = _setting(2777.0, "kg/m3", POSITIVE, BED, "pebble density", open=OPEN_LOW)
+    damping: float = _setting(0.7, "", (0.0, 1.0), LIVE, "Cundall local damping coefficient alpha",
+                              open=(False, True), slider=(0.0, 0.95, 0.01))
+    rain_damping: float = _setting(-1.0, "", (0.0, 1.0), BED,
+                                   "local damping while the bed is rained and settled (a lower one lets the "
+                                   "contact law, not the numerics, decide how falling pebbles come to rest)",
+                                   open=(False, True), fallback="damping")
     # numerics
-    dt_safety: float = 0.3
-    rain_density_scale: float = 6.0    # density x this while the bed is laid (weight and inertia: impact
-                                       # overlaps grow as its square root, docs/engine.md "Laying")
-    press_mass_scale: float = 100.0    # inertia x this while pressing, weight unchanged
-    settle_ratio: float = 0.05         # settled when mean unbalanced / mean contact force is below
-    settle_speed: float = 0.02         # ... and no clump moves faster [m/s]
-    settle_max_time: float = 0.5       # [s] simulated, per settling stage
-    sample_interval: float = 2e-5      # plate travel between force samples [m]
-    seating_force: float = 0.0         # displacement zero where the plate first carries this force [N]; 0: at first touch
-    porosity_voxel: float = 5e-4       # [m]
-    effects: dict = field(default_factory=dict)
+    dt_safety: float = _setting(0.3, "", (0.0, 1.0), PRESS, "time step as a fraction of the critical step",
+                                open=OPEN_LOW)
+    rain_density_scale: float = _setting(6.0, "", POSITIVE, BED,
+                                         "density factor while the bed is laid (weight and inertia: impact "
+                                         "overlaps grow as its square root, docs/engine.md \"Laying\")",
+                                         open=OPEN_LOW)
+    press_mass_scale: float = _setting(100.0, "", POSITIVE, PRESS, "inertia factor while pressing, weight unchanged",
+                                       open=OPEN_LOW)
+    settle_ratio: float = _setting(0.05, "", POSITIVE, BED,
+                                   "settled when mean unbalanced over mean contact force is below this",
+                                   open=OPEN_LOW)
+    settle_speed: float = _setting(0.02, "m/s", POSITIVE, BED, "settled when no pebble moves faster",
+                                   open=OPEN_LOW)
+    settle_max_time: float = _setting(0.5, "s", POSITIVE, BED, "simulated time per settling stage at most",
+                                      open=OPEN_LOW)
+    sample_interval: float = _setting(2e-5, "m", POSITIVE, PRESS, "plate travel between force samples",
+                                      open=OPEN_LOW)
+    seating_force: float = _setting(0.0, "N", POSITIVE, PRESS,
+                                    "the displacement's zero is where the plate first carries this force; "
+                                    "0: at first touch")
+    porosity_voxel: float = _setting(5e-4, "m", POSITIVE, BED, "voxel size of the porosity measurement",
+                                     open=OPEN_LOW)
+    effects: dict = _setting({}, "", None, PRESS, "optional effects, effects.<name> = strength (dem/effects.py)")
     # the effects act while the bed is laid (rainfall, settling) too, as a material's own would;
     # rig_compliance acts on the record only. False: beds are laid without them (dem/effects.py)
-    laying_effects: bool = False
+    laying_effects: bool = _setting(False, "", None, BED, "the effects act while the bed is laid too")
 
     def to_dict(self) -> dict:
         """Every setting by name, tuples as lists, the effects as a copy (a run's cache key hashes it)."""
@@ -93,34 +219,12 @@ class CompressionConfig:
         return "\n".join(lines) + "\n"
 
     def check(self) -> "CompressionConfig":
-        """Raise InputError naming the first bad setting."""
-        def positive(name, allow_zero=False):
-            v = getattr(self, name)
-            vals = v if isinstance(v, tuple) else (v,)
-            for x in vals:
-                if not isinstance(x, (int, float)) or isinstance(x, bool) or not math.isfinite(x) \
-                        or x < 0 or (x == 0 and not allow_zero):
-                    raise InputError(f"setting {name} = {_fmt(v)} must be {'>= 0' if allow_zero else '> 0'}"
-                                     " and finite")
-        for name in ("box_size", "plate_size", "plate_thickness", "press_depth", "layer_thickness",
-                     "grid_spacing", "kn", "ks", "density", "dt_safety", "rain_density_scale",
-                     "press_mass_scale", "settle_ratio", "settle_speed", "settle_max_time",
-                     "sample_interval", "porosity_voxel"):
-            positive(name)
-        positive("friction", allow_zero=True)
-        positive("seating_force", allow_zero=True)
+        """Raise InputError naming the first bad setting: its bounds (SETTINGS), then the checks
+        between settings."""
         if len(self.box_size) != 3 or len(self.plate_size) != 2:
             raise InputError("setting box_size needs 3 values [m] and plate_size 2 values [m]")
-        if not (math.isfinite(self.plate_velocity) and self.plate_velocity > 0):
-            raise InputError(f"setting plate_velocity = {_fmt(self.plate_velocity)} must be a positive "
-                             "speed in m/s (the plate moves down; 200 mm/min = 0.00333)")
-        if not 0 <= self.damping < 1:
-            raise InputError(f"setting damping = {_fmt(self.damping)} must be in [0, 1)")
-        if not (math.isfinite(self.rain_damping) and self.rain_damping < 1):
-            raise InputError(f"setting rain_damping = {_fmt(self.rain_damping)} must be in [0, 1) "
-                             "(or negative: the pressing damping)")
-        if self.dt_safety > 1:
-            raise InputError(f"setting dt_safety = {self.dt_safety} above 1 would be unstable")
+        for name, s in SETTINGS.items():
+            s.check(getattr(self, name))
         if self.layer_thickness >= self.box_size[2]:
             bx, by, _ = self.box_size
             raise InputError(f"setting layer_thickness = {self.layer_thickness} m is not below the box "
@@ -130,15 +234,8 @@ class CompressionConfig:
             raise InputError(f"setting plate_size = {list(self.plate_size)} m is larger than the box "
                              f"{list(self.box_size[:2])} m")
         if self.press_depth >= self.layer_thickness:
-            raise InputError("setting press_depth must be smaller than layer_thickness")
-        if not (isinstance(self.n_main, int) and 1 <= self.n_main <= 40):
-            raise InputError(f"setting n_main = {self.n_main} must be an integer from 1 to 40")
-        if not (isinstance(self.seed, int) and self.seed >= 0):
-            raise InputError(f"setting seed = {self.seed} must be a non-negative integer")
-        if not (isinstance(self.n_templates, int) and self.n_templates >= 1):
-            raise InputError("setting n_templates must be a positive integer")
-        if not (isinstance(self.max_clumps, int) and self.max_clumps >= 0):
-            raise InputError("setting max_clumps must be a non-negative integer")
+            raise InputError(f"setting press_depth = {self.press_depth} m must be smaller than layer_thickness "
+                             f"= {self.layer_thickness} m, e.g. press_depth={self.layer_thickness / 20:.3g}")
         if self.library and not Path(self.library).is_dir():
             raise InputError(f"setting library = {self.library!r}: no such folder of templates")
         from .effects import check_effects
@@ -146,8 +243,128 @@ class CompressionConfig:
         return self
 
 
+SETTINGS: dict[str, Setting] = {
+    f.name: Setting(name=f.name, default=f.default if f.default is not dataclasses.MISSING else f.default_factory(),
+                    **f.metadata["setting"])
+    for f in fields(CompressionConfig)}
+"""Every setting of CompressionConfig by name, in field order."""
+
+
+WHEN_TEXT = {LIVE: "at the running test's next step (a workbench slider moves it)",
+             PRESS: "at the next press, also of a loaded bed",
+             BED: "on a new bed only: a loaded bed refuses another value"}
+"""What LIVE, PRESS and BED mean, for the reference table."""
+
+
+def settings_reference() -> str:
+    """Every setting as a Markdown table (name, default, unit, valid values, when it applies, help),
+    written from SETTINGS: `arrester settings` prints it, docs/settings.md is it."""
+    lines = ["# Settings", "",
+             "Every setting of the compression test, as `--set name=value`, a TOML file's `name = value` "
+             "or the workbench's sliders take it. Written by `arrester settings` from dem/config.py "
+             "(`SETTINGS`); do not edit by hand.", "",
+             "Applies: " + "; ".join(f"**{k}**, {v}" for k, v in WHEN_TEXT.items()) + ".", "",
+             "| setting | default | unit | valid values | applies | what it is |",
+             "|---|---|---|---|---|---|"]
+    for name, s in SETTINGS.items():
+        valid = s.bounds_text(with_unit=False) if s.bounds is not None else \
+            {bool: "true or false", dict: "name = strength pairs"}.get(s.kind, "any")
+        default = _flag_value(s.default) if s.default not in ("", {}) else "(empty)"
+        lines.append(f"| `{name}` | {default} | {s.unit or '-'} | {valid} | {s.applies} | "
+                     f"{s.help.replace('|', '/')} |")
+    return "\n".join(lines) + "\n"
+
+
+def settings_applied(when: str) -> tuple[str, ...]:
+    """The names of the settings that take effect `when` (LIVE, PRESS or BED), in field order."""
+    return tuple(n for n, s in SETTINGS.items() if s.applies == when)
+
+
+def effective(values: dict, name: str, base: dict | None = None):
+    """The value a setting acts with: a negative value of a setting with a fallback stands for the
+    fallback's value, read from base (default: values itself)."""
+    v = values.get(name, SETTINGS[name].default)
+    fb = SETTINGS[name].fallback
+    if fb and v < 0:
+        return (base or values).get(fb, SETTINGS[fb].default)
+    return v
+
+
+def laid_with(values: dict) -> dict:
+    """The effects a bed of these settings is laid with (laying_effects, rig_compliance never):
+    {name: strength}, empty when none."""
+    if not values.get("laying_effects", False):
+        return {}
+    return {k: float(v) for k, v in sorted((values.get("effects") or {}).items()) if k != "rig_compliance" and v}
+
+
+def bed_mismatches(cfg: "CompressionConfig", saved: dict, keep=()) -> list[str]:
+    """The BED settings in which cfg differs from a saved bed's settings (saved: its config dict;
+    a setting it lacks counts as its default), each as a sentence; keep: names allowed to differ (the
+    bed keeps its own on purpose). Negative fallbacks compare by the value they stand for, on the
+    bed's values; laying_effects compares by the effects the bed is laid with (laid_with)."""
+    now = cfg.to_dict()
+    out = []
+    for name in settings_applied(BED):
+        if name in keep:
+            continue
+        if name == "laying_effects":
+            a, b = laid_with(saved), laid_with(now)
+            if a != b:
+                out.append(f"laid with the effects {a or 'none'}, not {b or 'none'} (laying_effects)")
+            continue
+        was = saved.get(name, SETTINGS[name].default)
+        was = list(was) if isinstance(was, tuple) else was
+        if effective(now, name, saved) != effective(saved, name):
+            out.append(f"laid with {name} = {_fmt(was)}, not {_fmt(now[name])} ({SETTINGS[name].help})")
+    return out
+
+
+def parse_range(text: str, option: str, setting: str | None = None, fixed_as: str | None = None,
+                example: str = "0.2:0.6") -> tuple[float, float]:
+    """'LO:HI' -> (lo, hi) with LO < HI, both within the bounds of `setting` (a SETTINGS name) when
+    given. One value X (or X:X) is a value fixed at X, (X, X): fixed_as=None refuses it (a range is
+    needed), fixed_as="" takes it, and fixed_as="--opt" refuses it and names the option that fixes a
+    value. option names the source in messages."""
+    parts = [p.strip() for p in str(text).split(":")]
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        values = []
+    if len(values) not in (1, 2) or not all(math.isfinite(v) for v in values):
+        alt = ", or one value, kept fixed, e.g. 0.4" if fixed_as == "" else ""
+        raise InputError(f"{option} {text!r}: expected LO:HI, e.g. {example}{alt}")
+    lo, hi = values[0], values[-1]
+    if lo > hi:
+        raise InputError(f"{option} {text}: need LO < HI, e.g. {hi:g}:{lo:g}")
+    if lo == hi and fixed_as is None:
+        raise InputError(f"{option} {text}: need LO < HI, e.g. {example}")
+    if lo == hi and fixed_as:
+        what = f"a {setting}" if setting else "a value"
+        raise InputError(f"{option} {text}: LO = HI; give {what} measured on its own as {fixed_as} {lo:g}")
+    if setting is not None:
+        s = SETTINGS[setting]
+        for v in (lo, hi):
+            if not s.within(v):
+                raise InputError(f"{option} {text}: {setting} must be {s.bounds_text()} ({s.help})")
+    return lo, hi
+
+
 def _fmt(v):
+    if isinstance(v, tuple):
+        v = list(v)
     return json.dumps(v) if not isinstance(v, float) else repr(v)
+
+
+def _flag_value(v) -> str:
+    """v as written after --set name=."""
+    if isinstance(v, (tuple, list)):
+        return ",".join(f"{x:g}" for x in v)
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return str(v)
 
 
 def _toml_value(v):

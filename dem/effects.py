@@ -23,7 +23,7 @@ EFFECTS: dict[str, tuple[str, str, tuple[float, float]]] = {
     "rolling_resistance": ("elastic-plastic rolling spring (Ai et al. 2011, type C)",
                            "rolling friction coefficient mu_r", (0.0, 1.0)),
     "hertz_contact": ("Hertz-Mindlin springs instead of the linear kn, ks (Poisson ratio 0.25)",
-                      "shear modulus G of pebbles and walls [Pa]", (0.0, 1e12)),
+                      "shear modulus of pebbles and walls [Pa]", (0.0, 1e12)),
 }
 
 

@@ -18,6 +18,7 @@ from shapes.template import ClumpTemplate, atomic_write
 
 from . import kernels as K
 from . import neighbors as NB
+from .config import SETTINGS
 from .errors import InputError, SimulationError
 from .walls import Wall
 
@@ -33,20 +34,17 @@ class Material:
     """Contact material of an element (ball or wall).
 
     kn, ks: element normal and shear stiffness [N/m], combined in series per contact
-    (1/k = 1/k1 + 1/k2); friction: Coulomb coefficient, the smaller of the two is used.
+    (1/k = 1/k1 + 1/k2); friction: Coulomb coefficient, the smaller of the two is used. Defaults and
+    bounds: the settings of the same names (dem.config.SETTINGS).
     """
 
-    kn: float = 4.8e6
-    ks: float = 2.4e6
-    friction: float = 0.4
+    kn: float = SETTINGS["kn"].default
+    ks: float = SETTINGS["ks"].default
+    friction: float = SETTINGS["friction"].default
 
     def check(self, what: str = "material") -> None:
-        for name in ("kn", "ks"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise InputError(f"{what}: {name} must be a positive stiffness in N/m, got {v}")
-        if not (np.isfinite(self.friction) and self.friction >= 0):
-            raise InputError(f"{what}: friction must be >= 0, got {self.friction}")
+        for name in ("kn", "ks", "friction"):
+            SETTINGS[name].check(getattr(self, name), source=f"{what}:")
 
 
 def mixing_tables(materials: list[Material]):
@@ -281,9 +279,9 @@ class Simulation:
         np.maximum.at(rmax, self.s_owner, self.s_rad)
         if self.hertz_shear_modulus > 0:
             # tangent stiffnesses at an overlap of HERTZ_REF_OVERLAP radii with R* = R (a wall)
-            E, G = self.hertz_moduli()
+            e_star, g_star = self.hertz_moduli()
             a = np.sqrt(HERTZ_REF_OVERLAP) * rmax
-            kmax = np.maximum(2.0 * E * a, 8.0 * G * a)
+            kmax = np.maximum(2.0 * e_star * a, 8.0 * g_star * a)
         # the rolling spring adds k_r = 2.25 k mu_r^2 R^2 to the rotational stiffness
         rot = kmax[:, None] * (arm ** 2 + 2.25 * self.rolling_friction ** 2 * rmax[:, None] ** 2)
         dt_t = np.sqrt(self.c_mass / kmax)
@@ -291,10 +289,10 @@ class Simulation:
         return float(min(dt_t.min(), dt_r.min()) * dashpot_step_factor(self.viscous_damping))
 
     def hertz_moduli(self):
-        """(E*, G*) [Pa] of two bodies of shear modulus G and Poisson ratio HERTZ_POISSON:
-        E* = E / (2 (1 - nu^2)) with E = 2 G (1 + nu), G* = G / (2 (2 - nu))."""
-        G, nu = self.hertz_shear_modulus, HERTZ_POISSON
-        return 2.0 * G * (1.0 + nu) / (2.0 * (1.0 - nu * nu)), G / (2.0 * (2.0 - nu))
+        """(E*, G*) [Pa] of two bodies of shear modulus hertz_shear_modulus and Poisson ratio
+        HERTZ_POISSON: E* = E / (2 (1 - nu^2)) with E = 2 G (1 + nu), G* = G / (2 (2 - nu))."""
+        shear, nu = self.hertz_shear_modulus, HERTZ_POISSON
+        return 2.0 * shear * (1.0 + nu) / (2.0 * (1.0 - nu * nu)), shear / (2.0 * (2.0 - nu))
 
     def _mark_rows(self) -> None:
         """pp_on, pw_on (uint8, per candidate pair): 1 where the pair's shear, force or rolling
@@ -538,8 +536,8 @@ class Simulation:
     def _effect_args(self):
         if not self.effects_on:
             return (False, 0.0, 0.0, 0.0, 0.0)
-        E, G = self.hertz_moduli() if self.hertz_shear_modulus > 0 else (0.0, 0.0)
-        return (True, self.viscous_damping, self.rolling_friction, E, G)
+        e_star, g_star = self.hertz_moduli() if self.hertz_shear_modulus > 0 else (0.0, 0.0)
+        return (True, self.viscous_damping, self.rolling_friction, e_star, g_star)
 
     def run_time(self, duration: float) -> None:
         self.run(int(np.ceil(duration / self.dt - 1e-9)))

@@ -20,7 +20,7 @@ import numpy as np
 
 from shapes.template import ClumpTemplate, load_library
 
-from .config import CompressionConfig
+from .config import SETTINGS, CompressionConfig, bed_mismatches
 from .effects import strength
 from .engine import Material, Simulation, matrix_from_quat
 from .errors import InputError, LayingError
@@ -114,6 +114,8 @@ class CompressionTest:
         self._settle_steps = 0
         self._settle_stage = ""
         self._pending = None
+        self.mass_scale = 1.0  # masses and inertias over the true ones (_scale_mass)
+        self.settle_reached = ()  # settle_state() when the last settling stage ended
         self.rng = np.random.default_rng(cfg.seed)
 
     # ----- building the bed -------------------------------------------------------------------
@@ -631,8 +633,7 @@ class CompressionTest:
         return False
 
     def set_plate_velocity(self, v: float) -> None:
-        if not (math.isfinite(v) and v > 0):
-            raise InputError(f"plate velocity must be positive (m/s), got {v}")
+        SETTINGS["plate_velocity"].check(v)
         self.cfg = replace(self.cfg, plate_velocity=float(v))
         if self.phase == "pressing":
             self.sim.set_wall_velocity("plate", (0.0, 0.0, -v))
@@ -671,6 +672,8 @@ class CompressionTest:
             "plate_velocity_m_s": c.plate_velocity, "layer_thickness_m": c.layer_thickness,
             "friction": c.friction, "damping": c.damping, "seed": c.seed, "n_main": c.n_main,
             "kn": c.kn, "ks": c.ks, "effects": dict(c.effects),
+            # the pressing's time step [s], dt_safety x the critical step (a loaded bed's too)
+            "dt_safety": c.dt_safety, "time_step_s": sim.dt if sim else None,
             "contacts_at_max": int(self.record["contacts"][-1]) if len(f) > 1 else None,
             "phase": self.phase,
             # largest contact overlap over the smaller sphere's radius while the bed was laid
@@ -692,26 +695,29 @@ class CompressionTest:
                                    "porosity": self.porosity, "bed_height": self.bed_height,
                                    "mass_scale": self.mass_scale,
                                    "max_overlap_ratio": {"laying": self.laying_overlap_ratio},
-                                   "settle_reached": list(getattr(self, "settle_reached", ()))})
+                                   "settle_reached": list(self.settle_reached)})
 
     @classmethod
-    def from_bed(cls, cfg: CompressionConfig, path) -> "CompressionTest":
-        """A test at phase ready on a saved bed; cfg may change pressing settings (velocity,
-        friction, damping, depth, effects) but not the bed (box, thickness, pebbles, seed)."""
+    def from_bed(cls, cfg: CompressionConfig, path, keep=()) -> "CompressionTest":
+        """A test at phase ready on a saved bed, pressed with cfg; no setting of cfg is ignored.
+
+        The PRESS and LIVE settings (dem.config.SETTINGS) apply to the loaded bed: friction, wall
+        friction, kn and ks set its materials, damping its local damping, and the time step is
+        derived afresh as dt_safety x the bed's critical step with those materials (the checkpoint
+        holds the whole state, so any dt_safety in (0, 1] gives a stable step; the bed's own step
+        when dt_safety and the stiffnesses are the bed's). A BED setting in which cfg differs from
+        the bed's raises InputError naming the setting and the bed's value (dem.config.bed_mismatches),
+        except those named in keep: BED settings the caller keeps the bed's on purpose (a study's
+        beds are settled with their own rain friction and damping, dem.studies.bed_config)."""
         sim = Simulation.load(path)
         extra = getattr(sim, "extra", {})
         if extra.get("kind") != "compression_bed":
             raise InputError(f"{path}: not a compression bed checkpoint")
-        saved = extra["config"]
-        for key in ("box_size", "layer_thickness", "n_main", "seed", "grid_spacing", "library",
-                    "n_templates", "density"):
-            now = cfg.to_dict()[key]
-            if now != saved[key]:
-                raise InputError(f"{path}: the bed was built with {key} = {saved[key]}, not {now}; "
-                                 "build a new bed for that")
-        test = cls.__new__(cls)
-        test.cfg = cfg.check()
-        test.templates = sim.templates
+        wrong = bed_mismatches(cfg, extra["config"], keep)
+        if wrong:
+            raise InputError(f"{path}: the bed was " + "; ".join(wrong) + ". A loaded bed keeps what it was "
+                             "laid with: build a new bed for these settings, or set them to the bed's")
+        test = cls(cfg, templates=sim.templates)
         test.sim = sim
         test.phase = "ready"
         test.progress = 1.0
@@ -720,12 +726,11 @@ class CompressionTest:
         test.mass_scale = extra["mass_scale"]
         # None: a bed saved before the engine watched its overlaps
         test.laying_overlap_ratio = extra.get("max_overlap_ratio", {}).get("laying")
-        test.record = {"displacement_mm": [], "force_N": [], "contacts": [], "time_s": []}
-        test.effects_applied = False
-        test.rng = np.random.default_rng(cfg.seed)
-        if cfg.friction != saved["friction"] or cfg.wall_friction != saved["wall_friction"] \
-                or cfg.kn != saved["kn"] or cfg.ks != saved["ks"]:
-            for k, m in enumerate(test._materials()):
-                sim.set_material(k, m)
-        sim.damping = cfg.damping
+        test.settle_reached = tuple(extra.get("settle_reached", ()))
+        # no step yet while the materials change: set_material refuses a step above the new critical one
+        sim.dt = 0.0
+        for k, m in enumerate(test._materials()):
+            sim.set_material(k, m)
+        sim.dt = test.cfg.dt_safety * sim.dt_critical
+        sim.damping = test.cfg.damping
         return test

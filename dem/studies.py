@@ -22,7 +22,7 @@ import numpy as np
 
 from shapes.template import atomic_write
 
-from .config import CompressionConfig, apply_overrides
+from .config import SETTINGS, CompressionConfig, apply_overrides, laid_with
 from .errors import InputError, SimulationError, Stopped
 from .procedure import CompressionTest
 
@@ -39,9 +39,9 @@ def bed_key(cfg: CompressionConfig) -> str:
     sub = {k: d[k] for k in BED_KEYS + SETTLE_KEYS}
     if cfg.rain_damping >= 0:  # only when set, so that the beds cached before it keep their keys
         sub["rain_damping"] = cfg.rain_damping
-    laid_with = {k: v for k, v in sorted(cfg.effects.items()) if k != "rig_compliance" and v}
-    if cfg.laying_effects and laid_with:  # a bed laid with effects on depends on them
-        sub["laying_effects"] = laid_with
+    laid = laid_with(d)
+    if laid:  # a bed laid with effects on depends on them
+        sub["laying_effects"] = laid
     return hashlib.sha1(json.dumps(sub, sort_keys=True).encode()).hexdigest()[:12]
 
 
@@ -75,9 +75,10 @@ def ensure_bed(cfg: CompressionConfig, path, progress=None) -> Path:
 
 
 def press_from_bed(cfg: CompressionConfig, bed_path, progress=None) -> tuple[dict, dict]:
-    """One press on a saved bed. Returns (record, summary)."""
+    """One press on a saved bed (CompressionTest.from_bed; the bed keeps the friction and damping it
+    was settled with, SETTLE_KEYS and rain_damping, as bed_config lays it). Returns (record, summary)."""
     t0 = time.perf_counter()
-    test = CompressionTest.from_bed(cfg, bed_path)
+    test = CompressionTest.from_bed(cfg, bed_path, keep=SETTLE_KEYS + ("rain_damping",))
     record = test.press(progress)
     summary = test.summary()
     summary["wall_s"] = time.perf_counter() - t0
@@ -575,13 +576,14 @@ def read_measured(path, long_form: bool = False) -> dict[str, dict]:
             raise InputError(f"{where}: force_N is mostly negative (median {np.median(f):g} N); the plate force "
                              "is counted positive in compression: flip its sign")
         if long_form:
-            v = t["plate_velocity_m_s"]
-            if not 0 < v < 1:
+            v, speed = t["plate_velocity_m_s"], SETTINGS["plate_velocity"]
+            if not speed.within(v):
                 raise InputError(f"{where}: plate_velocity_m_s = {v} is not a plate speed in m/s "
-                                 "(200 mm/min = 0.00333)")
-            h = t["layer_thickness_m"]
-            if not 0 < h < 1:
-                raise InputError(f"{where}: layer_thickness_m = {h} is not a thickness in metres")
+                                 f"({speed.bounds_text()}; 200 mm/min = 0.00333)")
+            h, layer = t["layer_thickness_m"], SETTINGS["layer_thickness"]
+            if not layer.within(h):
+                raise InputError(f"{where}: layer_thickness_m = {h} is not a thickness in metres "
+                                 f"({layer.bounds_text()})")
             if d[-1] > 0.5 * h * 1e3:
                 raise InputError(f"{where}: displacements reach {d[-1]:g} mm, more than half the "
                                  f"{h * 1e3:g} mm layer; a bed of gravel is pressed by a few per cent of "

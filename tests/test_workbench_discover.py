@@ -94,7 +94,7 @@ def test_upload_checks_and_errors_shown_in_page(server, tmp_path):
         assert panel.tests_box.visible and "| A | 5 | 30 | 8 |" in panel.tests_box.content
         # bad settings: shown, nothing queued
         panel.friction_range.value = "0.6:0.2"
-        assert panel.run() is False and "need 0 &lt;= LO &lt;= HI" in panel.error_box.content
+        assert panel.run() is False and "need LO &lt; HI" in panel.error_box.content
         panel.friction_range.value = "0.4"  # one friction, measured on its own: kept fixed
         _, s = panel.settings()
         assert s.fixed_friction and list(s.frictions) == [0.4]
@@ -240,7 +240,7 @@ def test_run_on_worker_thread_shows_progress_answer_report_and_plot(server, tmp_
         assert s.friction_range == (0.25, 0.55) and s.noise_seeds == 3 and s.design_seeds == 2
         assert s.effect_seeds == 2
         from dem.discovery import TINY_LEVELS
-        assert s.levels == TINY_LEVELS and call["cfg"] == scene_config("tiny test scene")[0]
+        assert s.levels == TINY_LEVELS and call["cfg"] == scene_config("tiny test scene")
         assert call["cfg"].kn == pytest.approx(1e5)
         # progress reached the handles while running
         assert [v for v, _, _ in seen[1:]] == pytest.approx([40.0, 0.0, 25.0, 50.0, 100 / 3])

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import functools
 import json
+import math
 import os
 import threading
 import time
@@ -123,16 +124,13 @@ class WorkbenchApp:
             cfg = self.controller.cfg
             self.rig_note = gui.add_markdown(rig_note(cfg.plate_size, cfg.layer_thickness, cfg.box_size))
             with gui.add_folder("Settings"):
-                self.plate_speed_slider = gui.add_slider("Plate speed [mm/s]", 0.5, 40.0, 0.1,
-                                                         round(cfg.plate_velocity * 1e3, 2),
-                                                         hint="applies at the next step")
-                self.friction_slider = gui.add_slider("Friction", 0.0, 1.0, 0.01, float(cfg.friction))
-                self.damping_slider = gui.add_slider("Damping", 0.0, 0.95, 0.01, float(cfg.damping))
-                self.n_main_slider = gui.add_slider("Balls per pebble (n_main)", 1, 15, 1, int(cfg.n_main),
-                                                    hint="needs a new bed")
-                zmax = float(cfg.box_size[2]) * 1e3 - 5.0
-                self.thickness_slider = gui.add_slider("Layer thickness [mm]", 10.0, round(zmax, 1), 0.5,
-                                                       round(cfg.layer_thickness * 1e3, 1), hint="needs a new bed")
+                self.plate_speed_slider = self._slider("plate_velocity", "Plate speed", cfg)
+                self.friction_slider = self._slider("friction", "Friction", cfg)
+                self.damping_slider = self._slider("damping", "Damping", cfg)
+                self.n_main_slider = self._slider("n_main", "Balls per pebble (n_main)", cfg)
+                # a layer up to 5 mm below the box's top
+                self.thickness_slider = self._slider("layer_thickness", "Layer thickness", cfg,
+                                                     hi=float(cfg.box_size[2]) - 5e-3)
                 self.bed_note = gui.add_markdown("")
         with tabs.add_tab("Layers"):
             self.colour_dropdown = gui.add_dropdown("Colour clumps by", COLOUR_MODES, initial_value="clump")
@@ -152,6 +150,33 @@ class WorkbenchApp:
             from .discover_panel import DiscoverPanel
             self.discover_panel = DiscoverPanel(self.server, self.controller.work_dir)
         self._wire()
+
+    def _slider(self, name: str, label: str, cfg, hi: float | None = None):
+        """The slider of a workbench setting: its range, step, unit and help from dem.config.SETTINGS
+        (shown in the setting's display unit), hi [SI] lowering its top, the range widened to hold
+        cfg's value."""
+        from dem.config import LIVE, SETTINGS
+        s = SETTINGS[name]
+        unit, factor = s.shown
+        lo_si, hi_si, step_si = s.slider
+        value = getattr(cfg, name)
+        hi_si = min(hi_si, hi) if hi is not None else hi_si
+        lo_si, hi_si = min(lo_si, value), max(hi_si, value)
+        if s.kind is int:
+            lo, top, step, initial = int(lo_si), int(hi_si), int(step_si), int(value)
+        else:
+            # shown to a tenth of the step's leading digit; an end that rounding would carry past
+            # the setting's bounds is cut inward instead
+            scale = 10.0 ** (max(0, -math.floor(math.log10(step_si * factor))) + 1)
+            lo, top, step, initial = (round(x * factor * scale) / scale for x in (lo_si, hi_si, step_si, value))
+            if not s.within(lo / factor):
+                lo = math.ceil(lo_si * factor * scale) / scale
+            if not s.within(top / factor):
+                top = math.floor(hi_si * factor * scale) / scale
+            initial = min(max(initial, lo), top)
+        when = "applies at the next step" if s.applies == LIVE else "needs a new bed"
+        return self.server.gui.add_slider(f"{label} [{unit}]" if unit else label, lo, top, step, initial,
+                                          hint=f"{s.help} ({when})")
 
     def _make_plot(self):
         from viser import uplot
@@ -206,16 +231,26 @@ class WorkbenchApp:
         self.pause_button.on_click(lambda _: self._guard(c.toggle_pause))
         self.reset_button.on_click(lambda _: self._guard(c.reset))
         self.export_button.on_click(lambda ev: self._guard(lambda: c.export(done=self._exported(ev.client))))
-        self.plate_speed_slider.on_update(
-            lambda _: self._guard(lambda: c.set_setting("plate_velocity", self.plate_speed_slider.value * 1e-3)))
-        self.friction_slider.on_update(lambda _: self._guard(lambda: c.set_setting("friction", self.friction_slider.value)))
-        self.damping_slider.on_update(lambda _: self._guard(lambda: c.set_setting("damping", self.damping_slider.value)))
-        self.n_main_slider.on_update(lambda _: self._guard(lambda: c.set_setting("n_main", int(self.n_main_slider.value))))
-        self.thickness_slider.on_update(
-            lambda _: self._guard(lambda: c.set_setting("layer_thickness", self.thickness_slider.value * 1e-3)))
+        for name, slider in self.sliders.items():
+            slider.on_update(lambda _, name=name, slider=slider: self._guard(
+                lambda: c.set_setting(name, self.slider_value(name, slider.value))))
         for h in (self.colour_dropdown, self.show_clumps, self.show_box, self.show_chains, self.chain_threshold,
                   self.show_arrows, self.arrow_length):
             h.on_update(lambda _: self._options_changed())
+
+    @property
+    def sliders(self) -> dict:
+        """The setting sliders by setting name (controller.WORKBENCH_SETTINGS)."""
+        return {"plate_velocity": self.plate_speed_slider, "friction": self.friction_slider,
+                "damping": self.damping_slider, "n_main": self.n_main_slider,
+                "layer_thickness": self.thickness_slider}
+
+    @staticmethod
+    def slider_value(name: str, shown):
+        """A setting's value in SI units from its slider's shown value."""
+        from dem.config import SETTINGS
+        s = SETTINGS[name]
+        return int(shown) if s.kind is int else float(shown) / s.shown[1]
 
     def _guard(self, fn) -> None:
         try:

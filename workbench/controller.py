@@ -17,15 +17,17 @@ from pathlib import Path
 
 import numpy as np
 
+from dem.config import BED, LIVE, SETTINGS, settings_applied
 from dem.errors import InputError
 
 BUSY_PHASES = ("rainfall", "settling", "trimming", "pressing")
-LIVE_SETTINGS = ("plate_velocity", "friction", "damping")
-"""Settings the running test takes at the next step."""
+LIVE_SETTINGS = settings_applied(LIVE)
+"""Settings the running test takes at the next step (CompressionTest.set_<name>)."""
 BED_SETTINGS = ("n_main", "layer_thickness")
-"""Settings that only a new bed can take."""
-SETTING_LIMITS = {"plate_velocity": (1e-5, 1.0), "friction": (0.0, 2.0), "damping": (0.0, 0.99),
-                  "n_main": (1, 40), "layer_thickness": (0.005, 1.0)}
+"""The BED settings the workbench sets: only a new bed can take them."""
+WORKBENCH_SETTINGS = LIVE_SETTINGS + BED_SETTINGS
+"""Every setting the workbench sets (a slider each); bounds and help: dem.config.SETTINGS."""
+assert all(SETTINGS[k].applies == BED for k in BED_SETTINGS)
 
 
 @dataclass(frozen=True)
@@ -154,6 +156,7 @@ def default_test_factory(cfg, templates=None):
 
 
 def default_bed_loader(cfg, path):
+    """A saved bed ready to press (CompressionTest.from_bed: a bed setting it cannot take is refused)."""
     from dem.procedure import CompressionTest
     return CompressionTest.from_bed(cfg, path)
 
@@ -245,14 +248,11 @@ class Controller:
         self.submit("reset")
 
     def set_setting(self, name: str, value):
-        """Live settings apply at the next step; bed settings wait for build()."""
-        if name not in SETTING_LIMITS:
-            raise InputError(f"unknown setting {name!r}; choose one of {', '.join(SETTING_LIMITS)}")
-        lo, hi = SETTING_LIMITS[name]
-        v = int(value) if name == "n_main" else float(value)
-        if not (lo <= v <= hi):
-            raise InputError(f"{name} = {value} is outside [{lo}, {hi}]")
-        self.submit("set", (name, v))
+        """Live settings apply at the next step; bed settings wait for build(). value in SI units,
+        checked against the setting's bounds (dem.config.SETTINGS); raises InputError."""
+        if name not in WORKBENCH_SETTINGS:
+            raise InputError(f"unknown setting {name!r}; choose one of {', '.join(WORKBENCH_SETTINGS)}")
+        self.submit("set", (name, SETTINGS[name].parse(value)))
 
     def add_template(self, template):
         self.submit("add_template", template)
@@ -421,9 +421,7 @@ class Controller:
     def _set(self, name: str, value) -> bool:
         if name in LIVE_SETTINGS:
             if self.test is not None:
-                {"plate_velocity": lambda t: t.set_plate_velocity,
-                 "friction": lambda t: t.set_friction,
-                 "damping": lambda t: t.set_damping}[name](self.test)(value)
+                getattr(self.test, f"set_{name}")(value)
             self.applied[name] = value
             self.cfg = dataclasses.replace(self.cfg, **{name: value})
             steps = self.test.sim.steps if self.test is not None and self.test.sim is not None else None

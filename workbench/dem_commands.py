@@ -18,11 +18,13 @@ def register(sub) -> None:
                                    "with the linear contact model and print one JSON line.")
     p.add_argument("scene", help="scene .npz (pos, radii, owner, box, density)")
     p.add_argument("--time", type=float, required=True, help="simulated time [s]")
-    p.add_argument("--dt", type=float, default=None, help="time step [s] (default 0.3 x critical)")
-    p.add_argument("--kn", type=float, default=4.8e6, help="element normal stiffness [N/m]")
-    p.add_argument("--ks", type=float, default=2.4e6, help="element shear stiffness [N/m]")
-    p.add_argument("--friction", type=float, default=0.4, help="Coulomb friction coefficient")
-    p.add_argument("--damping", type=float, default=0.7, help="Cundall local damping alpha")
+    from dem.config import SETTINGS
+    dt_safety = SETTINGS["dt_safety"].default
+    p.add_argument("--dt", type=float, default=None, help=f"time step [s] (default {dt_safety:g} x critical)")
+    for name in ("kn", "ks", "friction", "damping"):
+        s = SETTINGS[name]
+        p.add_argument(f"--{name}", type=float, default=s.default,
+                       help=f"{s.help} ({s.bounds_text()}; default {s.default:g})")
     p.add_argument("--sum-mass", action="store_true",
                    help="clump mass as the sum of its spheres (YADE's appendClumped), not the union")
     p.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
@@ -47,8 +49,9 @@ def run_simulate(args) -> int:
 
     if not (np.isfinite(args.time) and args.time > 0):
         raise InputError(f"--time must be a positive number of seconds, got {args.time}")
-    if not 0.0 <= args.damping < 1.0:
-        raise InputError(f"--damping must be in [0, 1), got {args.damping}")
+    from dem.config import SETTINGS
+    for name in ("kn", "ks", "friction", "damping"):
+        SETTINGS[name].check(getattr(args, name), source="--")
     out = Path(args.out)
     if out.suffix != ".npz":
         raise InputError(f"--out {out}: the final scene is written as .npz; name it FINAL.npz")
@@ -151,7 +154,11 @@ def run_compress(args) -> int:
     try:
         if bed.exists():
             _log(f"reusing the settled bed {bed}")
-            test = CompressionTest.from_bed(cfg, bed)
+            try:
+                test = CompressionTest.from_bed(cfg, bed)
+            except InputError as exc:
+                how = "leave out --bed" if args.bed else f"remove {bed} or give another --out"
+                raise InputError(f"{exc} ({how} to build one)") from None
             build_s = 0.0
         else:
             if args.bed:
@@ -184,16 +191,6 @@ def run_sweep_cmd(args) -> int:
     return 0
 
 
-def _parse_range(text):
-    try:
-        lo, hi = (float(x) for x in text.split(":"))
-    except ValueError:
-        raise InputError(f"--range {text!r}: expected LO:HI, e.g. 0.2:0.6") from None
-    if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
-        raise InputError(f"--range {text!r}: need LO < HI")
-    return lo, hi
-
-
 CALIBRATABLE = ("friction", "damping", "kn", "ks", "wall_friction")
 
 
@@ -202,7 +199,8 @@ def run_calibrate(args) -> int:
 
     if args.param not in CALIBRATABLE:
         raise InputError(f"--param {args.param}: choose one of {', '.join(CALIBRATABLE)}")
-    lo, hi = _parse_range(args.range)
+    from dem.config import parse_range
+    lo, hi = parse_range(args.range, "--range", setting=args.param)
     cfg = _resolve(args)
     measured = read_measured(args.measured)
     out = _out_dir(args.out)
@@ -233,7 +231,8 @@ def run_reproduce(args) -> int:
 def register_compression(sub) -> None:
     p = sub.add_parser("compress", help="the paper's compression test: rainfall, trim, press, record")
     _add_config_args(p)
-    p.add_argument("--bed", help="reuse this settled bed checkpoint instead of building one")
+    p.add_argument("--bed", help="reuse this settled bed checkpoint instead of building one: the press "
+                   "settings apply to it (dt_safety too), a bed setting that differs from the bed's is refused")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(handler=run_compress)
 

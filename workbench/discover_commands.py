@@ -2,14 +2,13 @@
 from __future__ import annotations
 
 import json
-import math
 import sys
 from dataclasses import replace
 from pathlib import Path
 
 from dem.errors import InputError
 
-from .dem_commands import _add_config_args, _log, _out_dir, _parse_range, _resolve
+from .dem_commands import _add_config_args, _log, _out_dir, _resolve
 
 
 def parse_levels(items) -> dict:
@@ -54,45 +53,52 @@ def design_name(args) -> str:
     return design_for_preset(base_preset_name(args.preset, args.config))
 
 
-def _friction_range(text: str) -> tuple[float, float]:
-    """--friction-range LO:HI; LO = HI is pointed to --friction."""
-    try:
-        lo, hi = (float(x) for x in text.split(":"))
-    except ValueError:
-        raise InputError(f"--friction-range {text!r}: expected LO:HI, e.g. 0.2:0.6") from None
-    if lo == hi:
-        raise InputError(f"--friction-range {text}: LO = HI; give a friction measured on its own as --friction {lo:g}")
-    return _parse_range(text)
-
-
-def settings_from_args(args, tests=None):
-    """DiscoverySettings from the command line: the --design's settings (default: DiscoverySettings'
-    own; tiny: the tiny scene's, dem.discovery.tiny_settings, or tiny_laid_settings when the
-    measured tests give porosities that are scored), then every option given explicitly."""
+def discovery_settings(design: str = "default", scored_porosity: bool = False, *, friction_range=None,
+                       friction_levels=None, effects=None, levels=None, noise_seeds=None, design_seeds=None,
+                       effect_seeds=None, bins=None, use_porosity: bool = True):
+    """DiscoverySettings of the command line and the workbench's Discover tab alike: the named
+    design's settings (dem.discovery.design_settings: "default", or "tiny" with its laid design when
+    scored_porosity), then every option given (None: the design's own), checked. friction_range:
+    (lo, hi), lo == hi a friction measured on its own, kept fixed; levels: {effect: strengths} over
+    the design's."""
     from dem.discovery import design_settings
-    scored_porosity = bool(tests) and any(t.porosity is not None for t in tests) and not args.ignore_porosity
-    base = design_settings(design_name(args), scored_porosity)
-    effects = tuple(e.strip() for e in args.effects.split(",") if e.strip()) if args.effects else base.effects
+    base = design_settings(design, scored_porosity)
 
     def given(value, default):
         return default if value is None else value
 
-    friction_range = _friction_range(args.friction_range) if args.friction_range else base.friction_range
+    return replace(base, friction_range=tuple(given(friction_range, base.friction_range)),
+                   friction_levels=given(friction_levels, base.friction_levels),
+                   effects=tuple(given(effects, base.effects)), levels={**base.levels, **(levels or {})},
+                   noise_seeds=given(noise_seeds, base.noise_seeds),
+                   design_seeds=given(design_seeds, base.design_seeds),
+                   effect_seeds=given(effect_seeds, base.effect_seeds), bins=given(bins, base.bins),
+                   use_porosity=bool(use_porosity)).check()
+
+
+def settings_from_args(args, tests=None):
+    """DiscoverySettings from the command line (discovery_settings): the --design's settings, with
+    the laid design when the measured tests give porosities that are scored, then every option given
+    explicitly."""
+    from dem.config import SETTINGS, parse_range
+    scored_porosity = bool(tests) and any(t.porosity is not None for t in tests) and not args.ignore_porosity
+    effects = tuple(e.strip() for e in args.effects.split(",") if e.strip()) if args.effects else None
+    friction_range = (parse_range(args.friction_range, "--friction-range", setting="friction", fixed_as="--friction")
+                      if args.friction_range else None)
     fixed = getattr(args, "friction", None)
     if fixed is not None:
         if args.friction_range:
             raise InputError("--friction and --friction-range: give one (--friction fixes a friction measured on "
                              "its own; --friction-range calibrates it)")
-        if not (math.isfinite(fixed) and fixed >= 0):
-            raise InputError(f"--friction {fixed:g}: need a friction coefficient >= 0")
+        s = SETTINGS["friction"]
+        if not s.within(fixed):
+            raise InputError(f"--friction {fixed:g}: need a friction coefficient {s.bounds_text()}, "
+                             f"e.g. --friction {s.default:g}")
         friction_range = (float(fixed), float(fixed))
-    return replace(base, friction_range=friction_range,
-                   friction_levels=given(args.friction_levels, base.friction_levels), effects=effects,
-                   levels={**base.levels, **parse_levels(args.levels)},
-                   noise_seeds=given(args.noise_seeds, base.noise_seeds),
-                   design_seeds=given(args.design_seeds, base.design_seeds),
-                   effect_seeds=given(args.effect_seeds, base.effect_seeds), bins=given(args.bins, base.bins),
-                   use_porosity=not args.ignore_porosity).check()
+    return discovery_settings(design_name(args), scored_porosity, friction_range=friction_range,
+                              friction_levels=args.friction_levels, effects=effects, levels=parse_levels(args.levels),
+                              noise_seeds=args.noise_seeds, design_seeds=args.design_seeds,
+                              effect_seeds=args.effect_seeds, bins=args.bins, use_porosity=not args.ignore_porosity)
 
 
 class _StageBar:
@@ -155,9 +161,11 @@ def parse_conditions(text: str) -> list[tuple[float, float, float]]:
         except ValueError:
             raise InputError(f"--conditions {item!r}: expected velocity_m_s:thickness_m:depth_m, "
                              "e.g. 0.2:0.06:0.002") from None
-        if not (0 < v < 1 and 0 < h < 1 and 0 < depth < 0.5 * h):
-            raise InputError(f"--conditions {item!r}: need a plate speed in (0, 1) m/s, a layer thickness in "
-                             "(0, 1) m and a press depth [m] below half of it")
+        from dem.config import SETTINGS
+        speed, layer = SETTINGS["plate_velocity"], SETTINGS["layer_thickness"]
+        if not (speed.within(v) and layer.within(h) and 0 < depth < 0.5 * h):
+            raise InputError(f"--conditions {item!r}: need a plate speed {speed.bounds_text()}, a layer thickness "
+                             f"{layer.bounds_text()} and a press depth [m] below half of it")
         out.append((v, h, depth))
     if not out:
         raise InputError("--conditions: give at least one velocity_m_s:thickness_m:depth_m")

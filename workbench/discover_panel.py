@@ -63,32 +63,22 @@ def save_csv_upload(folder: Path, name: str, content: bytes) -> Path:
 
 
 def parse_friction_range(text: str) -> tuple[float, float]:
-    """'LO:HI' -> (lo, hi); one number, a friction measured on its own, -> (f, f): kept fixed."""
-    try:
-        values = [float(x) for x in text.replace(",", ":").split(":")]
-    except ValueError:
-        values = []
-    if len(values) == 1:
-        return values[0], values[0]
-    if len(values) != 2:
-        raise InputError(f"friction range {text!r}: expected LO:HI, e.g. 0.2:0.6, or one measured friction, "
-                         "e.g. 0.4")
-    return values[0], values[1]
+    """The tab's friction range: 'LO:HI' -> (lo, hi); one number, a friction measured on its own,
+    -> (f, f), kept fixed (dem.config.parse_range, as the command line's --friction-range and --friction)."""
+    from dem.config import parse_range
+    return parse_range(text.replace(",", ":"), "friction range", setting="friction", fixed_as="")
 
 
-def scene_config(scene: str, laid: bool = False):
-    """(config, strength levels) of a scene choice; laid: the design's beds are laid with the effects
-    (measured porosities scored), which the tiny scene designs with its own levels."""
+def scene_config(scene: str):
+    """The checked config of a scene choice."""
     from dem.config import preset
-    from dem.discovery import DEFAULT_LEVELS, TINY_LAID_LEVELS, TINY_LEVELS
 
     if scene in TINY_SCENES:
-        return (preset(TINY_SCENES[scene]).check(),
-                dict(TINY_LAID_LEVELS if laid else TINY_LEVELS))
+        return preset(TINY_SCENES[scene]).check()
     if scene == "quick preset":
-        return preset("quick").check(), dict(DEFAULT_LEVELS)
+        return preset("quick").check()
     if scene == "paper preset":
-        return preset("paper").check(), dict(DEFAULT_LEVELS)
+        return preset("paper").check()
     raise InputError(f"unknown scene {scene!r}; choose one of {', '.join(SCENE_CHOICES)}")
 
 
@@ -287,9 +277,11 @@ class DiscoverPanel:
         return bool(self.use_porosity.value) and has_phi
 
     def _design(self, scored_porosity: bool):
-        """The chosen scene's simulation design (dem.discovery.design_settings)."""
-        from dem.discovery import design_for_preset, design_settings
-        return design_settings(design_for_preset(TINY_SCENES.get(self.scene.value)), scored_porosity)
+        """The chosen scene's simulation design, no option given (discovery_settings)."""
+        from dem.discovery import design_for_preset
+
+        from .discover_commands import discovery_settings
+        return discovery_settings(design_for_preset(TINY_SCENES.get(self.scene.value)), scored_porosity)
 
     def _suggest_friction_range(self) -> None:
         """The friction range of the scene's design (with scored porosities the tiny scenes' laid
@@ -339,21 +331,22 @@ class DiscoverPanel:
         return tests
 
     def settings(self):
-        """(config, DiscoverySettings) from the controls; raises InputError."""
-        from dem.discovery import DiscoverySettings
-        scored = self._scores_porosity()
-        use_phi = bool(self.use_porosity.value)
-        cfg, levels = scene_config(self.scene.value, laid=scored)
-        frictions = self._design(scored).friction_levels
+        """(config, DiscoverySettings) from the controls (workbench.discover_commands.discovery_settings,
+        as the command line builds them); raises InputError."""
+        from dem.discovery import design_for_preset
+
+        from .discover_commands import discovery_settings
+        cfg = scene_config(self.scene.value)
         try:
             noise, design = int(self.noise_seeds.value), int(self.design_seeds.value)
             per_effect = int(self.effect_seeds.value)
         except (TypeError, ValueError):
             raise InputError("noise, design and effect seeds must be whole numbers") from None
-        s = DiscoverySettings(friction_range=parse_friction_range(self.friction_range.value),
-                              friction_levels=frictions, levels=levels, noise_seeds=noise, design_seeds=design,
-                              effect_seeds=per_effect, use_porosity=use_phi)
-        return cfg, s.check()
+        s = discovery_settings(design_for_preset(TINY_SCENES.get(self.scene.value)), self._scores_porosity(),
+                               friction_range=parse_friction_range(self.friction_range.value), noise_seeds=noise,
+                               design_seeds=design, effect_seeds=per_effect,
+                               use_porosity=bool(self.use_porosity.value))
+        return cfg, s
 
     def run(self) -> bool:
         """Queue a discovery on the stored tests with the current settings; False (problem shown) when
