@@ -96,9 +96,10 @@ class Setting:
         option's prefix ("--" for --name)."""
         values = value if isinstance(value, tuple) else (value,)
         if not all(self.within(x) for x in values):
-            label = f"{source}{self.name}" if source.endswith("-") else f"{source} {self.name}"
-            raise InputError(f"{label} = {_fmt(value)} must be {self.bounds_text()} "
-                             f"({self.help}); e.g. {self.name}={_flag_value(self.default)}")
+            flag = source.endswith("-")
+            label = f"{source}{self.name}" if flag else f"{source} {self.name}"
+            works = f"{label} {_flag_value(self.default)}" if flag else f"{self.name}={_flag_value(self.default)}"
+            raise InputError(f"{label} = {_fmt(value)} must be {self.bounds_text()} ({self.help}); e.g. {works}")
         return value
 
     def parse(self, text, source: str = "setting"):
@@ -116,6 +117,9 @@ def _setting(default, unit, bounds, applies, help, **kw):
 
 POSITIVE = (0.0, None)
 OPEN_LOW = (True, False)
+FRICTION_BOUNDS = (0.0, 2.0)
+"""Every friction coefficient's valid range: the pebbles', the walls', the laying's and the side walls'
+effect (dem.effects)."""
 
 
 @dataclass(frozen=True)
@@ -152,12 +156,12 @@ class CompressionConfig:
                          open=OPEN_LOW)
     ks: float = _setting(2.4e6, "N/m", POSITIVE, PRESS, "element shear stiffness, combined in series per contact",
                          open=OPEN_LOW)
-    friction: float = _setting(0.4, "", (0.0, 2.0), LIVE, "Coulomb friction coefficient of the pebbles",
+    friction: float = _setting(0.4, "", FRICTION_BOUNDS, LIVE, "Coulomb friction coefficient of the pebbles",
                                slider=(0.0, 1.0, 0.01))
-    wall_friction: float = _setting(-1.0, "", (0.0, 2.0), PRESS,
+    wall_friction: float = _setting(-1.0, "", FRICTION_BOUNDS, PRESS,
                                     "friction coefficient of every wall and the plate against the pebbles; "
                                     "effects.wall_friction sets the four side walls alone", fallback="friction")
-    rain_friction: float = _setting(0.1, "", (0.0, 2.0), BED,
+    rain_friction: float = _setting(0.1, "", FRICTION_BOUNDS, BED,
                                     "friction while the bed is rained and settled (a looser bed above)",
                                     fallback="friction")
     density: float = _setting(2777.0, "kg/m3", POSITIVE, BED, "pebble density", open=OPEN_LOW)
@@ -272,6 +276,13 @@ def settings_reference() -> str:
         default = _flag_value(s.default) if s.default not in ("", {}) else "(empty)"
         lines.append(f"| `{name}` | {default} | {s.unit or '-'} | {valid} | {s.applies} | "
                      f"{s.help.replace('|', '/')} |")
+    from .effects import EFFECTS
+    lines += ["", "## Effects", "",
+              "`effects.<name> = strength` (`--set effects.<name>=strength`; a TOML file's `[effects]` table) "
+              "switches on an optional effect while pressing; 0 is off (dem/effects.py, docs/engine.md).", "",
+              "| effect | strength | valid values | what it is |", "|---|---|---|---|"]
+    for name, (what, unit, (lo, hi)) in EFFECTS.items():
+        lines.append(f"| `effects.{name}` | {unit} | >= {lo:g} and <= {hi:g} | {what} |")
     return "\n".join(lines) + "\n"
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 
+from .config import FRICTION_BOUNDS
 from .errors import InputError
 
 EFFECTS: dict[str, tuple[str, str, tuple[float, float]]] = {
@@ -19,7 +20,7 @@ EFFECTS: dict[str, tuple[str, str, tuple[float, float]]] = {
     "rig_compliance": ("the test machine's stiffness: measured displacement = plate travel + F / k_rig",
                        "k_rig [N/m]", (0.0, 1e12)),
     "wall_friction": ("Coulomb friction coefficient of the box's four side walls (not floor, not plate)",
-                      "friction coefficient", (0.0, 2.0)),
+                      "friction coefficient", FRICTION_BOUNDS),
     "rolling_resistance": ("elastic-plastic rolling spring (Ai et al. 2011, type C)",
                            "rolling friction coefficient mu_r", (0.0, 1.0)),
     "hertz_contact": ("Hertz-Mindlin springs instead of the linear kn, ks (Poisson ratio 0.25)",

@@ -360,3 +360,22 @@ def test_every_bed_setting_is_in_a_beds_cache_key():
             assert bed_key(dataclasses.replace(base_fx, laying_effects=True)) != bed_key(base_fx), name
             continue
         assert bed_key(changed) != bed_key(base), name
+
+
+def test_the_settings_reference_is_written_from_the_settings(capsys):
+    """docs/settings.md is what `arrester settings` prints: a row per setting with its default and
+    valid values, so the reference cannot drift from dem.config.SETTINGS."""
+    from pathlib import Path
+
+    assert main(["settings"]) == 0
+    printed = capsys.readouterr().out
+    doc = Path(__file__).resolve().parents[1] / "docs" / "settings.md"
+    assert doc.read_text() == printed, "docs/settings.md is stale: arrester settings > docs/settings.md"
+    rows = {line.split("|")[1].strip(" `"): line for line in printed.splitlines() if line.startswith("| `")}
+    from dem.effects import EFFECTS
+    assert list(rows) == list(SETTINGS) + [f"effects.{name}" for name in EFFECTS]
+    for name, s in SETTINGS.items():
+        cells = [c.strip() for c in rows[name].split("|")[1:-1]]
+        assert cells[4] == s.applies
+        if _numeric(s):
+            assert cells[3] == s.bounds_text(with_unit=False) and cells[2] == (s.unit or "-")

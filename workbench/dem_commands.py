@@ -1,4 +1,5 @@
-"""Engine-level commands: ``arrester simulate``."""
+"""Engine-level commands: ``arrester simulate``, ``compress``, ``sweep``, ``calibrate``, ``reproduce``
+and ``settings``."""
 from __future__ import annotations
 
 import json
@@ -260,3 +261,14 @@ def register_compression(sub) -> None:
                    "reported as mean ± standard deviation (default: the config's seed)")
     p.add_argument("--out", required=True)
     p.set_defaults(handler=run_reproduce)
+
+    p = sub.add_parser("settings", help="every setting with its default, unit, valid values and when it applies "
+                       "(a Markdown table, docs/settings.md)")
+    p.set_defaults(handler=run_settings)
+
+
+def run_settings(args) -> int:
+    """Print the settings reference (dem.config.settings_reference)."""
+    from dem.config import settings_reference
+    sys.stdout.write(settings_reference())
+    return 0
