@@ -69,7 +69,8 @@ class View:
     homography: None, or (3, 3) image px -> rectified px, the marker's plane seen square-on (then
     outline_px, affine, angle_deg and marker_side_px are in rectified px, and `plain` holds the photo's
     own: a View without homography); perspective: the marker's MarkerPerspective or None;
-    segmentation: the Segmentation's figures (shapes.silhouette.Segmentation.quality) or None.
+    segmentation: the Segmentation's figures (shapes.silhouette.Segmentation.quality) or None;
+    image_outline_px: (N, 2) [px] the pebble's outline in the photo itself (col, row), or None.
     """
 
     name: str
@@ -84,6 +85,7 @@ class View:
     perspective: object = None
     plain: "View | None" = None
     segmentation: dict | None = None
+    image_outline_px: np.ndarray | None = None
 
     @property
     def size_px(self) -> np.ndarray:
@@ -113,7 +115,8 @@ def view_from_photo_array(img: np.ndarray, name: str, source: str, reduction: fl
     outline, affine, angle = align_contour(seg.pebble.contour)
     quality = seg.quality() if hasattr(seg, "quality") else None
     plain = View(name=name, source=source, outline_px=outline, angle_deg=angle, reduction=reduction,
-                 affine=affine, marker_side_px=seg.marker_side_px, image=img, segmentation=quality)
+                 affine=affine, marker_side_px=seg.marker_side_px, image=img, segmentation=quality,
+                 image_outline_px=seg.pebble.contour)
     persp = marker_perspective(seg.marker.contour, img.shape) if seg.marker is not None else None
     plain.perspective = persp
     if persp is None or not persp.seen:
@@ -121,7 +124,7 @@ def view_from_photo_array(img: np.ndarray, name: str, source: str, reduction: fl
     r_outline, r_affine, r_angle = align_contour(apply_homography(persp.homography, seg.pebble.contour))
     return View(name=name, source=source, outline_px=r_outline, angle_deg=r_angle, reduction=reduction,
                 affine=r_affine, marker_side_px=persp.side_px, image=img, homography=persp.homography,
-                perspective=persp, plain=plain, segmentation=quality)
+                perspective=persp, plain=plain, segmentation=quality, image_outline_px=seg.pebble.contour)
 
 
 def view_from_contour(contour_px: np.ndarray, name: str, source: str) -> View:

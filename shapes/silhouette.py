@@ -32,12 +32,20 @@ class Blob:
 @dataclass
 class Segmentation:
     """pebble: the single pebble blob; marker: the square scale marker blob or None;
-    marker_side_px: its side [px] or None; level: the distance-from-background level of the edge."""
+    marker_side_px: its side [px] or None; level: the distance-from-background level of the edge;
+    figures: how the pebble was read and how clearly (see quality)."""
 
     pebble: Blob
     marker: Blob | None
     marker_side_px: float | None
     level: float
+    figures: dict | None = None
+
+    def quality(self) -> dict:
+        """The segmentation's figures: method (colour, texture or shadow-free colour), texture_ratio,
+        shadow_left_out_share and shadow_suspect_beside_share / _inside_share (areas over the pebble's),
+        contrast_margin (see contrast_margin)."""
+        return dict(self.figures or {})
 
 
 def distance_from_background(img: np.ndarray, border_frac: float = 0.02):
@@ -104,7 +112,7 @@ def _distance_from_shaded_background(f: np.ndarray, frame: np.ndarray):
         field = cv2.warpAffine(grid, M, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                borderMode=cv2.BORDER_REPLICATE) if step > 1 else grid
         diff = ff - field
-        dmap = np.sqrt(np.sum(diff * diff, axis=2))
+        dmap = cv2.sqrt(cv2.transform(diff * diff, np.ones((1, 3), np.float32)))
         top = max(float(np.percentile(dmap[::2, ::2], 99.9)), 1e-6)
         d8 = np.clip(dmap * (255.0 / top), 0, 255).astype(np.uint8)
         t_otsu, _ = cv2.threshold(d8, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
@@ -260,23 +268,15 @@ def refine_edges(dmap: np.ndarray, contour: np.ndarray, inward: float = 3.0, out
     return c + move[:, None] * n
 
 
-def segment(img: np.ndarray, source: str = "photo") -> Segmentation:
-    """Find the pebble (and a square marker, if any) in one photo.
-
-    img: (H, W, 3) uint8 BGR. Raises InputError naming `source` if no pebble, several pebbles, or a
-    pebble cut by the image border is found.
-    """
-    h, w = img.shape[:2]
-    dmap, frame = distance_from_background(img)
+def _objects(dmap: np.ndarray, frame: np.ndarray):
+    """Components of one distance map (H, W) float32 [distance units], with the border mask frame:
+    (pebble candidates, square markers, fg_hi share of the image, (bg_level, t_lo, t_hi) levels).
+    Candidates and markers are Blobs with sub-pixel outlines (watershed then steepest fall)."""
+    h, w = dmap.shape
     top = float(np.percentile(dmap, 99.9))
-    if top < 12.0:
-        raise InputError(f"{source}: no pebble found (the image is nearly uniform; "
-                         "photograph the pebble on a plain contrasting background)")
-    d8 = np.clip(dmap * (255.0 / top), 0, 255).astype(np.uint8)
+    d8 = np.clip(dmap * (255.0 / max(top, 1e-6)), 0, 255).astype(np.uint8)
     t_otsu, fg_hi = cv2.threshold(d8, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-    if fg_hi.mean() > 0.85:
-        raise InputError(f"{source}: no pebble found (foreground covers {100 * fg_hi.mean():.0f} % of the "
-                         "image; the border must show plain background)")
+    share = float(fg_hi.mean())
     bg_level = float(np.median(dmap[frame]))
     bg_spread = float(np.median(np.abs(dmap[frame] - bg_level))) + 1e-3
     t_hi = t_otsu * top / 255.0
@@ -322,10 +322,117 @@ def segment(img: np.ndarray, source: str = "photo") -> Segmentation:
                 blob = Blob(contour=tight, area=tight_area, bbox=blob.bbox, touches_border=False, level=level)
                 square = True
         (markers if square else blobs).append(blob)
+    blobs.sort(key=lambda b: -b.area)
+    return blobs, markers, share, (bg_level, t_lo, t_hi)
+
+
+SHADOW_MIN_LUMINANCE = 0.3
+"""The darkest shadow taken for one: a cast shadow lowers the background's luminance by up to 70 %
+(a hard shadow from a single lamp or the sun is 40-60 % darker), keeping its chroma."""
+SHADOW_CHROMA_BLUR_PX = 2.0
+"""The chroma is compared after a blur of this sigma [px]: a shadow is a large region, and the blur
+takes the sensor's and JPEG's chroma noise (a few units per channel) down by about four."""
+TEXTURE_HIGHPASS_PX, TEXTURE_WINDOW_PX = 1.5, 2.5
+"""Texture energy: the local RMS (Gaussian window of TEXTURE_WINDOW_PX) of the luminance minus its
+blur of TEXTURE_HIGHPASS_PX [px]; grains of 1-3 px (granite's crystals, concrete's sand) respond, the
+pebble's shading and a lighting gradient do not."""
+TEXTURED_RATIO = 2.0
+"""A pebble is read by its texture when the RMS texture inside its candidate outline is at least
+this multiple of the border's 95th percentile (measured: speckled granite 3.5-4.5, the smooth pebbles
+of the bundled sets and the family 1.1-1.4)."""
+TEXTURE_COVERS = 0.95
+"""The texture outline is taken when the colour outline covers less than this share of its area (the
+colour misses grains that match the background, or finds no single pebble); a dark pebble's sensor
+noise is a texture too, relative to its light, but there the colour outline is whole."""
+TEXTURED_SOLIDITY = 0.85
+"""A texture candidate must be solid (area over its convex hull's): a pebble is 0.9-1; the fragments of
+an edge's ring that a smooth pebble leaves in the texture map are not."""
+
+
+def _solidity(contour: np.ndarray) -> float:
+    c = contour.astype(np.float32).reshape(-1, 1, 2)
+    hull = float(cv2.contourArea(cv2.convexHull(c)))
+    return float(cv2.contourArea(c)) / hull if hull > 0 else 0.0
+
+
+SHADOW_CHANGE = 0.03
+"""The colour outline is cut again without its shadow (GrabCut) when it holds a shadow-like region
+outside the shadow-free outline of more than this share of its area: a change smaller than the edge
+tracing's own (0.5-1 %, a few times over) is not a shadow."""
+
+
+def luminance_and_chroma(f: np.ndarray, bg: np.ndarray):
+    """Each pixel against the background: (luminance ratio k (H, W) float32, the projection of its colour
+    on the background colour over |bg|^2; chroma residual r (H, W) float32, the colour distance from
+    k bg, after a blur of SHADOW_CHROMA_BLUR_PX). f: (H, W, 3) uint8; bg: (3,) or (H, W, 3) float32."""
+    ff = cv2.GaussianBlur(f, (0, 0), SHADOW_CHROMA_BLUR_PX)
+    b = np.ascontiguousarray(np.broadcast_to(bg, ff.shape), np.float32)
+    k, r, _ = _against_background(ff, b, np.float32(SHADOW_MIN_LUMINANCE))
+    return k, r
+
+
+def shadow_free_distance(f: np.ndarray, bg: np.ndarray) -> np.ndarray:
+    """(H, W) float32 distance of each pixel from the nearest shadowed background colour: the segment
+    k bg, k in [SHADOW_MIN_LUMINANCE, 1], of colour space. A cast shadow (the background's chroma at
+    a lower luminance) is near 0; a pebble is away by its own chroma or by being darker than the
+    darkest shadow. f: (H, W, 3) uint8 (blurred by 1 px); bg: (3,) or (H, W, 3) float32."""
+    b = np.ascontiguousarray(np.broadcast_to(bg, f.shape), np.float32)
+    return _against_background(f, b, np.float32(SHADOW_MIN_LUMINANCE))[2]
+
+
+@nb.njit(cache=True, nogil=True)
+def _against_background(img, bg, k_min):
+    """Per pixel of img (H, W, 3) uint8 against bg (H, W, 3) float32: (k = img.bg / bg.bg, |img - k bg|,
+    |img - clip(k, k_min, 1) bg|), each (H, W) float32."""
+    h, w = img.shape[0], img.shape[1]
+    k_out = np.empty((h, w), np.float32)
+    r_out = np.empty((h, w), np.float32)
+    d_out = np.empty((h, w), np.float32)
+    for i in range(h):
+        for j in range(w):
+            c0, c1, c2 = np.float32(img[i, j, 0]), np.float32(img[i, j, 1]), np.float32(img[i, j, 2])
+            b0, b1, b2 = bg[i, j, 0], bg[i, j, 1], bg[i, j, 2]
+            bb = max(b0 * b0 + b1 * b1 + b2 * b2, np.float32(1e-6))
+            k = (c0 * b0 + c1 * b1 + c2 * b2) / bb
+            e0, e1, e2 = c0 - k * b0, c1 - k * b1, c2 - k * b2
+            kc = min(max(k, k_min), np.float32(1.0))
+            g0, g1, g2 = c0 - kc * b0, c1 - kc * b1, c2 - kc * b2
+            k_out[i, j] = k
+            r_out[i, j] = np.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+            d_out[i, j] = np.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+    return k_out, r_out, d_out
+
+
+def texture_energy(img: np.ndarray) -> np.ndarray:
+    """(H, W) float32 local mean square of the fine luminance detail relative to the local luminance
+    (TEXTURE_HIGHPASS_PX, TEXTURE_WINDOW_PX; a grain's contrast is a share of the light it gets, so the
+    shaded side of a speckled pebble reads as its lit side). The mean square, not its root: the window's
+    blur is linear in it, so a step in texture keeps its half level on the edge (the root would move
+    it outwards by about a window)."""
+    lum = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32)
+    detail = lum - cv2.GaussianBlur(lum, (0, 0), TEXTURE_HIGHPASS_PX)
+    local = np.maximum(cv2.GaussianBlur(lum, (0, 0), 2 * TEXTURE_WINDOW_PX), 8.0)
+    return cv2.GaussianBlur(detail * detail, (0, 0), TEXTURE_WINDOW_PX) / (local * local)
+
+
+def _filled(blob: Blob, shape) -> np.ndarray:
+    m = np.zeros(shape[:2], np.uint8)
+    cv2.fillPoly(m, [np.round(blob.contour * 16).astype(np.int32).reshape(-1, 1, 2)], 1, shift=4)
+    return m
+
+
+def _shadow_like(k: np.ndarray, r: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    """(H, W) bool: darker than the background by a shadow's range with the background's chroma (the
+    chroma residual under three times the border's 99th percentile, at least 2 units)."""
+    r_lim = max(3.0 * float(np.percentile(r[frame], 99)), 2.0)
+    return (k >= SHADOW_MIN_LUMINANCE) & (k <= 0.92) & (r <= r_lim)
+
+
+def _pebble_of(blobs, markers, source, min_area):
+    """The single pebble among candidates (largest first); InputError for none, several or cut."""
     if not blobs:
         raise InputError(f"{source}: no pebble found (no object of at least {min_area:.0f} pixels "
                          "that is not the square scale marker)")
-    blobs.sort(key=lambda b: -b.area)
     if len(blobs) > 1 and blobs[1].area > 0.2 * blobs[0].area:
         similar = [b for b in blobs if b.area > 0.2 * blobs[0].area]
         where = ", ".join(f"{b.area:,.0f} px2 at ({b.bbox[0] + b.bbox[2] // 2}, {b.bbox[1] + b.bbox[3] // 2})"
@@ -336,11 +443,146 @@ def segment(img: np.ndarray, source: str = "photo") -> Segmentation:
     peb = blobs[0]
     if peb.touches_border:
         raise InputError(f"{source}: the pebble is cut by the image border; leave background all around it")
+    return peb
+
+
+def segment(img: np.ndarray, source: str = "photo") -> Segmentation:
+    """Find the pebble (and a square marker, if any) in one photo.
+
+    img: (H, W, 3) uint8 BGR. The marker and a first pebble outline come from the colour distance
+    from the background. The pebble is then read by its texture energy when it is textured against the
+    border (TEXTURED_RATIO: a speckled pebble on concrete), else from the distance to the nearest
+    shadowed background colour when that leaves out a shadow-like region beside it (SHADOW_CHANGE).
+    Raises InputError naming `source` if no pebble, several pebbles, or a pebble cut by the image
+    border is found.
+    """
+    h, w = img.shape[:2]
+    dmap, frame, f, bg = background_model(img)
+    top = float(np.percentile(dmap, 99.9))
+    if top < 12.0:
+        raise InputError(f"{source}: no pebble found (the image is nearly uniform; "
+                         "photograph the pebble on a plain contrasting background)")
+    blobs, markers, share, levels = _objects(dmap, frame)
+    if share > 0.85:
+        raise InputError(f"{source}: no pebble found (foreground covers {100 * share:.0f} % of the "
+                         "image; the border must show plain background)")
+    min_area = max(100.0, 2e-4 * h * w)
+    quality = {"method": "colour"}
+    marker_masks = [cv2.dilate(_filled(m, img.shape), np.ones((15, 15), np.uint8)) for m in markers]
+
+    def not_marker(bs):
+        return [b for b in bs if not any(mm[int(np.clip(b.contour[:, 1].mean(), 0, h - 1)),
+                                             int(np.clip(b.contour[:, 0].mean(), 0, w - 1))] for mm in marker_masks)]
+
+    texture = texture_energy(img)
+    t_border = float(np.sqrt(np.percentile(texture[frame], 95)))
+    peb = None
+    tex_blobs, _, _, _ = _objects(np.maximum(texture - float(np.median(texture[frame])), 0.0), frame)
+    tex_blobs = [b for b in not_marker(tex_blobs)
+                 if b.area >= min_area and _solidity(b.contour) >= TEXTURED_SOLIDITY]
+    if tex_blobs:
+        inner = cv2.erode(_filled(tex_blobs[0], img.shape), np.ones((15, 15), np.uint8)) > 0
+        ratio = float(np.sqrt(np.median(texture[inner]))) / max(t_border, 1e-6) if inner.any() else 0.0
+        quality["texture_ratio"] = ratio
+        if ratio >= TEXTURED_RATIO:
+            tex_peb = _pebble_of(tex_blobs, markers, source, min_area)
+            try:
+                colour_area = _pebble_of(blobs, markers, source, min_area).area
+            except InputError:
+                colour_area = 0.0
+            if colour_area < TEXTURE_COVERS * tex_peb.area:
+                peb = tex_peb
+                quality["method"] = "texture"
+    k, r = luminance_and_chroma(f, bg)
+    shadowish = _shadow_like(k, r, frame)
+    if peb is None:
+        colour_peb = _pebble_of(blobs, markers, source, min_area)
+        peb = colour_peb
+        colour_in = _filled(colour_peb, img.shape) > 0
+        sf_blobs = []
+        if float((colour_in & shadowish).sum()) >= SHADOW_CHANGE * colour_peb.area:
+            sf_blobs, _, _, _ = _objects(shadow_free_distance(f, bg), frame)
+            sf_blobs = not_marker(sf_blobs)
+        if sf_blobs and not sf_blobs[0].touches_border:
+            cand = sf_blobs[0]
+            if cand.area < (1 - SHADOW_CHANGE) * colour_peb.area and cand.area > 0.05 * colour_peb.area:
+                removed = colour_in & (_filled(cand, img.shape) == 0)
+                if float((removed & shadowish).sum()) >= SHADOW_CHANGE * colour_peb.area:
+                    peb = _grabcut_without_shadow(img, dmap, colour_peb, cand, shadowish) or cand
+                    quality["method"] = "shadow-free colour, GrabCut"
+                    quality["shadow_left_out_share"] = float(max(colour_peb.area - peb.area, 0.0) / max(peb.area, 1.0))
+    # figures of the chosen outline
+    inside = _filled(peb, img.shape) > 0
+    ring_out = (cv2.dilate(inside.astype(np.uint8), np.ones((31, 31), np.uint8)) > 0) & ~inside
+    ring_out &= cv2.dilate(inside.astype(np.uint8), np.ones((7, 7), np.uint8)) == 0
+    for mm in marker_masks:
+        ring_out &= mm == 0
+    quality["shadow_suspect_beside_share"] = float(shadowish[ring_out].sum() / max(peb.area, 1.0))
+    quality["shadow_suspect_inside_share"] = float(shadowish[inside].mean()) if inside.any() else 0.0
+    quality["contrast_margin"] = contrast_margin(dmap if quality["method"] == "colour" else (
+        texture if quality["method"] == "texture" else shadow_free_distance(f, bg)), inside, frame)
     marker, side = None, None
     if markers:
         marker = max(markers, key=lambda b: b.area)
         side = float(np.sqrt(marker.area))
-    return Segmentation(pebble=peb, marker=marker, marker_side_px=side, level=float(peb.level))
+    return Segmentation(pebble=peb, marker=marker, marker_side_px=side, level=float(peb.level), figures=quality)
+
+
+GRABCUT_PIXELS = 250_000
+"""GrabCut runs on the pebble's crop reduced to about this many pixels (its edge is then placed on the
+full photo's colour distance, to a fraction of a pixel)."""
+
+
+def _grabcut_without_shadow(img, dmap, colour_peb: Blob, shadow_free_peb: Blob, shadowish) -> Blob | None:
+    """The pebble without its cast shadow, by GrabCut (cv2.grabCut) on the crop around the colour
+    outline: background for certain outside it, probably background on its shadow-like pixels,
+    pebble for certain in the shadow-free outline's shadow-unlike core, probably pebble elsewhere. The
+    colour models then tell a lit patch of a dark pebble (the pebble's colours) from the shadow (the
+    background's, darker); the edge is moved to the steepest fall of the colour distance. None if
+    GrabCut leaves no pebble."""
+    h, w = dmap.shape
+    x, y, bw, bh = colour_peb.bbox
+    m = 20
+    x0, y0, x1, y1 = max(x - m, 0), max(y - m, 0), min(x + bw + m, w), min(y + bh + m, h)
+    scale = min(1.0, float(np.sqrt(GRABCUT_PIXELS / max((x1 - x0) * (y1 - y0), 1))))
+    crop = img[y0:y1, x0:x1]
+    colour_in = _filled(colour_peb, img.shape)[y0:y1, x0:x1]
+    core = (_filled(shadow_free_peb, img.shape)[y0:y1, x0:x1] > 0) & ~shadowish[y0:y1, x0:x1]
+    core = cv2.erode(core.astype(np.uint8), np.ones((7, 7), np.uint8))
+    mask = np.full(crop.shape[:2], cv2.GC_BGD, np.uint8)
+    mask[colour_in > 0] = cv2.GC_PR_FGD
+    mask[(colour_in > 0) & shadowish[y0:y1, x0:x1]] = cv2.GC_PR_BGD
+    mask[core > 0] = cv2.GC_FGD
+    if scale < 1.0:
+        small = cv2.resize(crop, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        mask = cv2.resize(mask, (small.shape[1], small.shape[0]), interpolation=cv2.INTER_NEAREST)
+    else:
+        small = crop
+    bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+    cv2.grabCut(small, mask, None, bgd, fgd, 4, cv2.GC_INIT_WITH_MASK)
+    fg = ((mask == cv2.GC_FGD) | (mask == cv2.GC_PR_FGD)).astype(np.uint8)
+    if scale < 1.0:
+        fg = cv2.resize(fg, (crop.shape[1], crop.shape[0]), interpolation=cv2.INTER_LINEAR)
+    cs, _ = cv2.findContours(fg, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not cs:
+        return None
+    c = max(cs, key=cv2.contourArea).reshape(-1, 2).astype(np.float64)
+    c = c + 0.5 * _normals(c) + np.array([x0, y0], float)
+    c = refine_edges(dmap, c)
+    bx, by, bw2, bh2 = cv2.boundingRect(np.round(c).astype(np.int32).reshape(-1, 1, 2))
+    return Blob(contour=c, area=float(cv2.contourArea(c.astype(np.float32))), bbox=(bx, by, bw2, bh2),
+                touches_border=False, level=shadow_free_peb.level)
+
+
+def contrast_margin(dmap: np.ndarray, inside: np.ndarray, frame: np.ndarray) -> float:
+    """How far the pebble stands from the background in its own distance map: (median inside a 5 px
+    inset of the outline - 99th percentile of the border) / (99th - 50th percentile of the border).
+    Above 3 a clear separation; near or below 1 the outline is guesswork."""
+    inset = cv2.erode(inside.astype(np.uint8), np.ones((11, 11), np.uint8)) > 0
+    if not inset.any():
+        inset = inside
+    b50, b99 = np.percentile(dmap[frame], [50, 99])
+    return float((np.median(dmap[inset]) - b99) / max(b99 - b50, 1e-3))
 
 
 def _tight_square(dmap: np.ndarray, comp: np.ndarray, core: np.ndarray, bbox, bg_level: float):

@@ -411,13 +411,40 @@ def _free_marker_centre(cover_bbox, side, size, rng):
     return None
 
 
+def true_outline(tri2d: np.ndarray, mm_per_px: float, shape, center_px, angle_deg: float, warp=None) -> np.ndarray:
+    """The silhouette's outline (N, 2) [px] (col, row) in the photo: the 0.5 level of the coverage that
+    render_photo draws (same arguments as silhouette_mask), as a polygon good to 0.25 px."""
+    cover = silhouette_mask(tri2d, mm_per_px, shape, center_px, angle_deg, warp=warp)
+    cs, _ = cv2.findContours((cover >= 0.5).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    c = max(cs, key=cv2.contourArea).astype(np.float32)
+    return cv2.approxPolyDP(c, 0.25, True).reshape(-1, 2).astype(np.float64)
+
+
+def outline_iou(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over union of two closed outlines (N, 2), (M, 2) [px] (col, row), filled at 4x
+    sub-pixel resolution."""
+    pts = [np.vstack([a, b])]
+    lo = np.floor(np.min(pts[0], axis=0)).astype(int) - 2
+    hi = np.ceil(np.max(pts[0], axis=0)).astype(int) + 2
+    ss = 4
+    size = tuple(((hi - lo) * ss)[::-1])
+    masks = []
+    for c in (a, b):
+        m = np.zeros(size, np.uint8)
+        cv2.fillPoly(m, [np.round((c - lo) * ss * 16).astype(np.int32).reshape(-1, 1, 2)], 1, shift=4)
+        masks.append(m.astype(bool))
+    inter, union = np.logical_and(*masks).sum(), np.logical_or(*masks).sum()
+    return float(inter / union) if union else 0.0
+
+
 def make_family_set(conditions, seed: int, size=(1600, 1200), marker_mm: float = 20.0):
     """One phone-style photo set under `conditions` (a subset of FAMILY_CONDITIONS), drawn from `seed`.
 
     A random smooth pebble (length 18-30 mm, width/length 0.55-0.8, height/width 0.45-0.7), each view
     rotated by -40..40 deg, its length 24-30 % of the image width, and a square marker of marker_mm [mm]
     in a free corner. Returns (photos view -> (H, W, 3) uint8 BGR, truth dict: length/width/height [mm],
-    volume [mm3], marker_mm, and per view: mm_per_px, tilt_deg, marker_scale, conditions).
+    volume [mm3], marker_mm, and per view: rotation, tilt_deg, azimuth_deg, marker_scale, the marker's and
+    pebble's centres and the true outline outline_px (N, 2) [px] in the photo).
     """
     conditions = tuple(conditions)
     unknown = set(conditions) - set(FAMILY_CONDITIONS)
@@ -451,8 +478,8 @@ def make_family_set(conditions, seed: int, size=(1600, 1200), marker_mm: float =
     for view in VIEWS_ORDER:
         tilt = float(rng.uniform(5, 6)) if "tilt" in conditions else (
             float(rng.uniform(8, 10)) if "tilt10" in conditions else 0.0)
-        camera = Camera(size=size, mm_per_px=mm_per_px, tilt_deg=tilt,
-                        azimuth_deg=float(rng.uniform(0, 360))) if tilt else None
+        azimuth = float(rng.uniform(0, 360)) if tilt else 0.0
+        camera = Camera(size=size, mm_per_px=mm_per_px, tilt_deg=tilt, azimuth_deg=azimuth) if tilt else None
         scale_here = odd_scale if view == odd_view else 1.0
         side = marker_mm * scale_here / mm_per_px
         for _ in range(50):  # a pose of the pebble that leaves a corner free for the marker
@@ -478,8 +505,11 @@ def make_family_set(conditions, seed: int, size=(1600, 1200), marker_mm: float =
             img = phone_effects(img, rng, jpeg_quality=jpeg, vignette=float(rng.uniform(0.3, 0.45)),
                                 gradient=float(rng.uniform(0.15, 0.25)))
         photos[view] = img
-        per_view[view] = {"rotation_deg": ang, "tilt_deg": tilt, "marker_scale": scale_here,
-                          "marker_centre_px": list(mc), "pebble_centre_px": list(centre)}
+        warp = None if camera is None else (lambda q, cam=camera: cam.project(q, 0.0))
+        per_view[view] = {"rotation_deg": ang, "tilt_deg": tilt, "azimuth_deg": azimuth,
+                          "marker_scale": scale_here, "marker_centre_px": list(mc), "pebble_centre_px": list(centre),
+                          "outline_px": true_outline(tri_views[view], mm_per_px, (size[1], size[0]), centre, ang,
+                                                     warp).tolist()}
     ext_true = peb.extents(7)
     truth = {"kind": peb.kind, "conditions": list(conditions), "seed": int(seed),
              "length_mm": float(ext_true[0]), "width_mm": float(ext_true[1]), "height_mm": float(ext_true[2]),

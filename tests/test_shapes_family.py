@@ -1,0 +1,27 @@
+"""The phone-style photo family (shapes.synthetic.make_family_set) against the issue's targets, on seeds
+the segmentation was not developed on (it was on seeds 1-3)."""
+import numpy as np
+import pytest
+
+from shapes import synthetic
+from shapes.pipeline import VIEWS, Scale, import_views, view_from_photo_array
+
+DIMS_TARGET, VOLUME_TARGET, IOU_TARGET = 0.05, 0.10, 0.90
+"""The issue's targets: L, W, H within 5 %, volume within 10 %, IoU >= 0.9 in every view."""
+
+
+@pytest.mark.parametrize("conditions, seed", [(("granite",), 211), (("shadow",), 212),
+                                              (("granite", "shadow", "jpeg"), 213)])
+def test_family_set_within_the_targets(conditions, seed):
+    photos, truth = synthetic.make_family_set(conditions, seed)
+    views = {v: view_from_photo_array(p, v, f"{v} photo") for v, p in photos.items()}
+    for v in VIEWS:
+        iou = synthetic.outline_iou(views[v].image_outline_px, np.asarray(truth["views"][v]["outline_px"]))
+        assert iou >= IOU_TARGET, (v, iou)
+    r = import_views(views, Scale(marker_mm=truth["marker_mm"])).report
+    for d in ("length", "width", "height"):
+        assert abs(r[f"{d}_mm"] / truth[f"{d}_mm"] - 1) < DIMS_TARGET, (d, r[f"{d}_mm"], truth[f"{d}_mm"])
+    assert abs(r["volume_mm3"] / truth["volume_mm3"] - 1) < VOLUME_TARGET
+    assert min(r["iou"].values()) >= IOU_TARGET
+    expected = "texture" if "granite" in conditions else "shadow-free colour, GrabCut"
+    assert {views[v].segmentation["method"] for v in VIEWS} == {expected}
