@@ -175,6 +175,56 @@ def check_agreement(sizes: dict, sources: dict, limit: float = AGREEMENT_LIMIT) 
     return out
 
 
+AGREEMENT_WARNING = 0.03
+"""Shared dimensions more than this far apart are reported (a warning naming the views): a clean set's
+views agree within 1-2 % (the edge tracing), an inconsistent scale or a shadow shows first here."""
+PERSPECTIVE_WARNING = 0.05
+"""The marker's residual scale error at the pebble (2 x 3 sigma_g x distance; shapes.perspective) above
+which a warning is given: the size targets' 5 %."""
+CONTRAST_WARNING = 1.0
+"""A contrast margin (shapes.silhouette.contrast_margin) below this: the pebble's inside is no farther
+from the background than the border's own 99th percentile, so its outline is uncertain."""
+SHADOW_WARNING = 0.10
+"""Shadow-like pixels (the background's chroma, darker) inside the outline above this share of its area:
+a shadow may have been counted in, or the pebble is as grey as a shadow."""
+
+
+def import_checks(views: dict, sizes: dict, agreement: dict):
+    """(warnings: list of sentences, quality: dict of figures) of one import: the shared dimensions'
+    agreement, each view's segmentation figures (method, contrast margin, shadow-like shares), and with
+    a marker the perspective's residual error bound at the pebble."""
+    warnings, quality = [], {"view_agreement": dict(agreement), "views": {}}
+    for dim, a, ia, b, ib in SHARED:
+        if agreement[dim] > AGREEMENT_WARNING:
+            warnings.append(f"the {a} and {b} views disagree on the {dim} by {100 * agreement[dim]:.1f} % "
+                            f"({sizes[a][ia]:.2f} vs {sizes[b][ib]:.2f} mm, warning above "
+                            f"{100 * AGREEMENT_WARNING:.0f} %): check each photo's marker and scale, and for a "
+                            "shadow beside the pebble")
+    for k in VIEWS:
+        v = views[k]
+        q = dict(v.segmentation or {})
+        persp = v.perspective
+        if persp is not None and v.image_outline_px is not None and v.marker_side_px is not None:
+            d = float(np.linalg.norm(v.image_outline_px.mean(axis=0) - persp.corners.mean(axis=0)))
+            q["marker_distance_px"] = d
+            q["perspective_error_bound"] = 2.0 * persp.unseen_error(d)
+            if q["perspective_error_bound"] > PERSPECTIVE_WARNING:
+                warnings.append(f"{v.source}: the marker, {d:.0f} px from the pebble, fixes the scale there only "
+                                f"to {100 * q['perspective_error_bound']:.0f} % (a tilt under "
+                                f"{persp.tilt_resolution_deg:.1f} deg cannot be seen): use a larger marker, "
+                                "place it nearer the pebble, or hold the camera square")
+        if q.get("contrast_margin") is not None and q["contrast_margin"] < CONTRAST_WARNING:
+            warnings.append(f"{v.source}: low contrast (margin {q['contrast_margin']:.2f}, warning below "
+                            f"{CONTRAST_WARNING:g}): the outline may be wrong; use a background that differs "
+                            "from the pebble in colour or brightness")
+        if q.get("shadow_suspect_inside_share", 0.0) > SHADOW_WARNING:
+            warnings.append(f"{v.source}: {100 * q['shadow_suspect_inside_share']:.0f} % of the outline has a "
+                            "shadow's colour (the background's, darker): a shadow may be counted in, or the "
+                            "pebble is as grey as a shadow; light the scene from above")
+        quality["views"][k] = q
+    return warnings, quality
+
+
 def geometry(outline_mm: np.ndarray, n_lines: int = 120):
     """Edge curves, fits and centred geometry of one aligned outline (N, 2) [mm]."""
     x, up, down = edge_curves(outline_mm, n_lines)
@@ -307,6 +357,7 @@ def import_views(views: dict, scale: Scale, n_main: int = DEFAULT_N_MAIN, mode: 
     outlines = {k: views[k].outline_px * mmpp[k] for k in VIEWS}
     sizes = {k: o.max(axis=0) - o.min(axis=0) for k, o in outlines.items()}
     agreement = check_agreement(sizes, {k: views[k].source for k in VIEWS})
+    warnings, quality = import_checks(views, sizes, agreement)
     dims = {"length": 0.5 * (sizes["main"][0] + sizes["top"][0]),
             "width": 0.5 * (sizes["left"][0] + sizes["top"][1]),
             "height": 0.5 * (sizes["main"][1] + sizes["left"][1])}
@@ -352,6 +403,8 @@ def import_views(views: dict, scale: Scale, n_main: int = DEFAULT_N_MAIN, mode: 
         "sources": {k: views[k].source for k in VIEWS},
         "scale": {k: (list(v) if isinstance(v, tuple) else v) for k, v in scale.__dict__.items() if v is not None},
         "fit_rms_mm": {k: {"upper": fits[k].rms_up, "lower": fits[k].rms_down} for k in VIEWS},
+        "warnings": warnings,
+        "quality": quality,
     }
     report.update({k: v for k, v in extras.items() if k != "paper_circles"})
     meta = {"source": report["sources"], "mode": mode, "n_main": n_main, "scale": report["scale"],

@@ -25,3 +25,17 @@ def test_family_set_within_the_targets(conditions, seed):
     assert min(r["iou"].values()) >= IOU_TARGET
     expected = "texture" if "granite" in conditions else "shadow-free colour, GrabCut"
     assert {views[v].segmentation["method"] for v in VIEWS} == {expected}
+
+
+def test_an_inconsistent_view_scale_is_warned_naming_the_views():
+    """One view's marker printed 4-12 % large: between 3 and 10 % the import goes on with a warning that
+    names the two views and the dimension; report.json's quality holds the figures."""
+    photos, truth = synthetic.make_family_set(("scale",), 6)  # measured: 6.8 % on the length, 7.0 % on the width
+    views = {v: view_from_photo_array(p, v, f"{v} photo") for v, p in photos.items()}
+    r = import_views(views, Scale(marker_mm=truth["marker_mm"])).report
+    off = {d for d, rel in r["view_agreement"].items() if rel > 0.03}
+    assert off and len(r["warnings"]) >= len(off)
+    for d in off:
+        assert any(f"on the {d} by" in w and truth["odd_view"] in w for w in r["warnings"]), r["warnings"]
+    assert set(r["quality"]["views"]) == set(VIEWS)
+    assert all("contrast_margin" in q for q in r["quality"]["views"].values())

@@ -82,6 +82,8 @@ def cmd_import(args) -> int:
     warning = size_warning(r["length_mm"], args)
     if warning:
         print(warning, file=sys.stderr)
+    for w in r.get("warnings", []):  # the import's own checks (report.json "warnings")
+        print(f"warning: {w}", file=sys.stderr)
     return 0
 
 
