@@ -309,16 +309,15 @@ def laid_with(values: dict) -> dict:
     return {k: float(v) for k, v in sorted((values.get("effects") or {}).items()) if k != "rig_compliance" and v}
 
 
-def bed_mismatches(cfg: "CompressionConfig", saved: dict, keep=()) -> list[str]:
+def bed_mismatches(cfg: "CompressionConfig", saved: dict) -> list[str]:
     """The BED settings in which cfg differs from a saved bed's settings (saved: its config dict;
-    a setting it lacks counts as its default), each as a sentence; keep: names allowed to differ (the
-    bed keeps its own on purpose). Negative fallbacks compare by the value they stand for, on the
-    bed's values; laying_effects compares by the effects the bed is laid with (laid_with)."""
+    a setting it lacks counts as its default), each as a sentence. A negative fallback compares by
+    the value it stands for on the bed (rain_friction = -1 with any friction fits a bed laid with its
+    own friction: friction is a press setting); laying_effects compares by the effects the bed is laid
+    with (laid_with)."""
     now = cfg.to_dict()
     out = []
     for name in settings_applied(BED):
-        if name in keep:
-            continue
         if name == "laying_effects":
             a, b = laid_with(saved), laid_with(now)
             if a != b:

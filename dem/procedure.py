@@ -698,7 +698,7 @@ class CompressionTest:
                                    "settle_reached": list(self.settle_reached)})
 
     @classmethod
-    def from_bed(cls, cfg: CompressionConfig, path, keep=()) -> "CompressionTest":
+    def from_bed(cls, cfg: CompressionConfig, path) -> "CompressionTest":
         """A test at phase ready on a saved bed, pressed with cfg; no setting of cfg is ignored.
 
         The PRESS and LIVE settings (dem.config.SETTINGS) apply to the loaded bed: friction, wall
@@ -706,14 +706,13 @@ class CompressionTest:
         derived afresh as dt_safety x the bed's critical step with those materials (the checkpoint
         holds the whole state, so any dt_safety in (0, 1] gives a stable step; the bed's own step
         when dt_safety and the stiffnesses are the bed's). A BED setting in which cfg differs from
-        the bed's raises InputError naming the setting and the bed's value (dem.config.bed_mismatches),
-        except those named in keep: BED settings the caller keeps the bed's on purpose (a study's
-        beds are settled with their own rain friction and damping, dem.studies.bed_config)."""
+        the bed's raises InputError naming the setting and the bed's value (dem.config.bed_mismatches):
+        a loaded bed cannot be laid again."""
         sim = Simulation.load(path)
         extra = getattr(sim, "extra", {})
         if extra.get("kind") != "compression_bed":
             raise InputError(f"{path}: not a compression bed checkpoint")
-        wrong = bed_mismatches(cfg, extra["config"], keep)
+        wrong = bed_mismatches(cfg, extra["config"])
         if wrong:
             raise InputError(f"{path}: the bed was " + "; ".join(wrong) + ". A loaded bed keeps what it was "
                              "laid with: build a new bed for these settings, or set them to the bed's")
@@ -724,7 +723,7 @@ class CompressionTest:
         test.porosity = extra["porosity"]
         test.bed_height = extra["bed_height"]
         test.mass_scale = extra["mass_scale"]
-        # None: a bed saved before the engine watched its overlaps
+        # None: a bed file without the laying's overlap record
         test.laying_overlap_ratio = extra.get("max_overlap_ratio", {}).get("laying")
         test.settle_reached = tuple(extra.get("settle_reached", ()))
         # no step yet while the materials change: set_material refuses a step above the new critical one

@@ -22,7 +22,7 @@ import numpy as np
 
 from shapes.template import atomic_write
 
-from .config import SETTINGS, CompressionConfig, apply_overrides, laid_with
+from .config import BED, SETTINGS, CompressionConfig, apply_overrides, laid_with
 from .errors import InputError, SimulationError, Stopped
 from .procedure import CompressionTest
 
@@ -45,11 +45,17 @@ def bed_key(cfg: CompressionConfig) -> str:
     return hashlib.sha1(json.dumps(sub, sort_keys=True).encode()).hexdigest()[:12]
 
 
+SHARED_SETTLE_KEYS = tuple(k for k in SETTLE_KEYS if SETTINGS[k].applies != BED)
+"""The press settings a study's beds are settled with from one config (friction, wall_friction,
+damping), so that runs that differ only in them share a bed."""
+
+
 def bed_config(cfg: CompressionConfig, settle_with: CompressionConfig | None = None) -> CompressionConfig:
-    """The config a bed is settled with: cfg's bed settings, the settle friction/damping of
-    settle_with (default: cfg itself)."""
+    """The config a bed is settled with: cfg's own bed settings (SETTINGS' BED ones, rain_friction
+    and rain_damping included, so a study that varies them lays a bed for each), and settle_with's
+    press settings SHARED_SETTLE_KEYS (default: cfg's own)."""
     base = settle_with or cfg
-    return replace(cfg, **{k: getattr(base, k) for k in SETTLE_KEYS + ("rain_damping",)})
+    return replace(cfg, **{k: getattr(base, k) for k in SHARED_SETTLE_KEYS})
 
 
 def _run_settings(cfg: CompressionConfig) -> str:
@@ -75,10 +81,10 @@ def ensure_bed(cfg: CompressionConfig, path, progress=None) -> Path:
 
 
 def press_from_bed(cfg: CompressionConfig, bed_path, progress=None) -> tuple[dict, dict]:
-    """One press on a saved bed (CompressionTest.from_bed; the bed keeps the friction and damping it
-    was settled with, SETTLE_KEYS and rain_damping, as bed_config lays it). Returns (record, summary)."""
+    """One press on a saved bed (CompressionTest.from_bed: cfg's press settings apply, a bed setting
+    that differs from the bed's is refused). Returns (record, summary)."""
     t0 = time.perf_counter()
-    test = CompressionTest.from_bed(cfg, bed_path, keep=SETTLE_KEYS + ("rain_damping",))
+    test = CompressionTest.from_bed(cfg, bed_path)
     record = test.press(progress)
     summary = test.summary()
     summary["wall_s"] = time.perf_counter() - t0

@@ -273,9 +273,6 @@ def test_a_loaded_bed_takes_every_press_setting_and_refuses_every_bed_setting(na
     if SETTINGS[name].applies == BED:
         with pytest.raises(InputError, match=rf"\b{name}\b"):
             CompressionTest.from_bed(changed, bed)
-        # unless the caller keeps the bed's on purpose
-        kept = CompressionTest.from_bed(changed, bed, keep=(name,))
-        assert kept.phase == "ready"
     else:
         test = CompressionTest.from_bed(changed, bed)
         assert getattr(test.cfg, name) == new
@@ -379,3 +376,20 @@ def test_the_settings_reference_is_written_from_the_settings(capsys):
         assert cells[4] == s.applies
         if _numeric(s):
             assert cells[3] == s.bounds_text(with_unit=False) and cells[2] == (s.unit or "-")
+
+
+def test_a_study_shares_a_bed_across_press_settings_and_lays_one_per_bed_setting():
+    """run_presses lays the bed of bed_config(run, settle_with): runs that differ in friction or
+    damping share it, runs that differ in rain_friction or rain_damping (bed settings) get their
+    own, which from_bed then takes without a refusal."""
+    from dem.config import bed_mismatches
+    from dem.studies import bed_config, bed_key
+
+    base = preset("tiny")
+    key = lambda **kw: bed_key(bed_config(dataclasses.replace(base, **kw), settle_with=base))
+    assert key(friction=0.6) == key(damping=0.5) == key(wall_friction=0.3) == bed_key(base)
+    assert key(rain_friction=0.3) != bed_key(base) and key(rain_damping=0.2) != bed_key(base)
+    for run in (dataclasses.replace(base, rain_friction=0.3), dataclasses.replace(base, friction=0.6),
+                dataclasses.replace(base, rain_friction=-1.0, friction=0.6)):
+        laid = bed_config(run, settle_with=base).to_dict()
+        assert bed_mismatches(run, laid) == []
