@@ -8,7 +8,8 @@ The conditions are the scene's own: on `tiny` the discovery scene's three tests 
 layer thickness, press depth: dem.discovery.TINY_CONDITIONS), on `quick` the paper's test (200
 mm/min, the preset's layer, 4.2 mm). Every packing of a condition is pressed at the preset's
 friction. Runs are cached in --runs (one bed per seed and layer), so an interrupted ensemble
-resumes. The output JSON (format `arrester.packing_ensemble/1`) holds, per condition and packing:
+resumes. A packing whose bed or press fails (a laying that crosses the overlap bound stops with
+its reason) is left out of every condition and listed under `failed`. The output JSON (format `arrester.packing_ensemble/1`) holds, per condition and packing:
 the mean plate force in `bins` equal displacement bins [N], the force at the last point [N], the
 bed's porosity and the floor's share of the plate force; and per condition the mean, standard
 deviation and coefficient of variation over the packings.
@@ -78,12 +79,22 @@ def main(argv=None) -> int:
             c = replace(cfg, plate_velocity=v, layer_thickness=h, press_depth=depth, seed=s).check()
             jobs.append((run_name(c), c))
     t0 = time.perf_counter()
+    failures: dict = {}
     run_presses(jobs, runs_dir, cfg, workers=a.workers, plot=False, log=lambda m: print(m, flush=True),
+                failures=failures,
                 progress=lambda done, total: print(f"  pressed {done}/{total} ({time.perf_counter() - t0:.0f} s)",
                                                    flush=True))
     wall = time.perf_counter() - t0
+    # a packing whose bed or press failed (a laying that crossed the overlap bound) is left out of
+    # every condition, so that the conditions stay on the same packings
+    failed = {}
+    for name, c in jobs:
+        if name in failures:
+            failed.setdefault(c.seed, failures[name])
+    seeds = [s for s in seeds if s not in failed]
     result = {"format": FORMAT, "preset": a.preset, "friction": cfg.friction, "bins": a.bins,
-              "seeds": seeds, "conditions": [], "command": "python benchmarks/packing_ensemble.py "
+              "seeds": seeds, "conditions": [],
+              "failed": [{"seed": s, "message": m} for s, m in sorted(failed.items())], "command": "python benchmarks/packing_ensemble.py "
               + " ".join(sys.argv[1:] if argv is None else argv),
               "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}", "wall_s": round(wall, 1)}
     for k, (v, h, depth) in enumerate(conditions):
@@ -115,7 +126,9 @@ def main(argv=None) -> int:
               f"{c['last_force_N']['mean']:.1f} +- {c['last_force_N']['std']:.1f} N (cv {c['last_force_N']['cv']:.3f}), "
               f"porosity {c['porosity']['mean']:.4f} +- {c['porosity']['std']:.4f}, "
               f"cv per bin {c['force_N']['cv']}")
-    print(f"{len(jobs)} presses on {len(seeds)} packings in {wall:.0f} s; wrote {out}")
+    for s, m in sorted(failed.items()):
+        print(f"seed {s} left out: {m}")
+    print(f"{len(jobs)} presses, {len(seeds)} packings kept of {len(seeds) + len(failed)}, in {wall:.0f} s; wrote {out}")
     return 0
 
 
