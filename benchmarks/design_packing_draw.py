@@ -11,7 +11,7 @@ candidate (a compliant machine, soft contacts) then takes up the difference.
         [--conditions 0.2:0.06:0.002,0.5:0.06:0.002,0.2:0.07:0.002] [--extra-seeds 11,12,13,...]
         [--design 3,6] [--friction 0.4] [--work DIR] [--workers N]
 
-Results are in docs/discovery_studies.md ("Session 24").
+Results are in docs/discovery_findings.md ("How representative the design's packings are").
 """
 from __future__ import annotations
 

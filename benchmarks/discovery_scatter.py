@@ -8,8 +8,7 @@ the effects act while the beds are laid too.
     python benchmarks/discovery_scatter.py [--set key=value ...] [--conditions 0.005:0.03,0.05:0.03]
         [--seeds 1,1001,2001,77,78,79] [--work DIR]
 
-Results are in docs/discovery_studies.md ("Why wall friction, rolling resistance and viscous damping stay
-hidden" and "More packings, wider beds, slower presses").
+Results are in docs/discovery_findings.md ("Packing scatter: what a press can see").
 """
 from __future__ import annotations
 

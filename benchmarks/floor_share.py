@@ -1,5 +1,5 @@
 """The box floor's share of the plate force on laid tiny beds, with and without the effects that
-loosen them alike (docs/discovery_studies.md, session 14): rough side walls and rolling resistance.
+loosen them alike (docs/discovery_findings.md, "The box floor's load"): rough side walls and rolling resistance.
 
     python benchmarks/floor_share.py [--seeds 1,1001,2001,3001,4001] [--set key=value ...]
 

@@ -7,7 +7,7 @@ effect's change of the mean porosity against the packing scatter.
 
 By default the product lays its beds without effects (dem/effects.py); this script sets
 ``laying_effects = true``, so that they act from the start of the rainfall. Results are in
-docs/discovery_studies.md ("What the laid bed shows").
+docs/discovery_findings.md ("The laid bed's porosity").
 """
 from __future__ import annotations
 

@@ -151,7 +151,7 @@ class CompressionConfig:
                                "most pebbles rained; 0: as many as fill the box to the layer plus a margin")
     # material: element stiffnesses combine in series. The paper prints "shear and normal stiffness
     # 2.4e7 and 4.8e6 N/m"; we keep its normal stiffness and take ks = kn / 2 (ks > kn would mean a
-    # negative Poisson ratio); the same model as the YADE peer in shared/bench. See docs/compression.md.
+    # negative Poisson ratio); the same model as the YADE peer scripts of docs/validation.md. See docs/compression.md.
     kn: float = _setting(4.8e6, "N/m", POSITIVE, PRESS, "element normal stiffness, combined in series per contact",
                          open=OPEN_LOW)
     ks: float = _setting(2.4e6, "N/m", POSITIVE, PRESS, "element shear stiffness, combined in series per contact",
@@ -400,7 +400,8 @@ TINY_SCENE = ("box_size=0.06,0.06,0.11", "plate_size=0.058,0.058", "layer_thickn
               "settle_max_time=0.3", "press_mass_scale=1", "rain_density_scale=0.5")
 # The tiny scene poured as a real gravel is: with friction and little numerical damping, every effect
 # acting while the bed is laid, so that the contact law decides how the falling pebbles come to rest
-# (the ``tiny_poured`` preset; contact dashpots loosen this bed, docs/discovery_studies.md, session 10).
+# (the ``tiny_poured`` preset; contact dashpots loosen this bed: docs/discovery_findings.md, "A bed poured
+# as gravel is").
 TINY_POURED = ("laying_effects=true", "rain_friction=0.2", "rain_damping=0.05")
 
 PRESETS = {

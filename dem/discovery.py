@@ -59,7 +59,7 @@ MAX_PRESS_STEPS = 1e7
 # decades, and the side walls' friction coefficient (0.02-2) acts through slip at the wall, which
 # saturates once the walls hold the pebbles beside them (the laid porosity and the floor's share
 # at walls of 1.0 lie halfway between those at 0.5 and 2.0 in log, a third of the way linearly;
-# docs/discovery_studies.md, session 17).
+# docs/discovery_findings.md, "Side walls on a log scale").
 LOG_STRENGTH = frozenset({"hertz_contact", "wall_friction"})
 
 # The hidden-effect test scene (CI and benchmarks/discovery_confusion.py), on the quick preset: a
@@ -68,8 +68,8 @@ LOG_STRENGTH = frozenset({"hertz_contact", "wall_friction"})
 # pebbles; contacts 48x softer than the paper's (presses take about a second), frictionless rainfall
 # (porosity ~0.42), a 40 N seating load (the displacement origin) and true inertia at 0.2-0.5 m/s
 # (press_mass_scale 1: the same inertial number as 20-50 mm/s at the presets' mass scale of 100).
-# Its packing scatter is 6-14 % of the force (the earlier 0.08 x 0.07 m box with a smaller plate
-# scattered by 50 %). It tests the method, not the paper's material. Its settings are TINY_SCENE
+# Its packing scatter is 6-14 % of the force (a 0.08 x 0.07 m box with a smaller plate scatters by
+# 50 %: docs/discovery_findings.md, "Packing scatter"). It tests the method, not the paper's material. Its settings are TINY_SCENE
 # (dem/config.py: the ``tiny`` preset, the quick preset with these overrides).
 TINY_CONDITIONS = ((0.2, 0.06, 0.002), (0.5, 0.06, 0.002), (0.2, 0.07, 0.002))
 TINY_LEVELS = {"viscous_damping": (0.3, 0.9), "rolling_resistance": (0.3, 1.0), "wall_friction": (0.02, 2.0),
@@ -78,7 +78,7 @@ TINY_LEVELS = {"viscous_damping": (0.3, 0.9), "rolling_resistance": (0.3, 1.0), 
 # no off point then (walls of the pebbles' friction during the rainfall are not the baseline's bed)
 # and the laid bed's porosity saturates with it (docs/discovery.md), hence a middle level, and one at
 # 0.1 for walls smoother than the pebbles (between 0.02 and 0.5 the porosity does not follow log
-# friction: walls of 0.2 were fitted at 0.07-0.10 without it, 0.17-0.18 with it; session 21); rolling
+# friction: walls of 0.2 are fitted at 0.07-0.10 without it, 0.17-0.18 with it; docs/discovery_findings.md); rolling
 # resistance loosens the bed from about 0.2 on, steadily above (hence three levels).
 TINY_LAID_LEVELS = {**TINY_LEVELS, "wall_friction": (0.02, 0.1, 0.5, 2.0), "rolling_resistance": (0.2, 0.5, 1.0)}
 # The laid hidden-effect scene (CI): one layer thickness, so that every effect level costs one bed per
@@ -114,7 +114,7 @@ EDGE_FRACTION = 0.02
 def tie_hint(tied, has_floor_loads: bool) -> str:
     """What would tell a tie apart, for its reason ("" where nothing is known): a compliant machine
     and soft Hertz contacts soften the curve alike, but only the bed's contacts change how much of
-    the plate's force reaches the box floor (docs/discovery_studies.md, session 23)."""
+    the plate's force reaches the box floor (docs/discovery_findings.md, "The box floor's load")."""
     if {RIG, "hertz_contact"} <= set(tied) and not has_floor_loads:
         return ("; the machine's compliance and soft contacts both soften the curve as the force grows, but "
                 "the machine leaves the floor's share of the force as it is: a load cell under the box "
@@ -293,7 +293,7 @@ def run_name(c: CompressionConfig) -> str:
     d = c.to_dict()
     if not any(v for k, v in c.effects.items() if k != RIG):
         d["laying_effects"] = False
-    if d["rain_damping"] < 0:  # the default: names of the runs cached before the setting stay
+    if d["rain_damping"] < 0:  # the default stays out of the name, so cached runs keep their names
         del d["rain_damping"]
     return "run_" + hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:14]
 
@@ -549,7 +549,7 @@ class Discovery:
         self._check_stop()
         names = [run_name(c) for c in configs]
         unique = list(dict.fromkeys(names))
-        if self.use_share:  # runs cached before the floor's load was recorded are run again
+        if self.use_share:  # cached runs whose record has no floor load (base_force_N) are run again
             forget_runs_without_base(self.runs_dir, unique)
         byname = dict(zip(names, configs))
 
@@ -1593,7 +1593,7 @@ class Discovery:
         effects (porosities scored), as many packings the design never used. A bed laid with an
         effect is a new packing, so its porosity and force differ from the baseline's by the draw as
         well as by the effect; real runs on the design's seeds would replay the very draw the fit
-        was chosen on (a control was named frictionless side walls so: docs/discovery_studies.md, session 11)."""
+        was chosen on (a control is named frictionless side walls so: docs/discovery_findings.md, "Real runs")."""
         k = self.s.design_seeds
         if not self.use_phi:
             return self.seeds[:k]

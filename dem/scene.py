@@ -1,4 +1,5 @@
-"""The bench scene format shared with the YADE scripts in shared/bench/.
+"""The bench scene format, which the YADE peer scripts of docs/validation.md read and write too
+(docs/reference/files.md, "Bench scene").
 
 ``.npz`` with pos (S, 3) world sphere centres [m], radii (S,) [m], owner (S,) sorted clump ids,
 box (3,) [m], density [kg/m3]; all clumps at rest in a box of five walls.
@@ -29,7 +30,7 @@ def load_scene(path) -> dict:
             missing = [k for k in SCENE_KEYS if k not in z.files]
             if missing:
                 raise InputError(f"{path}: scene lacks {', '.join(missing)}; a scene holds "
-                                 f"{', '.join(SCENE_KEYS)} (see shared/bench/make_scene.py)")
+                                 f"{', '.join(SCENE_KEYS)} (the format: docs/reference/files.md, \"Bench scene\")")
             d = {k: np.array(z[k]) for k in SCENE_KEYS}
     except FileNotFoundError:
         raise InputError(f"{path}: scene file not found") from None

@@ -439,8 +439,8 @@ def _record_columns(path) -> list[str]:
 
 
 def forget_runs_without_base(runs_dir, names) -> list[str]:
-    """Remove the summary.json of the named runs whose record has no base_force_N column (cached
-    before the floor's load was recorded), so that run_presses runs them again; returns their names."""
+    """Remove the summary.json of the named runs whose record has no base_force_N column (a record
+    without the floor's load), so that run_presses runs them again; returns their names."""
     gone = []
     for n in names:
         csv_path, summary = Path(runs_dir) / n / "force_displacement.csv", Path(runs_dir) / n / "summary.json"
@@ -451,8 +451,8 @@ def forget_runs_without_base(runs_dir, names) -> list[str]:
 
 
 def read_base_record(path):
-    """(displacement_mm, base_force_N) of a run's force_displacement.csv, or None for a run recorded
-    before the floor's load was."""
+    """(displacement_mm, base_force_N) of a run's force_displacement.csv, or None for a record
+    without the floor's load."""
     cols = _record_columns(path)
     if "base_force_N" not in cols:
         return None

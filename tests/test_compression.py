@@ -11,7 +11,7 @@ from dem.errors import InputError
 
 # Packing seed 2: on seed 1 of this 3-pebble-deep bed a single pebble stands above the rest under
 # the plate, and over the 2 mm press the plate only pushes it aside (the force falls at both
-# frictions; measured in session 4), which is a property of that packing, not of the procedure.
+# frictions), which is a property of that packing, not of the procedure.
 SMALL = ["box_size=0.08,0.07,0.08", "plate_size=0.04,0.04", "layer_thickness=0.03",
          "plate_velocity=0.02", "press_depth=0.002", "settle_max_time=0.3", "seed=2"]
 

@@ -674,9 +674,9 @@ def test_cross_correlation_recovers_the_correlation_between_two_tests():
 
 
 # ----- hidden effects on the tiny scene ---------------------------------------------------------
-# Contact dashpots are not among the press-only CI candidates: they do not act in a press (docs/discovery.md,
-# session 10: +1.8 +- 2.8 % at 0.2 m/s), and their presses, at a shorter time step, were half the cost
-# of this design. A hidden dashpot file must still not be given another name (BELOW_LIMIT); the
+# Contact dashpots are not among the press-only CI candidates: they do not act in a press (docs/discovery_findings.md,
+# "A bed poured as gravel is": +1.8 +- 2.8 % at 0.2 m/s), and their presses, at a shorter time step,
+# would be half the cost of this design. A hidden dashpot file must still not be given another name (BELOW_LIMIT); the
 # command line's tiny design keeps them (benchmarks/discovery_confusion.py: `none` 3/3 for the
 # controls and for hidden dashpots with every candidate).
 PRESS_EFFECTS = tuple(e for e in EFFECTS if e != "viscous_damping")
@@ -684,7 +684,7 @@ SETTINGS = tiny_settings(use_porosity=False, effects=PRESS_EFFECTS)
 # Hidden effects the tiny scene shows (docs/discovery.md): a machine of 1e5 N/m and soft Hertz
 # contacts (G 2e7 Pa: a softer, more curved response). (strength, strength tolerance, gap ratio):
 # 30 % and half the gap for the machine, as the issue asks. For Hertz the fitted G is 1.03e7 Pa
-# (-49 %) at friction 0.6 and the real runs there leave 0.51 x the gap (session 8): the measured
+# (-49 %) at friction 0.6 and the real runs there leave 0.51 x the gap: the measured
 # packings are softer than the design's, and real runs at the fitted point fit them better than real
 # runs at the truth (docs/discovery.md), so the test asserts the factor of 2 and 0.6 x the gap that
 # hold, not the issue's 30 % and 0.5 x, and that the report's strength range holds the truth. Hertz is
@@ -697,12 +697,12 @@ BELOW_LIMIT = {"wall_friction": 2.0, "rolling_resistance": 1.0, "viscous_damping
 
 
 # The workflow's decisions that the tests below assert (which effect is named, its strength within
-# 30 %, the gap halved, the controls' none) were tuned on tiny beds laid by a free-fall rainfall whose
-# impacts drove pebbles up to 4.5 radii into each other. On the physical laying the design's beds are
-# other packings and those decisions are not established: they are to be derived anew against the
-# packing noise (the discovery-against-its-own-noise issue). Until then these tests are not run.
-TUNED_ON_FORMER_BEDS = ("discovery's decisions were tuned on beds laid by the interpenetrating rainfall; "
-                        "they are re-derived on physical beds against their noise before these run again")
+# 30 %, the gap halved, the controls' none) are established on tiny beds laid by free fall, whose
+# impacts drive pebbles up to 4.5 radii into each other. The physical laying gives other packings, on
+# which those decisions are still to be derived against the packing noise (the
+# discovery-against-its-own-noise issue); until they are, these tests are skipped.
+TUNED_ON_FORMER_BEDS = ("discovery's decisions are established on beds laid by free fall, which interpenetrate; "
+                        "they are to be derived on physically laid beds against their noise before these run")
 
 
 @pytest.fixture(scope="module")
@@ -760,14 +760,14 @@ def test_negative_control_answers_none(scene):
     assert rep["missing_effect"] == "none", json.dumps(rep["candidates"], indent=1)[:2000]
     assert rep["gap_after"] == rep["gap_before"]
     # nothing hidden: the gap is the packings' draw, which the noise model expects (0.77-0.82 x its
-    # floor on the study's three controls, 0.61-0.73 x laid: docs/discovery_studies.md, session 21)
+    # floor on the study's three controls, 0.61-0.73 x laid: docs/discovery_findings.md, "The gap the noise leaves")
     assert 0.4 * rep["gap_floor"] < rep["gap_before"] < 1.2 * rep["gap_floor"]
     assert rep["gap_beyond_floor_before"] == rep["gap_beyond_floor_after"] == 0.0
     assert rep["reason"].endswith(f"; its force gap, {rep['gap_before']:.3g} N, is within the "
                                   f"{rep['gap_floor']:.3g} N that the noise alone leaves")
     assert {c["effect"] for c in rep["candidates"]} == set(PRESS_EFFECTS)
     assert len(rep["tests"]) == len(TINY_CONDITIONS) * len(TINY_MEASURED_SEEDS)
-    # the scene's packing scatter, the reason it can show effects the earlier scene could not
+    # the scene's packing scatter, the reason it can show effects a narrower plate's scene cannot
     assert rep["noise"]["seed_relative_scatter"] < 0.25
     assert 0.5 < rep["baseline"]["measured_to_model_force_ratio"] < 2
     # the baseline's friction comes with the frictions that fit within chi-square + 4
@@ -992,7 +992,7 @@ def test_hertz_contacts_softer_than_the_design_are_found_by_growing_it(scene):
     """Hidden Hertz contacts of G = 5e6 Pa, below the design's softest level (1e7 Pa): a compliant
     machine softens the curves alike and is named first, Hertz held 4 AIC behind it at its softest
     level, a bound. The design grows a level at 3.33e6 Pa; Hertz is then named, within 30 % (5.0e6
-    Pa), and the gap cut to a tenth (50.7 -> 4.9 N on this file, session 22)."""
+    Pa), and the gap cut to a tenth (50.7 -> 4.9 N on this file, docs/discovery_findings.md)."""
     cfg, root = scene
     csv = synthesize(cfg, TINY_CONDITIONS, root / "measured_soft_hertz.csv", effects={"hertz_contact": 5e6},
                      seed=TINY_MEASURED_SEEDS, noise=0.02, runs_dir=root / "runs", beds_dir=root / "beds",
@@ -1014,7 +1014,7 @@ def test_floor_loads_bring_soft_hertz_contacts_within_30_percent(scene):
     raise the floor's share a little in the slower presses and lower it much in the fast one (the
     floor lags the plate more), a signature of their own, and the share pins the friction (the
     baseline's side walls have the pebbles' friction), so G comes within the issue's 30 % (-28 %;
-    -49 % from the plate force alone) with the gap more than halved (docs/discovery_studies.md, session 14)."""
+    -49 % from the plate force alone) with the gap more than halved (docs/discovery_findings.md, "The box floor's load")."""
     cfg, root = scene
     csv = synthesize(cfg, TINY_CONDITIONS, root / "measured_floored_hertz.csv", effects={"hertz_contact": 2e7},
                      seed=TINY_MEASURED_SEEDS, noise=0.02, runs_dir=root / "runs", beds_dir=root / "beds",
@@ -1180,14 +1180,14 @@ def test_a_study_stopped_on_request_keeps_the_runs_done(tmp_path, monkeypatch):
 # ----- hidden effects that act while the bed is laid (the porosity column) -----------------------
 # The same tiny scene with laying_effects: the synthetic beds are laid with the hidden effect on, so
 # the files' porosities carry it, and the workflow lays its design's beds with each effect on and
-# scores the porosity beside the force (docs/discovery_studies.md, "Porosity: effects that act while the bed
-# is laid"). One layer thickness and two plate speeds (every effect level costs one bed per
+# scores the porosity beside the force (docs/discovery_findings.md, "The laid bed's
+# porosity"). One layer thickness and two plate speeds (every effect level costs one bed per
 # packing). Rolling resistance and wall friction both loosen the bed and, pressed, soften it within
 # the packing scatter: in this narrow box they are confounded, and the workflow must say so (a tie
 # whose contenders reproduce each other's fitted prediction within the AIC margin) rather than name one
 # of them with false confidence. The candidates here are the two loosening effects and the machine
 # (free: it lays no bed). Contact dashpots stay below their detection limit on a frictionless, damped
-# rainfall (docs/discovery_studies.md, session 7), their beds are the slowest to lay, and CI tests them on the
+# rainfall (docs/discovery_findings.md, "A bed poured as gravel is"), their beds are the slowest to lay, and CI tests them on the
 # poured scene below; soft Hertz contacts are tested press-only above. Their 21 beds and 180 presses
 # would put the discovery tests over their 10 minutes of CI; the full competition on this scene is
 # benchmarks/discovery_confusion.py (docs/discovery.md, "At a glance").
@@ -1293,7 +1293,7 @@ def test_the_floors_load_tells_rough_side_walls_from_rolling_resistance(laid_sce
     """With the floor's load measured, the two effects that loosen the laid bed alike are told apart:
     rough walls carry a share of the plate force past the floor (its share falls by about 0.12 on
     this file), rolling resistance leaves the share as it is. Named alone, no tie; strength within
-    a factor of 2 (the share saturates above wall friction 0.5, docs/discovery_studies.md, session 14); the
+    a factor of 2 (the share saturates above wall friction 0.5, docs/discovery_findings.md); the
     porosity gap halved in real runs, and for the walls the floor share's gap too. On the packings
     80-82 rolling resistance is still named side walls (docs/discovery.md)."""
     strength = LAID_HIDDEN[effect]
@@ -1319,8 +1319,8 @@ def test_a_friction_measured_on_its_own_recovers_rolling_resistance_within_30_pe
     within 30 % (+25, +3 and +12 % on the study's three files; +35 % on this one with the friction
     calibrated, where the pebbles' friction trades against it). One friction row holds too few
     packing deviations for the noise model's correlation between tests, so the effect points add
-    theirs. The force gap is not halved: the packings' own draw dominates it (docs/discovery_studies.md,
-    session 20)."""
+    theirs. The force gap is not halved: the packings' own draw dominates it (docs/discovery_findings.md,
+    "A friction measured on its own")."""
     rep = _discover_floored(laid_scene, {"rolling_resistance": 0.6}, "rolling_resistance",
                             replace(LAID_SETTINGS, friction_range=(0.4, 0.4)), out_tag="rolling_fixed_friction")
     b = rep["baseline"]
@@ -1339,7 +1339,7 @@ def test_a_friction_measured_on_its_own_recovers_smooth_side_walls_within_30_per
     the friction given: named and within 30 % (0.184 and 0.165 on two of the study's three files,
     `none` on the third). The design's level at 0.1 makes it: with walls at 0.02, 0.5 and 2.0 only,
     the fit fell at 0.07-0.10. With the friction calibrated a friction of 0.19 takes the walls up
-    (docs/discovery_studies.md, session 21)."""
+    (docs/discovery_findings.md, "A friction measured on its own")."""
     assert 0.1 in LAID_SETTINGS.levels["wall_friction"]
     rep = _discover_floored(laid_scene, {"wall_friction": 0.2}, "smooth_walls",
                             replace(LAID_SETTINGS, friction_range=(0.4, 0.4)), out_tag="smooth_walls_fixed_friction")
@@ -1359,7 +1359,7 @@ def test_a_laid_control_with_floor_loads_answers_none(laid_scene):
 # is laid: the contact law, not the numerics, decides how the falling pebbles come to rest. In the
 # frictionless, damped rainfall above, dashpots leave the bed as it is; here pebbles without them
 # rattle into a denser bed, and dashpots show in the porosity. CI tries the dashpots alone (the
-# confusion with every candidate: benchmarks/discovery_confusion.py, docs/discovery_studies.md, session 10).
+# confusion with every candidate: benchmarks/discovery_confusion.py, docs/discovery_findings.md).
 POURED_SETTINGS = tiny_laid_settings(effects=("viscous_damping",))
 
 

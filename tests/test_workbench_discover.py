@@ -366,7 +366,7 @@ def test_the_answer_names_a_tie_and_marks_a_fit_on_its_design_edge(tmp_path):
     assert "porosity gap **0.0362 → 0.0041**" in text and "floor share gap" not in text
     text = answer_markdown({**rep, "base_share_gap_before": 0.2183, "base_share_gap_after": 0.0848}, tmp_path)
     assert "floor share gap **0.218 → 0.085**" in text
-    assert "noise's own" not in text  # a report from before the gap floor
+    assert "noise's own" not in text  # a report without a gap floor
     text = answer_markdown({**rep, "gap_floor": 3.912}, tmp_path)
     assert "**58.2 N → 4.6 N** (the noise's own: 3.91 N)" in text
 

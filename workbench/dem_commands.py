@@ -15,7 +15,7 @@ from dem.errors import InputError
 
 def register(sub) -> None:
     p = sub.add_parser("simulate", help="run a bench scene (.npz) for a simulated time",
-                       description="Run a bench scene (shared/bench format) in a box of five walls "
+                       description="Run a bench scene (.npz, docs/reference/files.md) in a box of five walls "
                                    "with the linear contact model and print one JSON line.")
     p.add_argument("scene", help="scene .npz (pos, radii, owner, box, density)")
     p.add_argument("--time", type=float, required=True, help="simulated time [s]")
