@@ -686,7 +686,7 @@ SETTINGS = tiny_settings(use_porosity=False, effects=PRESS_EFFECTS)
 # 30 % and half the gap for the machine, as the issue asks. For Hertz the fitted G is 1.03e7 Pa
 # (-49 %) at friction 0.6 and the real runs there leave 0.51 x the gap: the measured
 # packings are softer than the design's, and real runs at the fitted point fit them better than real
-# runs at the truth (docs/discovery.md), so the test asserts the factor of 2 and 0.6 x the gap that
+# runs at the truth (docs/discovery_findings.md, "Friction on the tiny scene"), so the test asserts the factor of 2 and 0.6 x the gap that
 # hold, not the issue's 30 % and 0.5 x, and that the report's strength range holds the truth. Hertz is
 # named on this file; a compliant machine can come within 2 AIC of it, and the test accepts that
 # documented tie rather than a coin flip of the last digits.
@@ -915,7 +915,7 @@ def test_hidden_effect_is_named_recovered_and_closes_the_gap(scene, effect):
     mine = next(c for c in rep["candidates"] if c["effect"] == effect)
     if effect == "hertz_contact" and rep["missing_effect"] == "rig_compliance":
         # soft contacts and a compliant machine both soften the response with the force: on this
-        # file they are within 0.5 AIC (docs/discovery.md), so the tie must be reported
+        # file they are within 0.5 AIC (docs/discovery_findings.md), so the tie must be reported
         assert rep["tie"] and effect in [c["effect"] for c in rep["tie"]["contenders"]]
     else:
         assert rep["missing_effect"] == effect, json.dumps(rep["candidates"], indent=1)[:2000]
@@ -1190,7 +1190,7 @@ def test_a_study_stopped_on_request_keeps_the_runs_done(tmp_path, monkeypatch):
 # rainfall (docs/discovery_findings.md, "A bed poured as gravel is"), their beds are the slowest to lay, and CI tests them on the
 # poured scene below; soft Hertz contacts are tested press-only above. Their 21 beds and 180 presses
 # would put the discovery tests over their 10 minutes of CI; the full competition on this scene is
-# benchmarks/discovery_confusion.py (docs/discovery.md, "At a glance").
+# benchmarks/discovery_confusion.py (docs/discovery_findings.md, "The tables at a glance").
 LAID_SETTINGS = tiny_laid_settings(effects=("rig_compliance", "rolling_resistance", "wall_friction"))
 LAID_HIDDEN = {"wall_friction": 1.0, "rolling_resistance": 0.6}
 
@@ -1225,7 +1225,7 @@ def test_laid_negative_control_answers_none(laid_scene):
 def test_an_effect_that_loosens_the_laid_bed_is_found_through_its_porosity(laid_scene, effect):
     """The hidden effect qualifies; the answer is it or the other loosening effect, with a tie that
     declares the two indistinguishable; the real runs close the porosity gap. The strength is
-    recovered within a factor of 2 only (docs/discovery.md: the porosity saturates with side-wall
+    recovered within a factor of 2 only (docs/discovery_findings.md: the porosity saturates with side-wall
     friction, and the press adds nothing that tells the strength). Slow (benchmarks/slow_tests.sh):
     CI names each of the two alone from the same file with the floor's load (below)."""
     strength = LAID_HIDDEN[effect]
@@ -1295,7 +1295,7 @@ def test_the_floors_load_tells_rough_side_walls_from_rolling_resistance(laid_sce
     this file), rolling resistance leaves the share as it is. Named alone, no tie; strength within
     a factor of 2 (the share saturates above wall friction 0.5, docs/discovery_findings.md); the
     porosity gap halved in real runs, and for the walls the floor share's gap too. On the packings
-    80-82 rolling resistance is still named side walls (docs/discovery.md)."""
+    80-82 rolling resistance is still named side walls (docs/discovery_findings.md)."""
     strength = LAID_HIDDEN[effect]
     rep = _discover_floored(laid_scene, {effect: strength}, effect)
     assert rep["missing_effect"] == effect and not rep["tie"], json.dumps(rep["candidates"], indent=1)[:2000]
