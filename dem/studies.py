@@ -23,7 +23,7 @@ import numpy as np
 from shapes.template import atomic_write
 
 from .config import BED, SETTINGS, CompressionConfig, apply_overrides, laid_with
-from .errors import InputError, SimulationError, Stopped
+from .errors import InputError, LayingError, SimulationError, Stopped
 from .procedure import CompressionTest
 
 # settings that define the bed; everything else only changes the pressing
@@ -287,12 +287,15 @@ def _map_on_pool(fn, jobs: int, workers: int | None, *columns, tail=(), should_s
 
 
 def _caught(job, *args):
-    """job(*args), with a SimulationError returned instead of raised (pool workers and Dask: a study
-    that goes on without the run that failed)."""
+    """job(*args), with a SimulationError or a LayingError (a bed that crossed the laying's overlap
+    bound) returned instead of raised (pool workers and Dask: a study that goes on without the run
+    that failed)."""
     try:
         return job(*args)
     except SimulationError as exc:
         return SimulationError(str(exc))
+    except LayingError as exc:
+        return LayingError(str(exc))
 
 
 def run_presses(runs, out, settle_with: CompressionConfig, scheduler=None, workers: int | None = None,
@@ -308,7 +311,8 @@ def run_presses(runs, out, settle_with: CompressionConfig, scheduler=None, worke
     answers true, the study raises Stopped, ending the pool's workers (Dask's futures are cancelled). The beds and runs finished are kept (each is
     written atomically, a run's summary.json last), so a later call does only the rest.
 
-    A bed or press that becomes unstable raises its SimulationError, unless failures (a dict) is
+    A bed or press that becomes unstable (SimulationError), or a bed that is not laid physically
+    (LayingError: it crossed the laying's overlap bound), raises, unless failures (a dict) is
     given: then its runs are left out, failures[name] gets the message, their summaries are None
     and the other runs go on. Nothing is written for a failed run, so a later call tries it again."""
     out = Path(out)
@@ -328,10 +332,10 @@ def run_presses(runs, out, settle_with: CompressionConfig, scheduler=None, worke
             raise Stopped("stopped on request")
 
     def outcome(result, on_fail):
-        if isinstance(result, SimulationError):
+        if isinstance(result, (SimulationError, LayingError)):
             if failures is None:
                 raise result
-            log(f"unstable, left out: {result}")
+            log(f"{'unstable' if isinstance(result, SimulationError) else 'not laid physically'}, left out: {result}")
             on_fail(str(result))
 
     def laid(count):

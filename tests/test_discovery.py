@@ -1093,11 +1093,14 @@ def test_an_unstable_effect_level_leaves_the_design_and_an_unstable_verification
     assert any("rolling_resistance at 0.85 is left out" in m for m in logs)
 
 
-def test_a_bed_that_blows_up_leaves_out_its_runs_or_raises(tmp_path, monkeypatch):
-    """run_presses with failures: the runs on a bed that cannot be laid are reported, not written,
-    and the others are pressed; without it, the SimulationError reaches the caller."""
+@pytest.mark.parametrize("error", ["SimulationError", "LayingError"])
+def test_a_bed_that_blows_up_leaves_out_its_runs_or_raises(tmp_path, monkeypatch, error):
+    """run_presses with failures: the runs on a bed that cannot be laid (unstable, or crossing the
+    laying's overlap bound) are reported, not written, and the others are pressed; without it, the
+    error reaches the caller as itself (a LayingError exits with code 2)."""
+    import dem.errors
     import dem.studies as studies
-    from dem.errors import SimulationError
+    SimulationError = getattr(dem.errors, error)
     cfg = apply_overrides(preset("quick"), list(TINY_SCENE)).check()
     good, bad = cfg, apply_overrides(cfg, ["seed=5"]).check()
 
