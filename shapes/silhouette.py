@@ -42,8 +42,9 @@ class Segmentation:
     figures: dict | None = None
 
     def quality(self) -> dict:
-        """The segmentation's figures: method (colour, texture or shadow-free colour), texture_ratio,
-        shadow_left_out_share and shadow_suspect_beside_share / _inside_share (areas over the pebble's),
+        """The segmentation's figures: method (colour, texture or shadow-free colour),
+        colour_outline_solidity, texture_ratio (only where the colour outline was doubtful and the
+        texture map traced: see COLOUR_SOLIDITY), shadow_left_out_share and shadow_suspect_beside_share / _inside_share (areas over the pebble's),
         contrast_margin (see contrast_margin)."""
         return dict(self.figures or {})
 
@@ -90,38 +91,67 @@ def border_unevenness(f: np.ndarray, b: int) -> float:
     return float(np.max(np.linalg.norm(med[:, None] - med[None], axis=2)))
 
 
+FIELD_FIT_PIXELS = 50_000
+"""The lighting field (a quadratic per colour channel: six coefficients) is fitted on a grid of about
+this many pixels of the photo; more move its coefficients by far less than the photo's noise."""
+
+
 def _distance_from_shaded_background(f: np.ndarray, frame: np.ndarray):
     """((H, W) float32 distance of each pixel from a smooth background field, the field (H, W, 3)
     float32): a quadratic surface in x, y per colour channel, fitted to the pixels that look like
     background (the border frame first, then every pixel well below the Otsu level of the distance
-    from the last fit). The field is evaluated on the fitting grid and interpolated (it is smooth)."""
+    from the last fit). The fit and its choice of background pixels run on a grid of about
+    FIELD_FIT_PIXELS (every step-th pixel); the last fit is then evaluated at every pixel, with the
+    distance, in one pass."""
     h, w = f.shape[:2]
-    step = max(1, int(np.sqrt(h * w / 2.0e5)))  # fit on about 200,000 pixels
+    step = max(1, int(np.sqrt(h * w / FIELD_FIT_PIXELS)))
     ys, xs = np.mgrid[0:h:step, 0:w:step]
-    gh, gw = ys.shape
     u, v = (xs.ravel() / w - 0.5) * 2, (ys.ravel() / h - 0.5) * 2
     basis = np.column_stack([np.ones_like(u), u, v, u * u, u * v, v * v])
-    colours = f[::step, ::step].reshape(-1, 3).astype(np.float64)
+    fs = np.ascontiguousarray(f[::step, ::step])
+    colours = fs.reshape(-1, 3).astype(np.float64)
     chosen = frame[::step, ::step].ravel()
-    ff = f.astype(np.float32)
-    for _ in range(3):
-        coef, *_ = np.linalg.lstsq(basis[chosen], colours[chosen], rcond=None)
-        grid = (basis @ coef).reshape(gh, gw, 3).astype(np.float32)
-        # grid point (i, j) sits at pixel (j step, i step): resize maps pixel centres, so scale exactly
-        M = np.float32([[1.0 / step, 0, 0], [0, 1.0 / step, 0]])
-        field = cv2.warpAffine(grid, M, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                               borderMode=cv2.BORDER_REPLICATE) if step > 1 else grid
-        diff = ff - field
-        dmap = cv2.sqrt(cv2.transform(diff * diff, np.ones((1, 3), np.float32)))
-        top = max(float(np.percentile(dmap[::2, ::2], 99.9)), 1e-6)
-        d8 = np.clip(dmap * (255.0 / top), 0, 255).astype(np.uint8)
+    # keep the fit 9 photo pixels off anything above half the Otsu level: the dilation on the grid
+    k = max(3, int(np.ceil(9 / step)) | 1)
+    for it in range(3):
+        a = basis[chosen]
+        coef = np.linalg.solve(a.T @ a, a.T @ colours[chosen]).astype(np.float32)  # 6 x 6 normal equations
+        if it == 2:
+            break
+        dgrid, _ = _quadratic_field_distance(fs, coef, step, h, w)
+        top = max(float(np.percentile(dgrid, 99.9)), 1e-6)
+        d8 = np.clip(dgrid * (255.0 / top), 0, 255).astype(np.uint8)
         t_otsu, _ = cv2.threshold(d8, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-        away = cv2.dilate((d8 >= 0.5 * t_otsu).astype(np.uint8), np.ones((9, 9), np.uint8)) == 0
-        sample = away[::step, ::step].ravel()
+        away = cv2.dilate((d8 >= 0.5 * t_otsu).astype(np.uint8), np.ones((k, k), np.uint8)) == 0
+        sample = away.ravel()
         if sample.sum() < basis.shape[1] * 50:
             break
         chosen = sample
-    return dmap.astype(np.float32), field
+    return _quadratic_field_distance(f, coef, 1, h, w)
+
+
+@nb.njit(cache=True, nogil=True)
+def _quadratic_field_distance(img, coef, step, h_full, w_full):
+    """(distance (h, w) float32 of each pixel of img (h, w, 3) uint8 from the field, field (h, w, 3)
+    float32). img is the photo or its every step-th pixel; its pixel (i, j) sits at the photo's
+    (row i step, col j step), where the field is sum_k basis_k coef[k], basis (1, u, v, u2, uv, v2),
+    u = 2 col / w_full - 1, v = 2 row / h_full - 1; coef (6, 3) float32."""
+    h, w = img.shape[0], img.shape[1]
+    out = np.empty((h, w), np.float32)
+    field = np.empty((h, w, 3), np.float32)
+    for i in range(h):
+        v = np.float32((i * step / h_full - 0.5) * 2)
+        for j in range(w):
+            u = np.float32((j * step / w_full - 0.5) * 2)
+            s = np.float32(0.0)
+            for c in range(3):
+                val = coef[0, c] + coef[1, c] * u + coef[2, c] * v + coef[3, c] * u * u + coef[4, c] * u * v \
+                    + coef[5, c] * v * v
+                field[i, j, c] = val
+                d = np.float32(img[i, j, c]) - val
+                s += d * d
+            out[i, j] = np.sqrt(s)
+    return out, field
 
 
 @nb.njit(cache=True, nogil=True)
@@ -268,12 +298,13 @@ def refine_edges(dmap: np.ndarray, contour: np.ndarray, inward: float = 3.0, out
     return c + move[:, None] * n
 
 
-def _objects(dmap: np.ndarray, frame: np.ndarray):
-    """Components of one distance map (H, W) float32 [distance units], with the border mask frame:
+def _objects(dmap: np.ndarray, frame: np.ndarray, top: float | None = None):
+    """Components of one distance map (H, W) float32 [distance units], with the border mask frame
+    (top: the map's 99.9th percentile, if the caller has it):
     (pebble candidates, square markers, fg_hi share of the image, (bg_level, t_lo, t_hi) levels).
     Candidates and markers are Blobs with sub-pixel outlines (watershed then steepest fall)."""
     h, w = dmap.shape
-    top = float(np.percentile(dmap, 99.9))
+    top = float(np.percentile(dmap, 99.9)) if top is None else top
     d8 = np.clip(dmap * (255.0 / max(top, 1e-6)), 0, 255).astype(np.uint8)
     t_otsu, fg_hi = cv2.threshold(d8, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
     share = float(fg_hi.mean())
@@ -340,6 +371,12 @@ TEXTURED_RATIO = 2.0
 """A pebble is read by its texture when the RMS texture inside its candidate outline is at least
 this multiple of the border's 95th percentile (measured: speckled granite 3.5-4.5, the smooth pebbles
 of the bundled sets and the family 1.1-1.4)."""
+COLOUR_SOLIDITY = 0.9
+"""The colour outline is doubtful (and the texture map is made and traced, the costlier half of the
+segmentation) when its solidity (area over its convex hull's) is below this, when it holds shadow-like
+pixels of SHADOW_CHANGE of its area or more, or when there is no single colour outline. Measured on the
+family's seeds 1-3: the colour outline of a speckled granite pebble 0.31-0.73 (the grains that match
+the background make holes and bays), smooth pebbles 0.95-0.999 (bundled sets, JPEG, tilt, shadow)."""
 TEXTURE_COVERS = 0.95
 """The texture outline is taken when the colour outline covers less than this share of its area (the
 colour misses grains that match the background, or finds no single pebble); a dark pebble's sensor
@@ -366,7 +403,7 @@ def luminance_and_chroma(f: np.ndarray, bg: np.ndarray):
     on the background colour over |bg|^2; chroma residual r (H, W) float32, the colour distance from
     k bg, after a blur of SHADOW_CHROMA_BLUR_PX). f: (H, W, 3) uint8; bg: (3,) or (H, W, 3) float32."""
     ff = cv2.GaussianBlur(f, (0, 0), SHADOW_CHROMA_BLUR_PX)
-    b = np.ascontiguousarray(np.broadcast_to(bg, ff.shape), np.float32)
+    b = np.broadcast_to(np.asarray(bg, np.float32), ff.shape)  # a view: no copy of a constant colour
     k, r, _ = _against_background(ff, b, np.float32(SHADOW_MIN_LUMINANCE))
     return k, r
 
@@ -376,7 +413,7 @@ def shadow_free_distance(f: np.ndarray, bg: np.ndarray) -> np.ndarray:
     k bg, k in [SHADOW_MIN_LUMINANCE, 1], of colour space. A cast shadow (the background's chroma at
     a lower luminance) is near 0; a pebble is away by its own chroma or by being darker than the
     darkest shadow. f: (H, W, 3) uint8 (blurred by 1 px); bg: (3,) or (H, W, 3) float32."""
-    b = np.ascontiguousarray(np.broadcast_to(bg, f.shape), np.float32)
+    b = np.broadcast_to(np.asarray(bg, np.float32), f.shape)  # a view: no copy of a constant colour
     return _against_background(f, b, np.float32(SHADOW_MIN_LUMINANCE))[2]
 
 
@@ -415,6 +452,31 @@ def texture_energy(img: np.ndarray) -> np.ndarray:
     return cv2.GaussianBlur(detail * detail, (0, 0), TEXTURE_WINDOW_PX) / (local * local)
 
 
+def _texture_objects(texture: np.ndarray, frame: np.ndarray) -> list:
+    """Pebble candidates (Blobs, outlines in photo px, largest first) of the texture energy map (H, W)
+    float32: the components are found and traced on the map reduced to half size (it is a blur of
+    TEXTURE_WINDOW_PX, so half the pixels hold its shape; a quarter of the work), then each outline is
+    moved to the steepest fall of the full map (refine_edges), which places it to a fraction of a
+    photo pixel again."""
+    h, w = texture.shape
+    h2, w2 = h // 2, w // 2
+    half = cv2.resize(texture[:2 * h2, :2 * w2], (w2, h2), interpolation=cv2.INTER_AREA)
+    fhalf = cv2.resize(frame[:2 * h2, :2 * w2].astype(np.uint8), (w2, h2), interpolation=cv2.INTER_NEAREST) > 0
+    level = float(np.median(texture[frame]))
+    blobs, _, _, _ = _objects(np.maximum(half - level, 0.0), fhalf)
+    full = np.maximum(texture - level, 0.0)
+    out = []
+    for b in blobs:
+        c = refine_edges(full, 2.0 * b.contour + 0.5, inward=1.0, outward=1.0)  # half px centre i -> 2 i + 0.5
+        x, y, bw, bh = cv2.boundingRect(np.round(c).astype(np.int32).reshape(-1, 1, 2))
+        touches = x <= 1 or y <= 1 or x + bw >= w - 1 or y + bh >= h - 1
+        out.append(Blob(contour=c, area=float(cv2.contourArea(c.astype(np.float32))),
+                        bbox=(int(x), int(y), int(bw), int(bh)), touches_border=bool(touches or b.touches_border),
+                        level=b.level))
+    out.sort(key=lambda b: -b.area)
+    return out
+
+
 def _filled(blob: Blob, shape) -> np.ndarray:
     m = np.zeros(shape[:2], np.uint8)
     cv2.fillPoly(m, [np.round(blob.contour * 16).astype(np.int32).reshape(-1, 1, 2)], 1, shift=4)
@@ -450,8 +512,9 @@ def segment(img: np.ndarray, source: str = "photo") -> Segmentation:
     """Find the pebble (and a square marker, if any) in one photo.
 
     img: (H, W, 3) uint8 BGR. The marker and a first pebble outline come from the colour distance
-    from the background. The pebble is then read by its texture energy when it is textured against the
-    border (TEXTURED_RATIO: a speckled pebble on concrete), else from the distance to the nearest
+    from the background. Where that outline is doubtful (COLOUR_SOLIDITY) the pebble is then read by
+    its texture energy when it is textured against the border (TEXTURED_RATIO: a speckled pebble on
+    concrete); else from the distance to the nearest
     shadowed background colour when that leaves out a shadow-like region beside it (SHADOW_CHANGE).
     Raises InputError naming `source` if no pebble, several pebbles, or a pebble cut by the image
     border is found.
@@ -462,7 +525,7 @@ def segment(img: np.ndarray, source: str = "photo") -> Segmentation:
     if top < 12.0:
         raise InputError(f"{source}: no pebble found (the image is nearly uniform; "
                          "photograph the pebble on a plain contrasting background)")
-    blobs, markers, share, levels = _objects(dmap, frame)
+    blobs, markers, share, levels = _objects(dmap, frame, top)
     if share > 0.85:
         raise InputError(f"{source}: no pebble found (foreground covers {100 * share:.0f} % of the "
                          "image; the border must show plain background)")
@@ -474,27 +537,35 @@ def segment(img: np.ndarray, source: str = "photo") -> Segmentation:
         return [b for b in bs if not any(mm[int(np.clip(b.contour[:, 1].mean(), 0, h - 1)),
                                              int(np.clip(b.contour[:, 0].mean(), 0, w - 1))] for mm in marker_masks)]
 
-    texture = texture_energy(img)
-    t_border = float(np.sqrt(np.percentile(texture[frame], 95)))
+    try:
+        colour_peb = _pebble_of(blobs, markers, source, min_area)
+    except InputError:
+        colour_peb = None
+    k, r = luminance_and_chroma(f, bg)
+    shadowish = _shadow_like(k, r, frame)
     peb = None
-    tex_blobs, _, _, _ = _objects(np.maximum(texture - float(np.median(texture[frame])), 0.0), frame)
-    tex_blobs = [b for b in not_marker(tex_blobs)
-                 if b.area >= min_area and _solidity(b.contour) >= TEXTURED_SOLIDITY]
+    doubtful = colour_peb is None
+    if colour_peb is not None:
+        colour_in = _filled(colour_peb, img.shape) > 0
+        quality["colour_outline_solidity"] = _solidity(colour_peb.contour)
+        doubtful = (quality["colour_outline_solidity"] < COLOUR_SOLIDITY
+                    or float((colour_in & shadowish).sum()) >= SHADOW_CHANGE * colour_peb.area)
+    texture, tex_blobs = None, []
+    if doubtful:
+        texture = texture_energy(img)
+        t_border = float(np.sqrt(np.percentile(texture[frame], 95)))
+        tex_blobs = [b for b in not_marker(_texture_objects(texture, frame))
+                     if b.area >= min_area and _solidity(b.contour) >= TEXTURED_SOLIDITY]
     if tex_blobs:
         inner = cv2.erode(_filled(tex_blobs[0], img.shape), np.ones((15, 15), np.uint8)) > 0
         ratio = float(np.sqrt(np.median(texture[inner]))) / max(t_border, 1e-6) if inner.any() else 0.0
         quality["texture_ratio"] = ratio
         if ratio >= TEXTURED_RATIO:
             tex_peb = _pebble_of(tex_blobs, markers, source, min_area)
-            try:
-                colour_area = _pebble_of(blobs, markers, source, min_area).area
-            except InputError:
-                colour_area = 0.0
+            colour_area = colour_peb.area if colour_peb is not None else 0.0
             if colour_area < TEXTURE_COVERS * tex_peb.area:
                 peb = tex_peb
                 quality["method"] = "texture"
-    k, r = luminance_and_chroma(f, bg)
-    shadowish = _shadow_like(k, r, frame)
     if peb is None:
         colour_peb = _pebble_of(blobs, markers, source, min_area)
         peb = colour_peb
