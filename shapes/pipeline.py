@@ -225,6 +225,67 @@ def import_checks(views: dict, sizes: dict, agreement: dict):
     return warnings, quality
 
 
+NOTCH_WARNING = 0.05
+"""A traced outline farther inside its 7th-order fit than this share of the view's height (either
+edge, the tips left out) is warned of: the fit, and so the clump, fills in a notch that deep.
+Measured (outline_fit_figures' notch_share): the smooth pebbles of the bundled sets and of the family's
+JPEG set, seeds 1-3, 0.9-2.1 % (the fit's own waviness, near the tips); the family's speckled granite,
+read by its texture, 2.1-3.8 % but one view at 6.9 % (a ragged texture outline); the bundled pebble_b's
+left view 6.7 % (a dent of its surface that the fit smooths)."""
+ROUGHNESS_WARNING = 0.025
+"""The RMS distance of the outline from its fit (both edges, the tips left out) over the view's height
+above which the outline is warned of as rough against its fit. Measured on the same photos: 0.55-1.1 %
+for the smooth pebbles (mostly the fit's misfit to a squarish end), 0.7-1.7 % for the granite, 1.6 %
+for pebble_b's left view; above 2.5 % the outline is ragged or the fit misses the shape along it."""
+FIT_TIP_SHARE = 0.02
+"""The figures leave out the lines within this share of the length from each tip: there the edge is
+near vertical, a fraction of a pixel along x moves it far in y (the bumps outside the fit are largest
+there: 2-5 % of the height on the smooth pebbles, reported as bump_share, not warned of)."""
+
+
+def outline_fit_figures(fit, curve, size) -> dict:
+    """How far one view's traced outline lies from its 7th-order fit (Eq. 1), both edges, the lines
+    within FIT_TIP_SHARE of the length from a tip left out: notch_mm (the largest distance inside the
+    fit: a notch the fit, and so the clump, fills in), notch_share (over the view's height), notch_x_mm
+    (where, from the outline's left end), bump_mm and bump_share (the largest distance outside it),
+    roughness_rms_mm and roughness_share (the RMS distance). fit: EdgeFit; curve: (x, up, down) [mm]
+    from edge_curves; size: (2,) [mm] the view's length and height. {} for an outline too short."""
+    x, up, down = (np.asarray(a, float) for a in curve)
+    length, height = float(size[0]), float(size[1])
+    keep = (x > x.min() + FIT_TIP_SHARE * length) & (x < x.max() - FIT_TIP_SHARE * length)
+    if not keep.any():
+        return {}
+    inside = np.concatenate([(fit.upper(x) - up)[keep], (down - fit.lower(x))[keep]])  # > 0: inside the fit
+    xs = np.concatenate([x[keep], x[keep]]) - x.min()
+    i = int(np.argmax(inside))
+    rms = float(np.sqrt(np.mean(inside ** 2)))
+    notch, bump = max(float(inside[i]), 0.0), max(float(-inside.min()), 0.0)
+    return {"notch_mm": notch, "notch_share": notch / height, "notch_x_mm": float(xs[i]),
+            "bump_mm": bump, "bump_share": bump / height, "roughness_rms_mm": rms, "roughness_share": rms / height}
+
+
+def outline_checks(views: dict, fits: dict, curves: dict, sizes: dict, warnings: list, quality: dict) -> None:
+    """Add each view's outline_fit_figures to quality["views"] and a warning above NOTCH_WARNING or
+    ROUGHNESS_WARNING to warnings (both in place)."""
+    for k in VIEWS:
+        q = outline_fit_figures(fits[k], curves[k], sizes[k])
+        quality["views"].setdefault(k, {}).update(q)
+        if not q:
+            continue
+        src = views[k].source
+        if q["notch_share"] > NOTCH_WARNING:
+            warnings.append(f"{src}: the outline has a notch {q['notch_mm']:.2f} mm deep "
+                            f"({100 * q['notch_share']:.1f} % of the height, warning above "
+                            f"{100 * NOTCH_WARNING:g} %) {q['notch_x_mm']:.1f} mm from its end that "
+                            "the fitted edge curves, and so the clump, smooth over; if the pebble has none, "
+                            "check the outline drawn over the photo (a shadow, a reflection, a speck)")
+        if q["roughness_share"] > ROUGHNESS_WARNING:
+            warnings.append(f"{src}: the outline is rough against its fit (RMS {q['roughness_rms_mm']:.2f} mm, "
+                            f"{100 * q['roughness_share']:.1f} % of the height, warning above "
+                            f"{100 * ROUGHNESS_WARNING:g} %): check the outline drawn over the photo; "
+                            "photograph the pebble on a plain background that differs from it")
+
+
 def geometry(outline_mm: np.ndarray, n_lines: int = 120):
     """Edge curves, fits and centred geometry of one aligned outline (N, 2) [mm]."""
     x, up, down = edge_curves(outline_mm, n_lines)
@@ -364,6 +425,7 @@ def import_views(views: dict, scale: Scale, n_main: int = DEFAULT_N_MAIN, mode: 
     geoms, fits, curves = {}, {}, {}
     for k in VIEWS:
         geoms[k], fits[k], curves[k] = geometry(outlines[k])
+    outline_checks(views, fits, curves, sizes, warnings, quality)
     centres, radii, extras = build_spheres(geoms, n_main, mode, dims, max_spheres, budget)
 
     lo = (centres - radii[:, None]).min(axis=0)
