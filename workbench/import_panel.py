@@ -1,5 +1,9 @@
 """Photo-to-clump import tab: three uploads, a scale, the fitted outlines, a 3-D preview, add to library.
 
+After a fit each photo is shown with the traced outline drawn over it (and the marker's corners), beside
+that view's figures from report.json's ``quality`` (segmentation method, contrast margin, shadow-like
+shares, tilt, the outline's notch, bump and roughness against its fit), under the import's ``warnings``.
+
 Uploads are checked for size and type (file signature) before anything decodes them and are written
 only to fixed names inside the session's work folder (``<work_dir>/uploads``); the user's file name
 is never used as a path.
@@ -77,6 +81,74 @@ def accuracy_markdown(report: dict) -> str:
             + (f", {v3 * 100:+.1f} %" if v3 is not None else "") + f") · mass {r['mass_g']:.2f} g")
 
 
+OVERLAY_SIDE = 640
+"""The photos with their outlines are shown at most this many pixels on their longer side."""
+OUTLINE_RGB = (255, 60, 200)
+MARKER_RGB = (40, 200, 255)
+
+
+def outline_overlay(view, max_side: int = OVERLAY_SIDE) -> np.ndarray | None:
+    """(h, w, 3) uint8 RGB: the view's photo reduced to at most max_side pixels, the traced outline
+    drawn over it (magenta) and, with a marker, its four corners joined (cyan); None for a view
+    without a photo (imported from outlines)."""
+    import cv2
+
+    img = getattr(view, "image", None)
+    outline = getattr(view, "image_outline_px", None)
+    if img is None or outline is None:
+        return None
+    h, w = img.shape[:2]
+    f = min(1.0, max_side / max(h, w))
+    small = cv2.resize(img, (max(1, round(w * f)), max(1, round(h * f))), interpolation=cv2.INTER_AREA) \
+        if f < 1 else img.copy()
+    rgb = cv2.cvtColor(small, cv2.COLOR_BGR2RGB)
+    thick = max(1, round(max(small.shape[:2]) / 320))
+
+    def draw(pts, colour):
+        q = np.round((np.asarray(pts, float) + 0.5) * f * 16 - 8).astype(np.int32).reshape(-1, 1, 2)
+        cv2.polylines(rgb, [q], True, colour, thick, cv2.LINE_AA, shift=4)
+
+    draw(outline, OUTLINE_RGB)
+    persp = getattr(view, "perspective", None)
+    if persp is not None and getattr(persp, "corners", None) is not None:
+        draw(persp.corners, MARKER_RGB)
+    return rgb
+
+
+def _fmt(value, spec: str, scale: float = 1.0, unit: str = "") -> str:
+    return "–" if value is None else f"{value * scale:{spec}}{unit}"
+
+
+def view_quality_markdown(view: str, q: dict, tilt_deg=None) -> str:
+    """One view's figures of report.json's quality (quality["views"][view]) as markdown lines."""
+    q = q or {}
+    lines = [f"**{view}** · outline by {q.get('method', '–')} · contrast margin "
+             f"{_fmt(q.get('contrast_margin'), '.1f')}"]
+    lines.append(f"shadow-like: inside {_fmt(q.get('shadow_suspect_inside_share'), '.1f', 100, ' %')}, beside "
+                 f"{_fmt(q.get('shadow_suspect_beside_share'), '.1f', 100, ' %')}"
+                 + (f", left out {100 * q['shadow_left_out_share']:.1f} %" if "shadow_left_out_share" in q else ""))
+    if "notch_mm" in q:
+        lines.append(f"outline vs fit: notch {q['notch_mm']:.2f} mm ({100 * q['notch_share']:.1f} % of the "
+                     f"height), bump {q['bump_mm']:.2f} mm ({100 * q['bump_share']:.1f} %), roughness RMS "
+                     f"{q['roughness_rms_mm']:.3f} mm ({100 * q['roughness_share']:.2f} %)")
+    persp = []
+    if tilt_deg is not None:
+        persp.append(f"tilt {tilt_deg:.1f}°")
+    if q.get("perspective_error_bound") is not None:
+        persp.append(f"scale at the pebble within {100 * q['perspective_error_bound']:.1f} %")
+    if persp:
+        lines.append("marker: " + ", ".join(persp))
+    return "  \n".join(lines)
+
+
+def warnings_markdown(warnings) -> str:
+    """report.json's warnings as a markdown list, or a line saying there are none."""
+    if not warnings:
+        return "_checks: no warnings_"
+    return f"**{len(warnings)} warning{'s' if len(warnings) > 1 else ''}:**\n\n" + "\n".join(
+        f"- {w}" for w in warnings)
+
+
 class ImportPanel:
     """The Import tab. Fitting runs on the callback thread, never on the simulation thread."""
 
@@ -107,6 +179,14 @@ class ImportPanel:
         self.figure = gui.add_image(np.full((8, 8, 3), 255, np.uint8), label="silhouettes and fitted curves",
                                     visible=False)
         self.accuracy = gui.add_markdown("")
+        self.warnings_box = gui.add_markdown("", visible=False)
+        self.view_images, self.view_notes = {}, {}
+        self.checks_folder = gui.add_folder("Outlines and checks", visible=False)
+        with self.checks_folder:
+            for v in VIEWS:
+                self.view_images[v] = gui.add_image(np.full((8, 8, 3), 255, np.uint8),
+                                                    label=f"{v} photo, traced outline", visible=False)
+                self.view_notes[v] = gui.add_markdown("")
         self.add_button = gui.add_button("Add to the bed's template library", disabled=True)
         self.fit_button.on_click(lambda _: self.fit())
         self.add_button.on_click(lambda _: self.add_to_library())
@@ -159,10 +239,12 @@ class ImportPanel:
                 plot_import(res, png)
             except (InputError, ValueError) as exc:
                 self._error(str(exc))
+                self._hide_checks()
                 self.add_button.disabled = True
                 return None
             except Exception as exc:  # a photo the pipeline cannot handle: say so, stay usable
                 self._error(f"{type(exc).__name__}: {exc}")
+                self._hide_checks()
                 self.add_button.disabled = True
                 return None
             import cv2
@@ -173,6 +255,7 @@ class ImportPanel:
                 self.figure.image = img
                 self.figure.visible = True
                 self.accuracy.content = accuracy_markdown(res.report)
+                self.show_checks(res)
                 mesh = clump_mesh(res.template.centers, res.template.radii, subdivisions=2)
                 if self._preview is not None:
                     self._preview.remove()
@@ -181,6 +264,25 @@ class ImportPanel:
                     color=(230, 170, 60), position=self.preview_position)
                 self.add_button.disabled = False
             return res
+
+    def show_checks(self, res) -> None:
+        """The import's warnings and, per view, the photo with its outline beside its quality figures."""
+        rep = res.report
+        self.warnings_box.content = warnings_markdown(rep.get("warnings", []))
+        self.warnings_box.visible = True
+        views_q = rep.get("quality", {}).get("views", {})
+        for v in VIEWS:
+            overlay = outline_overlay(res.views.get(v))
+            if overlay is not None:
+                self.view_images[v].image = overlay
+            self.view_images[v].visible = overlay is not None
+            self.view_notes[v].content = view_quality_markdown(v, views_q.get(v), rep.get("tilt_deg", {}).get(v))
+        self.checks_folder.visible = True
+
+    def _hide_checks(self) -> None:
+        """A failed fit: the last fit's outlines and warnings no longer belong to the photos."""
+        self.warnings_box.visible = False
+        self.checks_folder.visible = False
 
     def add_to_library(self) -> None:
         if self.result is None:
