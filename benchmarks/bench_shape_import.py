@@ -4,7 +4,10 @@ python benchmarks/bench_shape_import.py   (target: under 2 s on a 2-core machine
 
 Prints best and median of 3 runs for the default import (fitted mode, n_main 5, budget "high" =
 20 x n_main = 100 spheres) and for the library's compact budget ("paper", n_main x n_left), then where
-the time of one default import goes.
+the time of one default import goes; then the segmentation of a phone-style set (shapes.synthetic's
+photo family, JPEG with vignette and lighting gradient, tilted camera, and granite beside a hard shadow)
+at 2000 x 1500, the working size of a 12 MP photo: the uneven lighting's background field and the texture
+map are the costs there.
 """
 from __future__ import annotations
 
@@ -52,6 +55,24 @@ def stages(paths) -> dict:
     return out
 
 
+def phone_segmentation() -> None:
+    """Best of 3: the three photos of a phone-style set segmented on three threads (load_views' way)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from shapes.pipeline import view_from_photo_array
+
+    for conditions in (("jpeg", "tilt"), ("granite", "shadow", "jpeg")):
+        photos, _ = synthetic.make_family_set(conditions, 1, size=(2000, 1500))
+        times = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            with ThreadPoolExecutor(max_workers=3) as pool:
+                views = list(pool.map(lambda kv: view_from_photo_array(kv[1], kv[0], kv[0]), photos.items()))
+            times.append(time.perf_counter() - t0)
+        print(f"segmentation of three 2000x1500 phone-style photos ({'+'.join(conditions)}; method "
+              f"{views[0].segmentation['method']}): best {min(times):.2f} s, median {np.median(times):.2f} s")
+
+
 def main() -> None:
     spec = synthetic.PHOTO_SETS["pebble_a"]
     mesh = synthetic.make_pebble(spec).mesh(6)
@@ -83,6 +104,7 @@ def main() -> None:
         print("default import by stage (median of 3):")
         for k in runs[0]:
             print(f"  {k:45s} {np.median([s[k] for s in runs]):.3f} s")
+    phone_segmentation()
 
 
 if __name__ == "__main__":

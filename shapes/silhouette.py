@@ -371,12 +371,19 @@ TEXTURED_RATIO = 2.0
 """A pebble is read by its texture when the RMS texture inside its candidate outline is at least
 this multiple of the border's 95th percentile (measured: speckled granite 3.5-4.5, the smooth pebbles
 of the bundled sets and the family 1.1-1.4)."""
+MARKER_TEXTURE_HALO_PX = 27
+"""The texture map is traced with the markers (their outlines dilated by 7 px) and this much more
+around them [px] set to nothing: texture_energy's widest blur reaches about 20 px (4 sigma of 2 TEXTURE_WINDOW_PX)."""
 COLOUR_SOLIDITY = 0.9
+COLOUR_RAGGEDNESS = 1.10
 """The colour outline is doubtful (and the texture map is made and traced, the costlier half of the
-segmentation) when its solidity (area over its convex hull's) is below this, when it holds shadow-like
-pixels of SHADOW_CHANGE of its area or more, or when there is no single colour outline. Measured on the
-family's seeds 1-3: the colour outline of a speckled granite pebble 0.31-0.73 (the grains that match
-the background make holes and bays), smooth pebbles 0.95-0.999 (bundled sets, JPEG, tilt, shadow)."""
+segmentation) when its solidity (area over its convex hull's) is below COLOUR_SOLIDITY, its
+raggedness (perimeter over its convex hull's) above COLOUR_RAGGEDNESS, it holds shadow-like pixels of
+SHADOW_CHANGE of its area or more, or there is no single colour outline. Measured on the family's
+seeds 1-3: the colour outline of a speckled granite pebble on concrete has a solidity of 0.31-0.73
+(the grains that match the background make holes and bays), on white paper 0.82-0.99 but a raggedness
+of 1.13-1.66 (light grains on the lit rim bite into it); every smooth pebble (bundled sets, 12 MP
+bench photos, JPEG, tilt) 0.95-0.999 and 1.03-1.07."""
 TEXTURE_COVERS = 0.95
 """The texture outline is taken when the colour outline covers less than this share of its area (the
 colour misses grains that match the background, or finds no single pebble); a dark pebble's sensor
@@ -384,6 +391,13 @@ noise is a texture too, relative to its light, but there the colour outline is w
 TEXTURED_SOLIDITY = 0.85
 """A texture candidate must be solid (area over its convex hull's): a pebble is 0.9-1; the fragments of
 an edge's ring that a smooth pebble leaves in the texture map are not."""
+
+
+def _raggedness(contour: np.ndarray) -> float:
+    """A closed outline's perimeter over its convex hull's: 1 for a convex one, more for a ragged edge."""
+    c = contour.astype(np.float32).reshape(-1, 1, 2)
+    hull = float(cv2.arcLength(cv2.convexHull(c), True))
+    return float(cv2.arcLength(c, True)) / hull if hull > 0 else 1.0
 
 
 def _solidity(contour: np.ndarray) -> float:
@@ -548,13 +562,21 @@ def segment(img: np.ndarray, source: str = "photo") -> Segmentation:
     if colour_peb is not None:
         colour_in = _filled(colour_peb, img.shape) > 0
         quality["colour_outline_solidity"] = _solidity(colour_peb.contour)
+        quality["colour_outline_raggedness"] = _raggedness(colour_peb.contour)
         doubtful = (quality["colour_outline_solidity"] < COLOUR_SOLIDITY
+                    or quality["colour_outline_raggedness"] > COLOUR_RAGGEDNESS
                     or float((colour_in & shadowish).sum()) >= SHADOW_CHANGE * colour_peb.area)
     texture, tex_blobs = None, []
     if doubtful:
         texture = texture_energy(img)
         t_border = float(np.sqrt(np.percentile(texture[frame], 95)))
-        tex_blobs = [b for b in not_marker(_texture_objects(texture, frame))
+        # the marker's edges are the photo's strongest texture (a black square on white paper): left
+        # in, they set the map's top level and the pebble falls under its threshold
+        tex_traced = texture
+        if markers:
+            halo = cv2.dilate(np.maximum.reduce(marker_masks), np.ones((MARKER_TEXTURE_HALO_PX,) * 2, np.uint8))
+            tex_traced = np.where(halo > 0, np.float32(0), texture)
+        tex_blobs = [b for b in not_marker(_texture_objects(tex_traced, frame))
                      if b.area >= min_area and _solidity(b.contour) >= TEXTURED_SOLIDITY]
     if tex_blobs:
         inner = cv2.erode(_filled(tex_blobs[0], img.shape), np.ones((15, 15), np.uint8)) > 0
@@ -563,7 +585,19 @@ def segment(img: np.ndarray, source: str = "photo") -> Segmentation:
         if ratio >= TEXTURED_RATIO:
             tex_peb = _pebble_of(tex_blobs, markers, source, min_area)
             colour_area = colour_peb.area if colour_peb is not None else 0.0
-            if colour_area < TEXTURE_COVERS * tex_peb.area:
+            # A colour outline that reaches beyond the texture outline by a shadow-like region, and
+            # whose shadow-unlike part does not cover it, is a shadow and part of the pebble (granite
+            # beside the concrete's shadow); a dark pebble's shadow-unlike colour outline covers it whole,
+            # and the shadow is then cut off by GrabCut below
+            beyond, unshadowed = 0.0, 1.0
+            if colour_peb is not None:
+                tex_in = _filled(tex_peb, img.shape) > 0
+                beyond = float((colour_in & shadowish & ~tex_in).sum()) / tex_peb.area
+                unshadowed = float((colour_in & ~shadowish & tex_in).sum()) / tex_peb.area
+                quality["colour_shadow_beyond_texture_share"] = beyond
+                quality["colour_unshadowed_cover_share"] = unshadowed
+            if colour_area < TEXTURE_COVERS * tex_peb.area or (beyond >= SHADOW_CHANGE
+                                                              and unshadowed < TEXTURE_COVERS):
                 peb = tex_peb
                 quality["method"] = "texture"
     if peb is None:

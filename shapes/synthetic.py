@@ -361,18 +361,19 @@ def make_photo_set(spec: dict, seed: int = 0, size=(640, 480), marker_mm: float 
 
 # ---------------------------------------------------------------- phone-photo family
 
-FAMILY_CONDITIONS = ("jpeg", "granite", "tilt", "tilt10", "shadow", "scale")
+FAMILY_CONDITIONS = ("jpeg", "granite", "tilt", "tilt10", "shadow", "scale", "paper")
 """Conditions of a phone-style photo set (combined freely, e.g. ("granite", "shadow", "jpeg")):
 jpeg: JPEG quality 70-80, a vignette (corners 30-45 % darker) and a lighting gradient (15-25 % across);
 granite: a speckled granite-like pebble about as bright as grey concrete with a fine texture;
 tilt: the camera tilted 5-6 deg (random azimuth); tilt10: 8-10 deg;
 shadow: a dark pebble on white paper with a hard cast shadow 45-55 % darker than the paper;
-scale: one view's marker printed 4-12 % larger than the stated side (an inconsistent view scale)."""
+scale: one view's marker printed 4-12 % larger than the stated side (an inconsistent view scale);
+paper: with granite, the granite pebble on white paper (every other pebble lies on paper already)."""
 FAMILY_SETS = {
     "jpeg": ("jpeg",), "granite": ("granite",), "tilt": ("tilt",), "tilt10": ("tilt10",),
     "shadow": ("shadow",), "jpeg+tilt": ("jpeg", "tilt"), "granite+shadow": ("granite", "shadow"),
     "granite+tilt+jpeg": ("granite", "tilt", "jpeg"), "shadow+tilt+jpeg": ("shadow", "tilt", "jpeg"),
-    "granite+shadow+tilt10+jpeg": ("granite", "shadow", "tilt10", "jpeg"),
+    "granite+shadow+tilt10+jpeg": ("granite", "shadow", "tilt10", "jpeg"), "granite+paper": ("granite", "paper"),
 }
 """The named mixes the accuracy table of docs/shapes.md reports (benchmarks/bench_photo_family.py)."""
 
@@ -464,6 +465,9 @@ def make_family_set(conditions, seed: int, size=(1600, 1200), marker_mm: float =
         pebble = tuple(float(grey * rng.uniform(1.0, 1.15) * f) for f in (rng.uniform(0.92, 1.0), 1.0,
                                                                            rng.uniform(1.0, 1.1)))
         texture, speckle = float(rng.uniform(0.05, 0.08)), float(rng.uniform(0.18, 0.25))
+        if "paper" in conditions:  # drawn after the concrete's, so the other mixes' sets stay as they were
+            background = tuple(float(v) for v in rng.uniform(222, 235) + rng.uniform(-3, 3, 3))
+            texture = 0.015
     else:
         background = tuple(float(v) for v in rng.uniform(222, 235) + rng.uniform(-3, 3, 3))
         base = rng.uniform(45, 70) if "shadow" in conditions else rng.uniform(80, 130)

@@ -11,7 +11,8 @@ DIMS_TARGET, VOLUME_TARGET, IOU_TARGET = 0.05, 0.10, 0.90
 
 
 @pytest.mark.parametrize("conditions, seed", [(("granite",), 211), (("shadow",), 212),
-                                              (("granite", "shadow", "jpeg"), 213)])
+                                              (("granite", "shadow", "jpeg"), 213), (("granite", "shadow"), 214),
+                                              (("granite", "paper"), 215)])
 def test_family_set_within_the_targets(conditions, seed):
     photos, truth = synthetic.make_family_set(conditions, seed)
     views = {v: view_from_photo_array(p, v, f"{v} photo") for v, p in photos.items()}
@@ -23,6 +24,9 @@ def test_family_set_within_the_targets(conditions, seed):
         assert abs(r[f"{d}_mm"] / truth[f"{d}_mm"] - 1) < DIMS_TARGET, (d, r[f"{d}_mm"], truth[f"{d}_mm"])
     assert abs(r["volume_mm3"] / truth["volume_mm3"] - 1) < VOLUME_TARGET
     assert min(r["iou"].values()) >= IOU_TARGET
+    if "paper" in conditions:  # the colour outline is taken where it is whole (solid, not ragged)
+        assert {views[v].segmentation["method"] for v in VIEWS} <= {"texture", "colour"}
+        return
     expected = "texture" if "granite" in conditions else "shadow-free colour, GrabCut"
     assert {views[v].segmentation["method"] for v in VIEWS} == {expected}
 
