@@ -229,18 +229,22 @@ NOTCH_WARNING = 0.05
 """A traced outline farther inside its 7th-order fit than this share of the view's height (either
 edge, the tips left out) is warned of: the fit, and so the clump, fills in a notch that deep.
 Measured (outline_fit_figures' notch_share): the smooth pebbles of the bundled sets and of the family's
-JPEG set, seeds 1-3, 0.9-2.1 % (the fit's own waviness, near the tips); the family's speckled granite,
-read by its texture, 2.1-3.8 % but one view at 6.9 % (a ragged texture outline); the bundled pebble_b's
-left view 6.7 % (a dent of its surface that the fit smooths)."""
+JPEG set, seeds 1-3, 0.9-2.1 % (the fit's own waviness); the bundled pebble_b's left view 6.7 % (a dent
+of its surface that the fit smooths); the family's speckled granite, read by its texture, 2.1-6.9 %
+on concrete and 1.4-5.6 % on paper (one view 13.8 %): a texture outline is ragged, and the warnings
+there are right to say so. A 15 % bite out of pebble_a's side measures 9.9 %."""
 ROUGHNESS_WARNING = 0.025
 """The RMS distance of the outline from its fit (both edges, the tips left out) over the view's height
-above which the outline is warned of as rough against its fit. Measured on the same photos: 0.55-1.1 %
-for the smooth pebbles (mostly the fit's misfit to a squarish end), 0.7-1.7 % for the granite, 1.6 %
-for pebble_b's left view; above 2.5 % the outline is ragged or the fit misses the shape along it."""
-FIT_TIP_SHARE = 0.02
+above which the outline is warned of as rough against its fit. Measured on the same photos: 0.40-0.81 %
+for the smooth pebbles, 1.5 % for pebble_b's left view, 0.6-1.5 % for the granite but one view at
+2.5 % (its notch of 13.8 %); above 2.5 % the outline is ragged or the fit misses the shape along it."""
+FIT_TIP_SHARE = 0.05
 """The figures leave out the lines within this share of the length from each tip: there the edge is
-near vertical, a fraction of a pixel along x moves it far in y (the bumps outside the fit are largest
-there: 2-5 % of the height on the smooth pebbles, reported as bump_share, not warned of)."""
+near vertical, a fraction of a pixel along x moves it far in y, and the 7th-order fit overshoots a
+rounded end (the bumps outside the fit are largest there: 2-5 % of the height on the smooth pebbles
+with 2 % left out, 0.8-1.6 % with 5 %; reported as bump_share, not warned of). At 2 % two granite imports, among the family's and the bundled
+phone-style set, were warned of a 5.2-5.3 % "notch" 0.6-0.7 mm (3-4 % of the length) from a tip: the
+fit's overshoot, not the outline's."""
 
 
 def outline_fit_figures(fit, curve, size) -> dict:

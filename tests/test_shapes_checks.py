@@ -141,3 +141,28 @@ def test_report_json_holds_the_outline_figures(tmp_path, capsys):
                   "roughness_share"):
             assert np.isfinite(q[k]) and q[k] >= 0, (v, k, q[k])
         assert q["roughness_rms_mm"] <= max(q["notch_mm"], q["bump_mm"])  # an RMS is below the largest
+
+
+PHONE = ROOT / "assets" / "photos" / "phone_granite_shadow"
+DIMS_TARGET, VOLUME_TARGET, IOU_TARGET = 0.05, 0.10, 0.90
+"""The issue's targets: L, W, H within 5 %, volume within 10 %, IoU >= 0.9 in every view."""
+
+
+def test_the_bundled_phone_style_set_imports_within_the_targets(tmp_path, capsys):
+    """assets/photos/phone_granite_shadow (made by assets/make_test_photos.py from the photo family, seed
+    7: speckled granite on concrete beside a hard shadow, camera tilted 5-6 deg, JPEG): imported from its
+    JPEG files by the command, each view read by its texture and rectified, the tilt found within 0.5 deg
+    (the marker's corners fix it to a few tenths at this size), sizes and volume within the targets."""
+    out = tmp_path / "out"
+    assert cli_main(["shape", "import", "--main", str(PHONE / "main.jpg"), "--left", str(PHONE / "left.jpg"),
+                     "--top", str(PHONE / "top.jpg"), "--marker-mm", "20", "--out", str(out)]) == 0
+    truth = json.loads((PHONE / "truth.json").read_text())
+    r = json.loads((out / "report.json").read_text())
+    for d in ("length", "width", "height"):
+        assert abs(r[f"{d}_mm"] / truth[f"{d}_mm"] - 1) < DIMS_TARGET, (d, r[f"{d}_mm"], truth[f"{d}_mm"])
+    assert abs(r["volume_mm3"] / truth["volume_mm3"] - 1) < VOLUME_TARGET
+    assert min(r["iou"].values()) >= IOU_TARGET
+    for v in VIEWS:
+        assert r["quality"]["views"][v]["method"] == "texture" and r["rectified"][v]
+        assert abs(r["tilt_deg"][v] - truth["views"][v]["tilt_deg"]) < 0.5, (v, r["tilt_deg"][v])
+    assert sum(p.stat().st_size for p in PHONE.iterdir()) < 1_000_000  # the assets stay small
