@@ -130,4 +130,8 @@ def test_a_pebble_of_no_gravel_size_is_written_with_a_warning_naming_the_scale(t
     assert rep["length_mm"] > 1000 and f"the pebble is {rep['length_mm']:.4g} mm long, outside gravel's 2-256 mm" in err
     assert "--mm-per-px 5 is the size of one pixel; a scale marker's side goes in --marker-mm" in err
     assert cli_main(["shape", "import", *photos, "--marker-mm", "5", "--mode", "paper", "--out", str(tmp_path / "b")]) == 0
-    assert "warning" not in capsys.readouterr().err
+    # the right scale: no size warning (the import's own checks may still print theirs: report.json warnings)
+    err = capsys.readouterr().err
+    rep = json.loads((tmp_path / "b" / "report.json").read_text())
+    assert "gravel" not in err and "--mm-per-px" not in err
+    assert err.count("warning: ") == len(rep["warnings"])
