@@ -10,7 +10,6 @@ import sys
 import time
 from collections import Counter
 
-import numpy as np
 
 from dem import procedure
 from dem.config import apply_overrides, preset
@@ -25,14 +24,7 @@ class CountingTest(CompressionTest):
     def _release_pending(self) -> None:
         pend = self._pending
         if pend is not None and pend["next"] < len(pend["tid"]):
-            self._spheres_by_column()
-            heads, heights = [], []
-            for col in range(len(self._column_last)):
-                left = np.flatnonzero(pend["column"][pend["next"]:] == col)
-                if len(left):
-                    k = pend["next"] + int(left[0])
-                    heads.append((col, k))
-                    heights.append(self._drop_height(int(pend["tid"][k]), pend["pos"][k, :2], pend["quat"][k], col))
+            heads, heights = self._waiting_heads()
             if heads:
                 lowest = min(heights)
                 for (col, k), z in zip(heads, heights):

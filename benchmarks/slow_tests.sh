@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The checks kept out of CI's suite (pytest marker `slow`): the paper preset's bed laid within the
-# overlap bound (tens of minutes on 2 cores), and discovery's laid hidden-effect files and
+# overlap bound (hours on 2 cores at the present rainfall pace, docs/compression.md), one-ball
+# pebbles filling a bed and dashpots laid with a bed (about 2 and 1.5 minutes), and discovery's laid hidden-effect files and
 # dashpots below their detection limit (not run while discovery's decisions are re-derived on the
 # physical beds, tests/test_discovery.py TUNED_ON_FORMER_BEDS).
 set -euo pipefail

@@ -389,15 +389,15 @@ def _toml_value(v):
 
 # The discovery workflow's tiny scene (docs/discovery.md, dem/discovery.py): overrides of the quick
 # preset, the ``tiny`` preset.
-# Its soft contacts are laid at half the true density (a scale below 1 is the same device as above it:
-# weight and inertia together, a fall unchanged): pebbles tipping over onto a tip ball reach 0.07-0.08
-# of its radius there and passed the laying's overlap bound at the true density (0.105 on one packing).
-# It is rained with the presets' rain friction of 0.1: a frictionless pile flows (its pebbles slid at
-# up to 0.45 m/s on the heap) and crossed the bound on one of eight packings (0.138, seed 5008), where
-# at 0.1 that packing stays at 0.046.
+# It is laid as the quick preset is, at the same rain friction (0.1) and the same impact overlaps: an
+# impact's overlap goes as v sqrt(m / k), so a density scale of 0.125 on its 48x softer contacts gives
+# the quick preset's sqrt(6 / 4.8e6) (and its laying step). A scale below 1 is the same device as
+# above it: weight and inertia together, a fall unchanged. At 0.5, pebbles that slid or tipped off the
+# heap crossed the laying's overlap bound on two packings of eight (0.13, seed 5007; 0.138, seed 5008
+# with a frictionless rainfall, whose pile flowed at up to 0.45 m/s).
 TINY_SCENE = ("box_size=0.06,0.06,0.11", "plate_size=0.058,0.058", "layer_thickness=0.06", "kn=1e5", "ks=5e4",
               "rain_friction=0.1", "seating_force=40", "plate_velocity=0.2", "press_depth=0.002",
-              "settle_max_time=0.3", "press_mass_scale=1", "rain_density_scale=0.5")
+              "settle_max_time=0.3", "press_mass_scale=1", "rain_density_scale=0.125")
 # The tiny scene poured as a real gravel is: with friction and little numerical damping, every effect
 # acting while the bed is laid, so that the contact law decides how the falling pebbles come to rest
 # (the ``tiny_poured`` preset; contact dashpots loosen this bed: docs/discovery_findings.md, "A bed poured

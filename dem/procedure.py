@@ -248,15 +248,10 @@ class CompressionTest:
         owners = np.unique(sim.s_owner[near])
         return float(np.sqrt(sim.c_speed2[owners].max())) < LANDED_SPEED
 
-    def _release_pending(self) -> None:
-        """Place the next waiting pebble of every column that is ready (_column_ready) and within half a
-        grid spacing of the lowest column."""
+    def _waiting_heads(self) -> tuple[list[tuple[int, int]], list[float]]:
+        """Each column's next waiting pebble, (column, queue index), and the height [m] its centre
+        would be placed at (_drop_height), for the columns that still have one."""
         pend = self._pending
-        if pend is None or pend["next"] >= len(pend["tid"]):
-            return
-        # each column's next pebble and the height it would be placed at; the columns fill evenly (a
-        # pebble is placed only where the pile is within half a grid spacing of its lowest column),
-        # so no column grows into a tower against a wall
         heads, heights = [], []
         self._spheres_by_column()
         for col in range(len(self._column_last)):
@@ -265,6 +260,17 @@ class CompressionTest:
                 k = pend["next"] + int(left[0])
                 heads.append((col, k))
                 heights.append(self._drop_height(int(pend["tid"][k]), pend["pos"][k, :2], pend["quat"][k], col))
+        return heads, heights
+
+    def _release_pending(self) -> None:
+        """Place the next waiting pebble of every column that is ready (_column_ready) and within half a
+        grid spacing of the lowest column."""
+        pend = self._pending
+        if pend is None or pend["next"] >= len(pend["tid"]):
+            return
+        # the columns fill evenly (a pebble is placed only where the pile is within half a grid
+        # spacing of its lowest column), so no column grows into a tower against a wall
+        heads, heights = self._waiting_heads()
         if not heads:
             return
         lowest = min(heights)

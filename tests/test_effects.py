@@ -387,6 +387,7 @@ def test_rain_damping_is_the_laying_damping_and_the_press_is_damped_as_any_other
         replace(cfg, rain_damping=1.0).check()
 
 
+@pytest.mark.slow  # two laid beds, about 90 s on 2 cores: benchmarks/slow_tests.sh
 @pytest.mark.xfail(strict=False, reason=(
     "placed pebbles land at 0.063 m/s, so dashpots laid with the bed have little impact energy to take: "
     "on this packing 0.449 without them against 0.464 with beta 0.9, short of the 0.02 the free-fall "

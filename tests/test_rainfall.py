@@ -118,7 +118,7 @@ def test_laying_keeps_every_overlap_within_a_tenth_of_the_smaller_radius(scene, 
 
 
 def test_a_laying_that_crosses_the_overlap_bound_stops_with_the_phase_step_and_a_setting_that_works():
-    # the soft tiny scene at a density scale of 3 (its own is 0.5): a first landing stays within the
+    # the soft tiny scene at a density scale of 3 (its own is 0.125): a first landing stays within the
     # bound, but pebbles that tip over press their contacts past a tenth of a radius in the rainfall
     cfg = apply_overrides(preset("tiny"), ["rain_density_scale=3"]).check()
     test = CompressionTest(cfg)
@@ -153,11 +153,10 @@ def test_bed_does_not_depend_on_how_the_run_is_chunked():
     assert a.porosity == b.porosity
 
 
-def test_pebbles_are_placed_at_random_points_of_their_cells_and_one_ball_pebbles_fill_the_bed():
+def test_pebbles_are_placed_at_random_points_of_their_cells():
     """Placed gently, a pebble keeps its x, y: each is placed at a random point of its cell (the
     box divided into cells of at least grid_spacing) as far as its size lets it, so that the pebbles
-    reach the whole floor and every wall; one-ball pebbles, which no orientation spreads, fill a bed
-    of ordinary porosity."""
+    reach the whole floor and every wall."""
     cfg = apply_overrides(preset("quick"), list(TINY_SCENE) + ["n_main=1"]).check()
     test = CompressionTest(cfg)
     test.start_build()
@@ -166,8 +165,6 @@ def test_pebbles_are_placed_at_random_points_of_their_cells_and_one_ball_pebbles
     reach = np.array([test.templates[t].bounding_radius for t in test._pending["tid"]])
     assert np.ptp(x) > s and np.all(np.abs((x % s) - s / 2) <= s / 2 - reach + 1e-12)  # inside its cell
     assert len(np.unique(np.round(x, 9))) > 100
-    test.build_bed()
-    assert test.sim.n_clumps > 300 and 0.35 < test.porosity < 0.47
     # the next bed of one-ball pebbles in this process reuses their library (it takes ~20 s to make)
     hits = generated_library.cache_info().hits
     assert [t.n_spheres for t in library_for(cfg)] == [1] * len(test.templates)
@@ -183,11 +180,22 @@ def test_pebbles_are_placed_at_random_points_of_their_cells_and_one_ball_pebbles
     assert np.std(offset[:, 1]) > 0.002  # not the cells' centres
 
 
+@pytest.mark.slow
+def test_one_ball_pebbles_fill_a_bed_of_ordinary_porosity():
+    """One-ball pebbles, which no orientation spreads, fill a bed of ordinary porosity (between a
+    dense random packing of spheres, 0.36, and a loose one with the box's wall band). About two
+    minutes on 2 cores: benchmarks/slow_tests.sh."""
+    cfg = apply_overrides(preset("quick"), list(TINY_SCENE) + ["n_main=1"]).check()
+    test = CompressionTest(cfg)
+    test.build_bed()
+    assert test.sim.n_clumps > 300 and 0.35 < test.porosity < 0.47
+
+
 def test_a_bed_that_cannot_come_to_rest_is_refused_with_the_cause():
     """No damping and a frictionless laying: nothing takes the pebbles' energy, they keep bouncing
     and hit each other ever harder, and the laying is refused with the setting to change, not handed
     to the press."""
-    cfg = apply_overrides(preset("quick"), list(TINY_SCENE) + ["damping=0"]).check()
+    cfg = apply_overrides(preset("quick"), list(TINY_SCENE) + ["damping=0", "rain_friction=0"]).check()
     test = CompressionTest(cfg)
     # either the bouncing pebbles pass the overlap bound, or the pile never calms enough to take
     # the next pebble: both name the damping
