@@ -55,7 +55,7 @@ def test_the_null_95th_percentile_gives_five_percent_false_alarms_on_fresh_contr
     assert 0.022 - slack <= alarms / trials <= 0.078 + slack
     if packings == 8:
         # the chi-square table ignores that the scatter was estimated from 7 packings: it raises
-        # far more false alarms (measured 20-30 %), which the leave-one-out null does not
+        # far more false alarms (26 % measured on these draws, 9 % for the leave-one-out null)
         assert table_alarms / trials > 0.12
 
 
