@@ -25,22 +25,12 @@ import numpy as np
 
 from dem.config import preset
 from dem.discovery import base_share, run_name
-from dem.packing_noise import Scatter, leave_one_out, power, read_ensemble
+from dem.packing_noise import binned, leave_one_out, power, read_ensemble
 from dem.studies import read_base_record, read_record, run_presses
 from shapes.template import atomic_write
 
 STRENGTHS = {"rig_compliance": (1.3e5, 5.7e4), "hertz_contact": (1e8, 2.5e7), "rolling_resistance": (0.3, 0.8),
              "viscous_damping": (0.3, 0.9), "wall_friction": (0.02, 2.0)}
-
-
-def binned(d_mm, f, edges):
-    """Mean of f over the displacement bins of edges (B+1,) [mm] (NaN where empty)."""
-    bins = len(edges) - 1
-    idx = np.clip(np.searchsorted(edges, d_mm, side="left") - 1, 0, bins - 1)
-    keep = (d_mm > 0) & (d_mm <= edges[-1] + 1e-9)
-    s = np.bincount(idx[keep], weights=f[keep], minlength=bins)
-    n = np.bincount(idx[keep], minlength=bins)
-    return np.where(n > 0, s / np.maximum(n, 1), np.nan)
 
 
 def observables(folder: Path, edges) -> dict:

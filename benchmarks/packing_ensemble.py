@@ -26,6 +26,7 @@ import numpy as np
 
 from dem.config import preset
 from dem.discovery import TINY_CONDITIONS, base_share, run_name
+from dem.packing_noise import binned
 from dem.studies import read_base_record, read_record, run_presses
 from shapes.template import atomic_write
 
@@ -39,16 +40,6 @@ def conditions_for(name: str, cfg) -> list[tuple[float, float, float]]:
     if name == "tiny":
         return [tuple(map(float, c)) for c in TINY_CONDITIONS]
     return [(cfg.plate_velocity, cfg.layer_thickness, cfg.press_depth)]
-
-
-def binned(d_mm: np.ndarray, f: np.ndarray, depth_mm: float, bins: int) -> np.ndarray:
-    """Mean of f over `bins` equal displacement intervals of (0, depth_mm] (NaN where empty)."""
-    edges = np.linspace(0.0, depth_mm, bins + 1)
-    idx = np.clip(np.searchsorted(edges, d_mm, side="left") - 1, 0, bins - 1)
-    keep = (d_mm > 0) & (d_mm <= depth_mm + 1e-9)
-    s = np.bincount(idx[keep], weights=f[keep], minlength=bins)
-    n = np.bincount(idx[keep], minlength=bins)
-    return np.where(n > 0, s / np.maximum(n, 1), np.nan)
 
 
 def spread(values) -> dict:
@@ -106,7 +97,7 @@ def main(argv=None) -> int:
             base = read_base_record(folder / "force_displacement.csv")
             summary = json.loads((folder / "summary.json").read_text())
             packings.append({"seed": s, "porosity": summary["porosity"],
-                             "force_N": np.round(binned(d, f, depth * 1e3, a.bins), 4).tolist(),
+                             "force_N": np.round(binned(d, f, np.linspace(0.0, depth * 1e3, a.bins + 1)), 4).tolist(),
                              "last_force_N": round(float(f[-1]), 4),
                              "floor_share": None if base is None else round(base_share(f, base[1]), 5),
                              "max_overlap_ratio": summary.get("max_overlap_ratio")})

@@ -95,6 +95,18 @@ class Scatter:
         return correlated_covariance(sd, rho)
 
 
+def binned(d_mm: np.ndarray, f: np.ndarray, edges_mm: np.ndarray) -> np.ndarray:
+    """(B,) mean of f over the displacement bins of edges_mm (B+1,) [mm], d_mm (n,) [mm] the
+    displacement of each value of f (n,); NaN where a bin holds no sample."""
+    edges_mm = np.asarray(edges_mm, float)
+    bins = len(edges_mm) - 1
+    idx = np.clip(np.searchsorted(edges_mm, d_mm, side="left") - 1, 0, bins - 1)
+    keep = (d_mm > edges_mm[0]) & (d_mm <= edges_mm[-1] + 1e-9)
+    s = np.bincount(idx[keep], weights=f[keep], minlength=bins)
+    n = np.bincount(idx[keep], minlength=bins)
+    return np.where(n > 0, s / np.maximum(n, 1), np.nan)
+
+
 def pooled_correlation(dev: np.ndarray) -> float:
     """The mean correlation between the bins of one curve, from deviations (P, B): the average
     off-diagonal correlation, clipped to [0, 0.95] so that the covariance stays well conditioned

@@ -701,13 +701,13 @@ BELOW_LIMIT = {"wall_friction": 2.0, "rolling_resistance": 1.0, "viscous_damping
 # impacts drive pebbles up to 4.5 radii into each other. The physical laying gives other packings, on
 # which those decisions are still to be derived against the packing noise (the
 # discovery-against-its-own-noise issue); until they are, these tests are skipped.
-TUNED_ON_FORMER_BEDS = ("discovery's decisions are established on beds laid by free fall, which interpenetrate; "
+DERIVED_ON_FREE_FALL_BEDS = ("discovery's decisions are established on beds laid by free fall, which interpenetrate; "
                         "they are to be derived on physically laid beds against their noise before these run")
 
 
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
-    pytest.skip(TUNED_ON_FORMER_BEDS)
+    pytest.skip(DERIVED_ON_FREE_FALL_BEDS)
     return apply_overrides(preset("quick"), list(TINY_SCENE)).check(), tmp_path_factory.mktemp("discovery")
 
 
@@ -1368,7 +1368,7 @@ POURED_SETTINGS = tiny_laid_settings(effects=("viscous_damping",))
 
 @pytest.fixture(scope="module")
 def poured_scene(tmp_path_factory):
-    pytest.skip(TUNED_ON_FORMER_BEDS)
+    pytest.skip(DERIVED_ON_FREE_FALL_BEDS)
     return preset("tiny_poured").check(), tmp_path_factory.mktemp("poured")
 
 

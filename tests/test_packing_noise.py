@@ -8,7 +8,7 @@ import pytest
 from scipy import stats
 
 from dem.errors import InputError
-from dem.packing_noise import (FORMAT, Scatter, correlated_covariance, excess_removed, leave_one_out,
+from dem.packing_noise import (FORMAT, Scatter, binned, correlated_covariance, excess_removed, leave_one_out,
                                noncentrality_for_power, power, read_ensemble, statistic)
 
 BINS = 8
@@ -151,3 +151,11 @@ def test_an_ensemble_file_is_read_and_bad_ones_are_refused_by_name(tmp_path):
     bad.write_text("{")
     with pytest.raises(InputError, match="not a readable"):
         read_ensemble(bad)
+
+
+def test_binned_means_each_displacement_interval_and_leaves_empty_ones_nan():
+    d = np.array([0.0, 0.1, 0.5, 1.0, 1.5, 2.0])
+    f = np.array([9.0, 1.0, 2.0, 3.0, 4.0, 5.0])
+    # (0, 1]: 1, 2, 3 (the sample at 0 lies before the first bin); (1, 2]: 4, 5; (2, 3]: none
+    out = binned(d, f, np.array([0.0, 1.0, 2.0, 3.0]))
+    assert out[:2] == pytest.approx([2.0, 4.5]) and np.isnan(out[2])

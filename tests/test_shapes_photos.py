@@ -148,7 +148,7 @@ def test_fitted_at_paper_budget_at_least_as_accurate_as_paper(results):
     superellipsoid 0.804 -> 0.893 / 0.775 -> 0.925, pebble_a 0.760 -> 0.819 / 0.772 -> 0.926, pebble_b
     0.779 -> 0.869 / 0.797 -> 0.933, fractured 0.777 -> 0.839 / 0.782 -> 0.917; |V err| paper -> fitted at
     n_main 3: 40.4 -> 3.9, 4.5 -> 3.2, 27.3 -> 1.4, 12.0 -> 1.8, 23.7 -> 5.1 %. The fractured set at
-    n_main 5 is +8.2 % (+6.2 % before session 11's tie-breaking; its three-view solid already
+    n_main 5 is +8.2 % (its three-view solid already
     overshoots by +6 %, docs/shapes.md), so it is held to 9 %, the others to 8 %.
     """
     for name in SETS:
